@@ -555,9 +555,32 @@ def _finish(summary: dict, log: LogData, th: Thresholds, jam: float | None) -> d
 # ---------------------------------------------------------------- physics check beside it
 
 
+SIM_SERIES_FILE = "trajectory.csv"  # written by sim/report.py (`write_series`)
+UPRIGHT_GRAVITY = (0.0, 0.0, -9.81)  # the rig stands upright: compare with this sim run
+
+
+def _sim_run_status(rec: dict[str, Any] | None) -> tuple[str, str]:
+    """("pass" | "jam" | "fail" | "unknown", detail) of one sim run record (summary.json)."""
+    if not rec:
+        return "unknown", "no run record in OUT/sim/summary.json"
+    fails = rec.get("failures") or []
+    if rec.get("jam"):
+        jd = rec.get("jam_detail") or {}
+        where = jd.get("driver_angle_deg")
+        return "jam", (f"jammed at driver angle {where:.1f}°" if isinstance(where, float | int)
+                       else (fails[0] if fails else "jammed"))
+    if rec.get("pass"):
+        return "pass", "within the sim's limits"
+    return "fail", fails[0] if fails else "failed"
+
+
 def read_sim(out_dir: Path) -> dict[str, Any] | None:
-    """`OUT/sim/summary.json` and, if it has one, an error-vs-driver-angle series: any CSV
-    in OUT/sim/ with a driver-angle column and an orientation-error column."""
+    """`OUT/sim/summary.json` and the error series of its runs: `OUT/sim/trajectory.csv`
+    (sim/report.py, one row per recorded sample of each gravity run), else any CSV in
+    OUT/sim/ with a driver-angle and an orientation-error column. None without OUT/sim/.
+
+    `runs`: per gravity run {run, gravity, status, status_detail, driver_deg (unwrapped),
+    rot_err, tr_err}; `series`: the run compared with the rig (gravity closest to upright)."""
     import csv
 
     sim = out_dir / "sim"
@@ -567,24 +590,102 @@ def read_sim(out_dir: Path) -> dict[str, Any] | None:
     try:
         summ = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
-        return {"summary": None, "note": f"{path} is not readable JSON"}
-    res: dict[str, Any] = {"summary": summ, "series": None}
-    for f in sorted(sim.glob("*.csv")):
+        return {"summary": None, "series": None, "runs": [],
+                "note": f"{path} is not readable JSON"}
+    res: dict[str, Any] = {"summary": summ, "series": None, "runs": [], "note": None}
+    files = sorted(sim.glob("*.csv"), key=lambda f: (f.name != SIM_SERIES_FILE, f.name))
+    recs = summ.get("runs") or []
+    for f in files:
         try:
             with open(f, newline="") as fh:
                 rows = list(csv.DictReader(fh))
-        except (OSError, UnicodeDecodeError):
+        except (OSError, UnicodeDecodeError, csv.Error):
             continue
         if not rows:
             continue
-        cols = rows[0].keys()
-        xa = next((c for c in cols if "driver" in c and "deg" in c), None)
-        ya = next((c for c in cols if "orientation" in c and "err" in c), None)
-        if xa and ya:
-            x, y = column(rows, xa), column(rows, ya)
-            res["series"] = {"file": f.name, "driver_deg": np.mod(x, 360.0), "rot_err": y}
-            break
+        cols = list(rows[0].keys())
+        xa = next((c for c in cols if c and "driver" in c and "deg" in c), None)
+        ya = next((c for c in cols if c and "orientation" in c and "err" in c), None)
+        if not (xa and ya):
+            continue
+        ta = next((c for c in cols if c and "translation" in c and "err" in c), None)
+        idx = column(rows, "run") if "run" in cols else np.zeros(len(rows))
+        x, y = column(rows, xa), column(rows, ya)
+        z = column(rows, ta) if ta else np.full(len(rows), np.nan)
+        for i in sorted({int(v) for v in idx[np.isfinite(idx)]}):
+            sel = idx == i
+            rec = recs[i] if i < len(recs) else None
+            grav = ([num(rows[int(np.argmax(sel))].get(f"gravity_{c}")) for c in "xyz"]
+                    if "gravity_x" in cols else (rec or {}).get("gravity"))
+            status, detail = _sim_run_status(rec)
+            res["runs"].append({"run": i, "gravity": grav, "status": status,
+                                "status_detail": detail, "driver_deg": x[sel],
+                                "rot_err": y[sel], "tr_err": z[sel], "file": f.name})
+        break
+    if res["runs"]:
+        def off_upright(r: dict[str, Any]) -> float:
+            g = r.get("gravity")
+            if not g or not np.all(np.isfinite(g)):
+                return math.inf
+            return float(np.linalg.norm(np.asarray(g, float) - UPRIGHT_GRAVITY))
+        res["series"] = min(res["runs"], key=off_upright)
+    else:
+        res["note"] = "OUT/sim/ has no error-vs-driver-angle series (run mpcmech sim again)"
     return res
+
+
+def _err_stats(rot: np.ndarray, tr: np.ndarray) -> dict[str, Any]:
+    ro, tr_ = _stats(np.asarray(rot, float)), _stats(np.asarray(tr, float))
+    return {"samples": int(np.isfinite(rot).sum()),
+            "rms_orientation_error_deg": ro[0], "max_orientation_error_deg": ro[1],
+            "rms_translation_error_mm": tr_[0], "max_translation_error_mm": tr_[1]}
+
+
+def _in_range_mod_360(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """Driver angles x (deg, in [0, 360)) inside the unwrapped range [lo, hi]."""
+    if hi - lo >= 360.0:
+        return np.ones(len(x), bool)
+    a, b = lo % 360.0, hi % 360.0
+    return (x >= a) & (x <= b) if a <= b else (x >= a) | (x <= b)
+
+
+def sim_comparison(sim: dict[str, Any] | None, plots: dict[str, Any]
+                   ) -> tuple[dict[str, Any] | None, str | None]:
+    """The MuJoCo prediction beside the measurement: (block, None) or (None, why not).
+
+    Errors of the sim run closest to upright over its samples, of the measured frames over
+    the whole run and over the driver angles the sim run covered (a jammed sim run stops
+    early), and `difference` = measured − sim (positive: the rig is worse than predicted)."""
+    if sim is None:
+        return None, "no OUT/sim/ (run mpcmech sim OUT)"
+    ser = sim.get("series")
+    if ser is None:
+        return None, sim.get("note") or "OUT/sim/ has no error series"
+    if "driver_deg" not in plots:
+        return None, "no tracked frames to compare with the sim"
+    x_sim = np.asarray(ser["driver_deg"], float)
+    fin = np.isfinite(x_sim)
+    lo, hi = (float(x_sim[fin].min()), float(x_sim[fin].max())) if fin.any() else (0.0, 0.0)
+    s_stats = _err_stats(ser["rot_err"], ser["tr_err"])
+    m_stats = _err_stats(plots["rot_err"], plots["tr_err"])
+    m_stats["frames"] = m_stats.pop("samples")
+    inside = _in_range_mod_360(np.asarray(plots["driver_deg"], float), lo, hi)
+    m_in = _err_stats(plots["rot_err"][inside], plots["tr_err"][inside])
+    m_in["frames"] = m_in.pop("samples")
+
+    def diff(a: dict[str, Any]) -> dict[str, float | None]:
+        return {k: (None if a.get(k) is None or s_stats.get(k) is None else a[k] - s_stats[k])
+                for k in ("rms_orientation_error_deg", "max_orientation_error_deg",
+                          "rms_translation_error_mm", "max_translation_error_mm")}
+
+    block = {
+        "file": f"sim/{ser['file']}", "run": ser["run"], "gravity": ser["gravity"],
+        "sim_status": ser["status"], "sim_status_detail": ser["status_detail"],
+        "sim_driver_angle_range_deg": [lo, hi],
+        "sim": s_stats, "measured": m_stats, "difference": diff(m_stats),
+        "measured_in_sim_range": m_in, "difference_in_sim_range": diff(m_in),
+    }
+    return block, None
 
 
 # ---------------------------------------------------------------- plots and HTML
@@ -664,24 +765,47 @@ def make_plots(rig_dir: Path, plots: dict[str, Any], summary: dict, sim: dict | 
         axes[0].legend(fontsize=7)
         save(fig, "error.png", "Error against driver angle")
 
-        fig, ax = plt.subplots(figsize=(8, 3.5))
+        fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
         for s, name, c in dirs:
             sel = sg == s
             if sel.any():
-                ax.plot(x[sel], plots["rot_err"][sel], ".", color=c, ms=4,
-                        label=f"measured {name}")
-        ser = (sim or {}).get("series")
-        if ser is not None:
-            ax.plot(ser["driver_deg"], ser["rot_err"], "-", color="C2", lw=1,
-                    label=f"MuJoCo ({ser['file']})")
-            ax.set_title("sim vs measured")
+                axes[0].plot(x[sel], plots["rot_err"][sel], ".", color=c, ms=4,
+                             label=f"measured {name}")
+                axes[1].plot(x[sel], plots["tr_err"][sel], ".", color=c, ms=4,
+                             label=f"measured {name}")
+        runs = (sim or {}).get("runs") or []
+        chosen = (sim or {}).get("series")
+        for r in runs:
+            # the sim's driver angle is unwrapped over its periods: break the line at each
+            # turn so that it is drawn over [0, 360) like the measurement
+            xs = np.mod(r["driver_deg"], 360.0)
+            brk = np.r_[False, np.diff(xs) < -180.0]
+            xs, ys_r, ys_t = (np.where(brk, np.nan, v).astype(float)
+                              for v in (xs, r["rot_err"], r["tr_err"]))
+            g = r.get("gravity") or []
+            lab = (f"MuJoCo g=({', '.join(f'{v:+.1f}' for v in g)}): {r['status']}"
+                   + (f" ({r['status_detail']})" if r["status"] != "pass" else ""))
+            bold = r is chosen
+            for ax, ys in ((axes[0], ys_r), (axes[1], ys_t)):
+                ax.plot(xs, ys, "-", color="C2" if bold else "0.6", lw=1.4 if bold else 0.8,
+                        label=lab)
+                if r["status"] == "jam" and np.isfinite(xs).any():
+                    k = int(np.flatnonzero(np.isfinite(xs))[-1])
+                    ax.plot(xs[k], ys[k], "X", color="C3", ms=8)
+        if chosen is not None:
+            cmp_ = summary.get("sim_comparison") or {}
+            d = (cmp_.get("difference") or {}).get("rms_orientation_error_deg")
+            axes[0].set_title(f"MuJoCo ({chosen['status']}) vs measured"
+                              + (f": RMS orientation error measured − sim {d:+.3f}°"
+                                 if d is not None else ""), fontsize=9)
         else:
             note = ("no simulation found, run mpcmech sim" if sim is None
                     else "OUT/sim has no error-vs-driver-angle series")
-            ax.set_title(f"sim vs measured ({note})")
-        ax.set_xlabel("driver angle (deg)")
-        ax.set_ylabel("orientation error (deg)")
-        ax.legend(fontsize=7)
+            axes[0].set_title(f"sim vs measured ({note})", fontsize=9)
+        axes[0].set_ylabel("orientation error (deg)")
+        axes[1].set_ylabel("translation error (mm)")
+        axes[1].set_xlabel("driver angle (deg)")
+        axes[0].legend(fontsize=7)
         save(fig, "sim_vs_measured.png", "MuJoCo prediction vs measured")
 
     if "cur_x" in plots:
@@ -708,6 +832,28 @@ def _fmt(v: Any) -> str:
     return html.escape(str(v))
 
 
+def _comparison_html(c: dict[str, Any] | None, why: str | None) -> str:
+    """The sim_comparison block as a table, with the sim run's status beside it."""
+    if c is None:
+        return f"<p>No sim-vs-measured comparison: {html.escape(str(why))}.</p>"
+    colour = {"pass": "#2a7", "jam": "#c22"}.get(c["sim_status"], "#c60")
+    head = (f"<p id='sim-comparison'>MuJoCo run {c['run']} (g = {_fmt(c['gravity'])} m/s², "
+            f"{html.escape(c['file'])}): <b style='color:{colour}'>"
+            f"{html.escape(c['sim_status'])}</b> — {html.escape(c['sim_status_detail'])}; "
+            f"it covers driver angles {c['sim_driver_angle_range_deg'][0]:.1f}° to "
+            f"{c['sim_driver_angle_range_deg'][1]:.1f}°.</p>")
+    keys = ("rms_orientation_error_deg", "max_orientation_error_deg",
+            "rms_translation_error_mm", "max_translation_error_mm")
+    rows = "".join(
+        f"<tr><th>{k}</th><td>{_fmt(c['sim'].get(k))}</td><td>{_fmt(c['measured'].get(k))}"
+        f"</td><td>{_fmt(c['difference'].get(k))}</td>"
+        f"<td>{_fmt(c['measured_in_sim_range'].get(k))}</td>"
+        f"<td>{_fmt(c['difference_in_sim_range'].get(k))}</td></tr>" for k in keys)
+    return (head + "<table><tr><th></th><th>MuJoCo</th><th>measured</th>"
+            "<th>measured − MuJoCo</th><th>measured, in the sim's range</th>"
+            "<th>difference there</th></tr>" + rows + "</table>")
+
+
 def write_html(rig_dir: Path, summary: dict, images: list[tuple[str, str]],
                sim: dict | None, events: list[dict[str, Any]]) -> Path:
     status = summary["status"]
@@ -724,6 +870,8 @@ def write_html(rig_dir: Path, summary: dict, images: list[tuple[str, str]],
                     + "".join(f"<tr><th>{k}</th><td>{_fmt(s.get(k))}</td>"
                               f"<td>{_fmt(summary.get(k, ''))}</td></tr>" for k in keys)
                     + "</table>")
+        sim_html += _comparison_html(summary.get("sim_comparison"),
+                                     summary.get("sim_comparison_reason"))
         for name in ("error.png", "trajectory.png"):
             if (rig_dir.parent / "sim" / name).exists():
                 sim_html += (f"<h3>MuJoCo: {name[:-4]} (OUT/sim/{name})</h3>"
@@ -771,6 +919,9 @@ def build_report(out_dir: str | Path, mech: dict[str, Any], timing: Timing | Non
                                  "max_translation_error_mm", "jam")})
     if sim is None:
         summary["simulation_note"] = "no simulation found, run mpcmech sim"
+    summary["sim_comparison"], why = sim_comparison(sim, plots)
+    if why is not None:
+        summary["sim_comparison_reason"] = why
     images = make_plots(rig_dir, plots, summary, sim)
     clean = json.loads(json.dumps(summary, default=_jsonable))
     clean = _round(clean)

@@ -71,7 +71,13 @@ def print_summary(s: dict[str, Any]) -> None:
                      f"{f(t['rms_orientation_error_deg'], '°')}"
                      f" max {f(t['max_orientation_error_deg'], '°')}; tracking error rms "
                      f"{f(t['tracking_rms_orientation_deg'], '°')}")
-    if s.get("simulation_note"):
+    c = s.get("sim_comparison")
+    if c:
+        lines.append(f"  MuJoCo ({c['sim_status']}: {c['sim_status_detail']}): orientation "
+                     f"error rms {f(c['sim']['rms_orientation_error_deg'], '°')} max "
+                     f"{f(c['sim']['max_orientation_error_deg'], '°')}; measured − sim rms "
+                     f"{f(c['difference']['rms_orientation_error_deg'], '°')}")
+    elif s.get("simulation_note"):
         lines.append(f"  {s['simulation_note']}")
     for line in lines:
         click.echo(line, err=True)

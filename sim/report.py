@@ -90,7 +90,46 @@ def write_plots(out: Path, cls: str, runs: list[dict[str, Any]], torque_limit: f
     fig.savefig(out / "torque.png", dpi=110)
     plt.close(fig)
     files.append("torque.png")
+    files.append(write_series(out, runs))
     return files
+
+
+SERIES_FILE = "trajectory.csv"
+
+
+def write_series(out: Path, runs: list[dict[str, Any]]) -> str:
+    """`trajectory.csv`: every recorded sample of every gravity run, one row each (the error
+    series the rig report puts beside its measurement). Columns: `run` (index into
+    summary.json `runs`), `gravity_x/y/z` (m/s²), `driver_angle_deg` (unwrapped, as
+    driven), `motion_t` (motion time in [0, 1)), `orientation_error_deg`,
+    `translation_error_mm`, `driver_torque_nm`, `pairs_in_contact`, `contacts_pair_<k>`
+    (active contacts of pair k). Returns the file name."""
+    import csv
+
+    def contacts(a: dict[str, Any]) -> np.ndarray:
+        c = np.asarray(a["contacts"], dtype=int)
+        return c.reshape(len(a["phi"]), -1) if c.size else np.zeros((len(a["phi"]), 0), int)
+
+    k = max((contacts(r["_arrays"]).shape[1] for r in runs), default=0)
+    head = ["run", "gravity_x", "gravity_y", "gravity_z", "driver_angle_deg", "motion_t",
+            "orientation_error_deg", "translation_error_mm", "driver_torque_nm",
+            "pairs_in_contact"] + [f"contacts_pair_{j + 1}" for j in range(k)]  # fmt: skip
+    with open(out / SERIES_FILE, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(head)
+        for i, r in enumerate(runs):
+            a = r["_arrays"]
+            con = contacts(a)
+            for j in range(len(a["phi"])):
+                c = [int(v) for v in con[j]]
+                w.writerow(
+                    [i, *(repr(float(g)) for g in r["gravity"])]
+                    + [repr(float(x)) for x in (
+                        math.degrees(a["phi"][j]), a["t"][j], a["orientation_error_deg"][j],
+                        a["translation_error_mm"][j], a["torque"][j])]
+                    + [sum(v > 0 for v in c), *c, *([0] * (k - len(c)))]
+                )  # fmt: skip
+    return SERIES_FILE
 
 
 def _clean(x: Any) -> Any:
@@ -144,4 +183,4 @@ def write_summary(out: Path, data: dict[str, Any]) -> Path:
     return path
 
 
-__all__ = ["write_plots", "summary", "write_summary", "rotation_angle_deg"]
+__all__ = ["write_plots", "write_series", "summary", "write_summary", "rotation_angle_deg"]
