@@ -158,6 +158,18 @@ def synth_command(
             data["status"],
         )
         Console().print(table)
+        carved = m.get("carved")
+        if carved and carved["lost_fraction_any"] > 0.0:
+            deepest = max(
+                max(p["max_undercut_own_mm"], p["max_undercut_other_mm"]) for p in carved["pairs"]
+            )
+            click.echo(
+                "warning: the follower's ridges sweep through designed driver contacts "
+                f"(up to {deepest:.2f} mm); "
+                f"with the contacts the carve leaves, E_valiTime = {carved['E_valiTime']:.3f}, "
+                f"E_maxDist = {carved['E_maxDist']:.3f} (metrics.carved)",
+                err=True,
+            )
         click.echo(f"wrote {path}")
     if data["status"] != "ok":
         raise CheckFailed(

@@ -13,6 +13,7 @@ from synth.closure import hull_signed_distance, projected_normals
 from synth.conjugate import N_CTRL_FRAME, PairKinematics
 from synth.motion import Motion
 from synth.search import SearchResult, SearchSettings
+from synth.undercut import carved_closure
 
 FORMAT = "mpcmech.mechanism/1"
 JOINT_TYPES = {"1R": "revolute", "1R1T": "cylindrical", "3R": "ball"}
@@ -91,7 +92,7 @@ def mechanism_dict(
         nn = np.asarray(samples["n"])
         t1 = np.asarray(samples["T1_unit"])
         max_ndt = float(np.max(np.abs(np.sum(nn * t1, axis=-1))))
-    return {
+    data = {
         "format": FORMAT,
         "status": "ok" if result.ok else "failed",
         "reason": result.reason,
@@ -120,6 +121,11 @@ def mechanism_dict(
         },
         "samples": samples,
     }
+    if result.pairs:
+        # Which designed contacts the follower's own motion carves away, and form
+        # closure with the rest (synth.undercut): what the printed pair can really do.
+        data["metrics"]["carved"] = carved_closure(data, epsilon=settings.epsilon)
+    return data
 
 
 def write_mechanism(out: Path, data: dict[str, Any]) -> Path:

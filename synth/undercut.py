@@ -1,0 +1,147 @@
+"""Carve survival of the designed contacts: does a follower ridge sweep through c1?
+
+The printed driver is carved by the follower's motion (paper §5.3). A designed driver
+contact point c1_k(t_j) survives the carve only if, at every time τ of the period, it
+lies outside every follower ridge. Point conjugation (Eq. 1–3) only makes the two curves
+touch at t_j, and the induced normal curvature condition (Eq. 4) speaks of the immediate
+neighbourhood; neither says anything about τ far from t_j. Where a ridge sweeps through
+a designed contact, the carve removes it: that contact is not on the printed driver at
+t_j, and form closure at t_j must come from the contacts that are left.
+
+The driver point is expressed in the follower frame at time τ,
+
+    Z_j(τ) = M2(τ)⁻¹ D(τ) c1_j,
+
+and compared with each ridge: a half-ellipse section swept along c2, centre c2 + a·n2,
+semi-axes a on n2 (into the follower) and b across (t2 × n2), at the nearest crest
+sample. The whole ellipse counts as follower (the half beyond the base is the plate).
+Lengths in millimetres.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from synth.closure import hull_signed_distance, projected_normals
+from synth.mechanism_io import (
+    PairSamples,
+    driver_poses,
+    follower_poses,
+    mechanism_motion,
+    pair_samples,
+)
+
+# The follower ridge section geometry builds (synth.geometry.parts.PartParams).
+RIDGE_ALONG_MM = 2.4
+RIDGE_ACROSS_MM = 1.4
+TOLERANCE_MM = 0.05  # deeper than this inside a ridge counts as carved away
+
+
+def driver_to_follower(mech: dict[str, Any], t: np.ndarray) -> np.ndarray:
+    """(N,4,4): driver frame → follower frame at the times t."""
+    return np.linalg.inv(follower_poses(mech, t)) @ driver_poses(mech, t)
+
+
+def depth_in_ridge(
+    z: np.ndarray, crest: PairSamples, along_mm: float, across_mm: float
+) -> np.ndarray:
+    """How deep the follower-frame points z (..., 3) are inside the ridge on `crest`, mm.
+
+    Distance along n2 to the nearer boundary of the section ellipse at the nearest crest
+    sample; −inf where the point is beside the section (|w| ≥ b).
+    """
+    shape = z.shape[:-1]
+    z = z.reshape(-1, 3)
+    _, m = cKDTree(crest.c2).query(z)
+    d = z - crest.c2[m]
+    n2 = crest.n2[m]
+    b2 = np.cross(crest.t2[m], n2)
+    u = np.sum(d * n2, axis=1)
+    w = np.sum(d * b2, axis=1)
+    a, b = along_mm, across_mm
+    half = a * np.sqrt(np.clip(1.0 - (w / b) ** 2, 0.0, None))
+    depth = np.where(np.abs(w) < b, half - np.abs(u - a), -np.inf)
+    return depth.reshape(shape)
+
+
+def carve_depth(
+    mech: dict[str, Any],
+    n_samples: int = 360,
+    along_mm: float = RIDGE_ALONG_MM,
+    across_mm: float = RIDGE_ACROSS_MM,
+) -> np.ndarray:
+    """(K_driver, K_ridge, N): deepest, over the period, that driver contact j of pair k
+    lies inside the ridge of pair k' (mm; the designed touch τ = t_j itself excluded)."""
+    motion = mechanism_motion(mech)
+    ps = pair_samples(mech, n_samples, motion)
+    t = np.arange(n_samples) / n_samples
+    g = driver_to_follower(mech, t)  # [τ]
+    out = np.full((len(ps), len(ps), n_samples), -np.inf)
+    for k, drv in enumerate(ps):
+        # z[τ, j] = G(τ) c1_j
+        z = np.einsum("tab,jb->tja", g[:, :3, :3], drv.c1) + g[:, None, :3, 3]
+        for kk, rid in enumerate(ps):
+            depth = depth_in_ridge(z, rid, along_mm, across_mm)
+            if kk == k:
+                depth[np.arange(n_samples), np.arange(n_samples)] = -np.inf
+            out[k, kk] = depth.max(axis=0)
+    return out
+
+
+def carved_closure(
+    mech: dict[str, Any],
+    n_samples: int = 360,
+    along_mm: float = RIDGE_ALONG_MM,
+    across_mm: float = RIDGE_ACROSS_MM,
+    tol_mm: float = TOLERANCE_MM,
+    epsilon: float = 0.02,
+) -> dict[str, Any]:
+    """Which designed contacts survive the carve, and form closure with those alone.
+
+    Returns the `metrics.carved` block of mechanism.json: per pair the deepest undercut
+    (by its own ridge and by the others) and the fraction of the period its contact is
+    lost; E_valiTime / E_maxDist of the surviving contacts (DESIGN.md's dist, with a lost
+    contact left out of the hull).
+    """
+    depth = carve_depth(mech, n_samples, along_mm, across_mm)
+    k = depth.shape[0]
+    worst = depth.max(axis=1)  # (K, N) over all ridges
+    alive = worst <= tol_mm
+    motion = mechanism_motion(mech)
+    ps = pair_samples(mech, n_samples, motion)
+    g = np.stack([projected_normals(mech["class"], p.p, p.n) for p in ps], axis=1)  # (N,K,D)
+    al = alive.T  # (N, K)
+    # A lost contact is replaced by a copy of a live one: the hull of the live ones.
+    first = np.argmax(al, axis=1)
+    sub = g[np.arange(n_samples), first][:, None, :]
+    dist = hull_signed_distance(np.where(al[..., None], g, sub))
+    own = np.array([depth[i, i] for i in range(k)])
+    other = (
+        np.array([np.delete(depth[i], i, axis=0).max(axis=0) for i in range(k)])
+        if k > 1
+        else np.full_like(own, -np.inf)
+    )
+
+    def worst_mm(a: np.ndarray) -> float:
+        return float(max(0.0, np.max(a))) if np.isfinite(a).any() else 0.0
+
+    return {
+        "ridge_mm": {"along": along_mm, "across": across_mm},
+        "tolerance_mm": tol_mm,
+        "samples": n_samples,
+        "pairs": [
+            {
+                "max_undercut_own_mm": worst_mm(own[i]),
+                "max_undercut_other_mm": worst_mm(other[i]),
+                "lost_fraction": float(1.0 - alive[i].mean()),
+            }
+            for i in range(k)
+        ],
+        "lost_fraction_any": float(1.0 - alive.all(axis=0).mean()),
+        "E_valiTime": float(np.mean(dist < -epsilon)),
+        "E_maxDist": float(np.max(dist)),
+        "alive": alive.tolist(),
+    }
