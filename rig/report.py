@@ -36,6 +36,10 @@ TEST_PHASES = ("forward", "backward")
 CALIBRATION_PHASES = ("calibration-forward", "calibration-backward", "calibration-slow")
 MAX_STAMP_UNCERTAINTY_S = 0.003  # servo samples later than this beyond the usual are dropped
 TRANSLATION_SCALE_MM = 20.0  # weight of translation against rotation in pose fits (rad/20 mm)
+REVERSAL_CLEARANCE_DEG = 5.0  # more than any dead band the hysteresis threshold lets pass
+MAX_GAP_ERROR_DEG = 0.05  # bound on the interpolation error across a gap in the servo log
+STAMP_SIGMA_FLOOR_S = 2e-4  # servo_angle_at weighs a sample by 1/max(its half round trip, this)
+LAG_FIT_SCALE_DEG = 0.1  # frame residual beyond which the lag fit counts it linearly
 
 
 @dataclass
@@ -60,6 +64,8 @@ class Segment:
     current: np.ndarray
     load: np.ndarray
     sign: int  # +1 when the servo angle grows
+    velocity: np.ndarray | None = None  # reported present velocity (rad/s)
+    stamp_sigma: np.ndarray | None = None  # uncertainty of each sample's stamp (s)
 
     @property
     def t0(self) -> float:
@@ -99,9 +105,12 @@ def segments_of(rows: Sequence[dict[str, str]]) -> list[Segment]:
         # has when the sample was written (`logged_time`, right after the reply): drop
         # samples whose half round trip is well above the usual.
         lag = column(chunk, "logged_time") - tt
+        sigma = np.full(len(chunk), np.nan)
         if np.isfinite(lag).sum() > 10:
             med = float(np.nanmedian(lag))
             ok &= ~(lag > max(3 * med, med + MAX_STAMP_UNCERTAINTY_S))
+            # the kept ones are weighted by how uncertain their stamp is (servo_angle_at)
+            sigma = np.maximum(np.nan_to_num(lag, nan=med), STAMP_SIGMA_FLOOR_S)
         if ok.sum() >= 2:
             tt, pos = tt[ok], pos[ok]
             order = np.argsort(tt, kind="stable")
@@ -109,7 +118,9 @@ def segments_of(rows: Sequence[dict[str, str]]) -> list[Segment]:
             out.append(Segment(rows[i]["phase"], tt[order], pos[order],
                                column(chunk, "current_a")[ok][order],
                                column(chunk, "load_fraction")[ok][order],
-                               1 if span >= 0 else -1))
+                               1 if span >= 0 else -1,
+                               column(chunk, "velocity_rad_s")[ok][order],
+                               sigma[ok][order]))
         i = j
     return out
 
@@ -201,15 +212,52 @@ class Matched:
     seg_index: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
 
     def theta(self, latency_s: float) -> np.ndarray:
-        """Servo angle at each frame's exposure (NaN outside its phase's servo samples)."""
+        """Servo angle at each frame's exposure (NaN outside its phase's servo samples, and
+        in a gap of the servo log across which the speed changed so much that the angle
+        there is not known to MAX_GAP_ERROR_DEG; see `gap_error_rad`)."""
         out = np.full(len(self.stamp), np.nan)
         for k, s in enumerate(self.segs):
             sel = self.seg_index == k
             te = self.stamp[sel] - latency_s
             v = servo_angle_at(s, te)
             v[(te < s.t0) | (te > s.t1)] = np.nan
+            v[gap_error_rad(s, te) > math.radians(MAX_GAP_ERROR_DEG)] = np.nan
             out[sel] = v
         return out
+
+    def clear_of_reversal(self, theta: np.ndarray, latency_s: float,
+                          clearance_deg: float = REVERSAL_CLEARANCE_DEG) -> np.ndarray:
+        """Frames whose shaft has turned at least `clearance_deg` in its phase's direction
+        since it last reversed. A phase begins while the shaft may still be coasting the
+        old way, and right after a reversal the driver is crossing any dead band: neither
+        shows the steady lag of that direction, so lag fits leave those frames out."""
+        out = np.zeros(len(self.stamp), bool)
+        for k, s in enumerate(self.segs):
+            sel = np.flatnonzero(self.seg_index == k)
+            if not len(sel):
+                continue
+            te = self.stamp[sel] - latency_s
+            i = np.clip(np.searchsorted(s.time, te), 0, len(s.time) - 1)
+            run = (np.minimum.accumulate(s.position) if s.sign > 0
+                   else np.maximum.accumulate(s.position))
+            turned = s.sign * (theta[sel] - run[i])
+            out[sel] = np.nan_to_num(turned, nan=-1.0) >= math.radians(clearance_deg)
+        return out
+
+
+
+def gap_error_rad(seg: Segment, te: np.ndarray) -> np.ndarray:
+    """Bound on the error of the servo angle interpolated at `te` across the gap between
+    the two valid samples around it: Δv·T/8 (constant acceleration over a gap of T seconds
+    with the reported speeds differing by Δv). In cruise Δv ≈ 0 and a gap costs nothing; in
+    a start-up ramp a 0.17 s hole (a starved control loop) was measured at 3° of error."""
+    te = np.asarray(te, float)
+    if seg.velocity is None or len(seg.time) < 2:
+        return np.zeros(len(te))
+    i = np.clip(np.searchsorted(seg.time, te), 1, len(seg.time) - 1)
+    gap = seg.time[i] - seg.time[i - 1]
+    dv = np.abs(seg.velocity[i] - seg.velocity[i - 1])
+    return np.nan_to_num(dv * gap / 8.0, nan=0.0)
 
 
 SMOOTH_WINDOW_S = 0.06  # half-width of the local fit of the servo log around an exposure
@@ -231,7 +279,10 @@ def servo_angle_at(seg: Segment, te: np.ndarray) -> np.ndarray:
         dt = seg.time[a:b] - te[i]
         if dt[0] > -0.3 * SMOOTH_WINDOW_S or dt[-1] < 0.3 * SMOOTH_WINDOW_S:
             continue  # one-sided window (phase start/end): keep the interpolation
-        coef = np.polyfit(dt, seg.position[a:b], 2)
+        w = None
+        if seg.stamp_sigma is not None and np.isfinite(seg.stamp_sigma[a:b]).all():
+            w = 1.0 / seg.stamp_sigma[a:b]
+        coef = np.polyfit(dt, seg.position[a:b], 2, w=w)
         out[i] = coef[-1]
     return out
 
@@ -346,11 +397,12 @@ def fit_timing(motion: Any, m: Matched, *, latency_guess_s: float = 0.03) -> Tim
     solved = False
     for _ in range(3):
         guess = Timing(phi0, d, lat)
-        th = m.theta(lat)[ok]
-        th = np.where(np.isfinite(th), th, th0)
+        th_all = m.theta(lat)
+        clear = m.clear_of_reversal(th_all, lat)[ok]
+        th = np.where(np.isfinite(th_all[ok]), th_all[ok], th0)
         rows, lags = [], []
         for k, seg in enumerate(m.segs):
-            sel = (m.seg_index[ok] == k) & (phases == seg.phase)
+            sel = (m.seg_index[ok] == k) & (phases == seg.phase) & clear
             if sel.sum() < 5:
                 continue
             v = np.abs(np.diff(seg.position) / np.maximum(np.diff(seg.time), 1e-6))
@@ -383,9 +435,14 @@ def fit_lag(motion: Any, meas: np.ndarray, theta: np.ndarray, sign: np.ndarray,
     motion, measured(θ) ≈ target(θ − sign·δ)."""
     from scipy.optimize import minimize_scalar
 
+    c2 = math.radians(LAG_FIT_SCALE_DEG) ** 2
+
     def cost(delta_deg: float) -> float:
         tgt = motion.poses(timing.motion_time(theta - sign * math.radians(delta_deg)))
-        return float(np.mean(pose_residual(meas, tgt) ** 2))
+        r2 = np.sum(pose_residual(meas, tgt) ** 2, axis=1)
+        # soft-L1: quadratic for the usual frame, linear for a frame whose servo angle is
+        # off (a held-up sample in a gap of the log): one such frame cannot move δ much
+        return float(np.mean(2.0 * c2 * (np.sqrt(1.0 + r2 / c2) - 1.0)))
 
     grid = np.arange(-span_deg, span_deg + 1e-9, 0.25)
     k = int(np.argmin([cost(g) for g in grid]))
@@ -457,13 +514,16 @@ def analyze(log: LogData, mech: dict[str, Any], timing: Timing | None,
                      target=target, cls=mech.get("class"))
         per_dir: dict[str, Any] = {}
         lags: dict[int, float] = {}
+        clear = m.clear_of_reversal(theta, timing.latency_s)[ok]
         for s, name in ((1, "forward"), (-1, "backward")):
-            sel = np.array([p == name for p in np.array(m.phase)[ok]])
+            in_dir = np.array([p == name for p in np.array(m.phase)[ok]])
+            sel = in_dir & clear  # the lag fit: frames past the reversal
             if sel.sum() < 3:
                 continue
             lag = fit_lag(motion, meas[sel], th[sel], sign[sel], timing)
             lags[s] = lag
-            per_dir[name] = {"frames": int(sel.sum()),
+            sel = in_dir
+            per_dir[name] = {"frames": int(sel.sum()), "lag_frames": int((in_dir & clear).sum()),
                              "rms_orientation_error_deg": _stats(rot[sel])[0],
                              "max_orientation_error_deg": _stats(rot[sel])[1],
                              "max_translation_error_mm": _stats(tr[sel])[1],

@@ -89,7 +89,7 @@ class KinematicPlant:
             now = time.monotonic()
             s = bus.servo(self._id)
             s.advance_to(now, bus.faults)
-            return now, s.motor.theta
+            return now, s.shaft_angle_now()
 
     def driver_angle(self, theta: float | None = None) -> float:
         """Effective driver angle (shaft terms, rad): dead band, then spring deflection."""

@@ -136,6 +136,7 @@ class VirtualServo:
         self.fired: set[str] = set()  # timed faults already injected
         self.born = time.monotonic()
         self._t = self.born  # model time: the motor has been simulated up to here
+        self._now = self.born  # the instant of the last advance_to (≥ _t, < _t + dt)
         self._apply_limits()
         self._refresh()
 
@@ -214,6 +215,7 @@ class VirtualServo:
                 self._check_watchdog(self._t)
                 m.advance(dt)
                 self._t += dt
+        self._now = now
         self._check_hardware()
         # First-order heating: the winding loss is ~ I^2; a 60 s time constant.
         amps = m.current_a
@@ -251,12 +253,25 @@ class VirtualServo:
             self.table[T.ADDR_TORQUE_ENABLE] = 0
             self.motor.set_torque(False)
 
+    def shaft_angle_now(self) -> float:
+        """Shaft angle at the instant of the last `advance_to` (rad). The physics runs in
+        whole steps of `dt`, so the state is up to one step old; carrying it forward at the
+        shaft's speed gives the angle at that instant, as a real encoder read would. (Read
+        off the step grid, the 100 Hz servo loop keeps one phase to the 1 ms grid for a whole
+        sweep: a per-sweep timing bias of 0–1 ms, which moved the measured lag — and the
+        hysteresis — by up to 0.25° at 40 rpm.)"""
+        m = self.motor
+        return m.theta + m.omega * max(0.0, min(m.p.dt, self._now - self._t))
+
     def _refresh(self) -> None:
         """Write the motor state into the read-only part of the table."""
         m = self.motor
         homing = self.get("homing_offset")
-        pos_ticks = int(math.floor(m.theta / T.RAD_PER_TICK + 0.5)) - self.pos_offset_ticks
-        traj_ticks = int(math.floor(m.ref_theta / T.RAD_PER_TICK + 0.5)) - self.pos_offset_ticks
+        frac = max(0.0, min(m.p.dt, self._now - self._t))  # see shaft_angle_now
+        pos_ticks = int(math.floor(self.shaft_angle_now() / T.RAD_PER_TICK + 0.5)) \
+            - self.pos_offset_ticks
+        traj_ticks = int(math.floor((m.ref_theta + m.ref_omega * frac) / T.RAD_PER_TICK + 0.5)) \
+            - self.pos_offset_ticks
         self._setn("present_position", pos_ticks + homing)
         self._setn("position_trajectory", traj_ticks + homing)
         self._setn("present_velocity", int(round(m.omega / T.RAD_S_PER_VELOCITY_UNIT)))
@@ -671,7 +686,7 @@ class VirtualBus:
     def shaft_angle(self, dxl_id: int) -> float:
         """Physical output-shaft angle in rad (continuous, independent of offsets)."""
         with self._lock:
-            return self._sync(dxl_id).motor.theta
+            return self._sync(dxl_id).shaft_angle_now()
 
     def shaft_velocity(self, dxl_id: int) -> float:
         with self._lock:
