@@ -136,6 +136,13 @@ def sim_command(
             f" {carve['worst_pair']}): the printed driver has no material at those designed"
             " contact points"
         )
+    synth_carved = mech["metrics"].get("carved")
+    if synth_carved and synth_carved["E_valiTime"] < 1.0:
+        # Informative, not a criterion here: the physics decides pass or fail.
+        say(
+            "note: with only the contacts the carve leaves (synthesis metrics.carved), form"
+            f" closure holds for {100 * synth_carved['E_valiTime']:.1f} % of the period"
+        )
     data = summary(
         runs,
         model_summary(built),
@@ -144,6 +151,11 @@ def sim_command(
             "geometry_failures": geo_fail,
             "mechanism": str((out / "mechanism.json").resolve()),
             "contact_model": "designed" if designed else "carved",
+            "synthesis_carved_closure": (
+                {k: synth_carved[k] for k in ("E_valiTime", "E_maxDist", "lost_fraction_any")}
+                if synth_carved
+                else None
+            ),
             "clearance_backlash": clearance_backlash(mech, params.clearance_mm),
             "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         },
