@@ -37,7 +37,7 @@ CALIBRATION_PHASES = ("calibration-forward", "calibration-backward", "calibratio
 MAX_STAMP_UNCERTAINTY_S = 0.003  # servo samples later than this beyond the usual are dropped
 TRANSLATION_SCALE_MM = 20.0  # weight of translation against rotation in pose fits (rad/20 mm)
 REVERSAL_CLEARANCE_DEG = 5.0  # more than any dead band the hysteresis threshold lets pass
-MAX_GAP_ERROR_DEG = 0.05  # bound on the interpolation error across a gap in the servo log
+MAX_GAP_ERROR_DEG = 0.25  # bound on the interpolation error across a gap in the servo log
 STAMP_SIGMA_FLOOR_S = 2e-4  # servo_angle_at weighs a sample by 1/max(its half round trip, this)
 LAG_FIT_SCALE_DEG = 0.1  # frame residual beyond which the lag fit counts it linearly
 
@@ -115,12 +115,18 @@ def segments_of(rows: Sequence[dict[str, str]]) -> list[Segment]:
             tt, pos = tt[ok], pos[ok]
             order = np.argsort(tt, kind="stable")
             span = pos[order][-1] - pos[order][0]
-            out.append(Segment(rows[i]["phase"], tt[order], pos[order],
-                               column(chunk, "current_a")[ok][order],
-                               column(chunk, "load_fraction")[ok][order],
-                               1 if span >= 0 else -1,
-                               column(chunk, "velocity_rad_s")[ok][order],
-                               sigma[ok][order]))
+            out.append(
+                Segment(
+                    rows[i]["phase"],
+                    tt[order],
+                    pos[order],
+                    column(chunk, "current_a")[ok][order],
+                    column(chunk, "load_fraction")[ok][order],
+                    1 if span >= 0 else -1,
+                    column(chunk, "velocity_rad_s")[ok][order],
+                    sigma[ok][order],
+                )
+            )
         i = j
     return out
 
@@ -135,24 +141,34 @@ def load_log(logdir: str | Path) -> LogData:
     complete = any(e.get("event") == "complete" for e in events)
     ab = [e for e in events if e.get("event") == "aborted"]
     aborted = str(ab[-1].get("reason", "aborted")) if ab else None
-    return LogData(d, events, segments_of(servo), frames, poses, start, complete, aborted,
-                   len(servo))
+    return LogData(
+        d, events, segments_of(servo), frames, poses, start, complete, aborted, len(servo)
+    )
 
 
 # ---------------------------------------------------------------- tracking the frames
 
 
-def track_log(logdir: str | Path, tracker: Any, *, phases: Sequence[str] | None = None,
-              progress: Callable[[int, int], None] | None = None) -> int:
+def track_log(
+    logdir: str | Path,
+    tracker: Any,
+    *,
+    phases: Sequence[str] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> int:
     """Track every saved frame without a row in `poses.csv` (appending to it); returns the
     number tracked. Frames of other phases than `phases` (if given) are left for later."""
     import cv2
 
     d = Path(logdir)
     done = {int(num(r["frame"])) for r in read_csv(d / "poses.csv") if r.get("frame")}
-    todo = [r for r in read_csv(d / "frames.csv")
-            if r.get("file") and int(num(r["frame"])) not in done
-            and (phases is None or r.get("phase") in phases)]
+    todo = [
+        r
+        for r in read_csv(d / "frames.csv")
+        if r.get("file")
+        and int(num(r["frame"])) not in done
+        and (phases is None or r.get("phase") in phases)
+    ]
     out = CsvStream(d / "poses.csv", POSE_COLUMNS)
     try:
         tracker.reset()
@@ -213,20 +229,23 @@ class Matched:
 
     def theta(self, latency_s: float) -> np.ndarray:
         """Servo angle at each frame's exposure (NaN outside its phase's servo samples, and
-        in a gap of the servo log across which the speed changed so much that the angle
-        there is not known to MAX_GAP_ERROR_DEG; see `gap_error_rad`)."""
+        where it had to be interpolated linearly across a gap of the servo log over which the
+        speed changed so much that the angle there is not known to MAX_GAP_ERROR_DEG; see
+        `gap_error_rad`)."""
         out = np.full(len(self.stamp), np.nan)
         for k, s in enumerate(self.segs):
             sel = self.seg_index == k
             te = self.stamp[sel] - latency_s
-            v = servo_angle_at(s, te)
+            v, linear = servo_angle_fit(s, te)
             v[(te < s.t0) | (te > s.t1)] = np.nan
-            v[gap_error_rad(s, te) > math.radians(MAX_GAP_ERROR_DEG)] = np.nan
+            # the quadratic fit follows a ramp across a short gap; the linear fallback not
+            v[linear & (gap_error_rad(s, te) > math.radians(MAX_GAP_ERROR_DEG))] = np.nan
             out[sel] = v
         return out
 
-    def clear_of_reversal(self, theta: np.ndarray, latency_s: float,
-                          clearance_deg: float = REVERSAL_CLEARANCE_DEG) -> np.ndarray:
+    def clear_of_reversal(
+        self, theta: np.ndarray, latency_s: float, clearance_deg: float = REVERSAL_CLEARANCE_DEG
+    ) -> np.ndarray:
         """Frames whose shaft has turned at least `clearance_deg` in its phase's direction
         since it last reversed. A phase begins while the shaft may still be coasting the
         old way, and right after a reversal the driver is crossing any dead band: neither
@@ -238,12 +257,14 @@ class Matched:
                 continue
             te = self.stamp[sel] - latency_s
             i = np.clip(np.searchsorted(s.time, te), 0, len(s.time) - 1)
-            run = (np.minimum.accumulate(s.position) if s.sign > 0
-                   else np.maximum.accumulate(s.position))
+            run = (
+                np.minimum.accumulate(s.position)
+                if s.sign > 0
+                else np.maximum.accumulate(s.position)
+            )
             turned = s.sign * (theta[sel] - run[i])
             out[sel] = np.nan_to_num(turned, nan=-1.0) >= math.radians(clearance_deg)
         return out
-
 
 
 def gap_error_rad(seg: Segment, te: np.ndarray) -> np.ndarray:
@@ -269,8 +290,14 @@ def servo_angle_at(seg: Segment, te: np.ndarray) -> np.ndarray:
     Each sample's stamp is uncertain by a millisecond or so (the middle of its transaction);
     interpolating between the two nearest samples passes that jitter on, the fit averages
     it while following the acceleration ramps."""
+    return servo_angle_fit(seg, te)[0]
+
+
+def servo_angle_fit(seg: Segment, te: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`servo_angle_at` and, per time, whether it fell back to linear interpolation."""
     te = np.asarray(te, float)
     out = np.interp(te, seg.time, seg.position)
+    linear = np.ones(len(te), bool)
     lo = np.searchsorted(seg.time, te - SMOOTH_WINDOW_S)
     hi = np.searchsorted(seg.time, te + SMOOTH_WINDOW_S)
     for i, (a, b) in enumerate(zip(lo, hi, strict=True)):
@@ -284,11 +311,13 @@ def servo_angle_at(seg: Segment, te: np.ndarray) -> np.ndarray:
             w = 1.0 / seg.stamp_sigma[a:b]
         coef = np.polyfit(dt, seg.position[a:b], 2, w=w)
         out[i] = coef[-1]
-    return out
+        linear[i] = False
+    return out, linear
 
 
-def match_frames(log: LogData, phases: Sequence[str], latency_s: float,
-                 use_joint: bool = True) -> Matched:
+def match_frames(
+    log: LogData, phases: Sequence[str], latency_s: float, use_joint: bool = True
+) -> Matched:
     segs = [s for s in log.segments if s.phase in phases]
     fr, st, sg, ph, meas, tru, free, si = [], [], [], [], [], [], [], []
     have_truth = True
@@ -322,10 +351,17 @@ def match_frames(log: LogData, phases: Sequence[str], latency_s: float,
         tru.append(truth)
         si.append(k)
     n = len(fr)
-    return Matched(np.array(fr, int), np.array(st, float), np.array(sg, int), ph,
-                   np.array(meas).reshape(n, 4, 4), np.array(tru).reshape(n, 4, 4)
-                   if (have_truth and n) else None, np.array(free).reshape(n, 4, 4), segs,
-                   np.array(si, int))
+    return Matched(
+        np.array(fr, int),
+        np.array(st, float),
+        np.array(sg, int),
+        ph,
+        np.array(meas).reshape(n, 4, 4),
+        np.array(tru).reshape(n, 4, 4) if (have_truth and n) else None,
+        np.array(free).reshape(n, 4, 4),
+        segs,
+        np.array(si, int),
+    )
 
 
 def pose_residual(meas: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -417,20 +453,36 @@ def fit_timing(motion: Any, m: Matched, *, latency_guess_s: float = 0.03) -> Tim
         r = np.asarray(resid(np.array([phi0, half, lat]))).reshape(-1, 6)
     else:  # not the three calibration sweeps: one joint fit
         x0 = np.array([ph.offset_rad, 0.0, latency_guess_s])
-        sol = least_squares(resid, x0, bounds=([x0[0] - 0.5, -0.2, -0.2],
-                                               [x0[0] + 0.5, 0.2, 0.5]),
-                            x_scale=[0.01, 0.01, 0.01], loss="soft_l1", f_scale=0.01)
+        sol = least_squares(
+            resid,
+            x0,
+            bounds=([x0[0] - 0.5, -0.2, -0.2], [x0[0] + 0.5, 0.2, 0.5]),
+            x_scale=[0.01, 0.01, 0.01],
+            loss="soft_l1",
+            f_scale=0.01,
+        )
         phi0, half, lat = (float(v) for v in sol.x)
         r = sol.fun.reshape(-1, 6)
     phi0, half, lat = float(phi0), float(half), float(lat)
-    return Timing(float(np.mod(phi0, 2 * math.pi)), d, lat, math.degrees(2 * half),
-                  math.degrees(float(np.sqrt(np.mean(np.sum(r[:, :3] ** 2, 1))))),
-                  float(np.sqrt(np.mean(np.sum(r[:, 3:] ** 2, 1)))) * TRANSLATION_SCALE_MM,
-                  int(ok.sum()))
+    return Timing(
+        float(np.mod(phi0, 2 * math.pi)),
+        d,
+        lat,
+        math.degrees(2 * half),
+        math.degrees(float(np.sqrt(np.mean(np.sum(r[:, :3] ** 2, 1))))),
+        float(np.sqrt(np.mean(np.sum(r[:, 3:] ** 2, 1)))) * TRANSLATION_SCALE_MM,
+        int(ok.sum()),
+    )
 
 
-def fit_lag(motion: Any, meas: np.ndarray, theta: np.ndarray, sign: np.ndarray,
-            timing: Timing, span_deg: float = 10.0) -> float:
+def fit_lag(
+    motion: Any,
+    meas: np.ndarray,
+    theta: np.ndarray,
+    sign: np.ndarray,
+    timing: Timing,
+    span_deg: float = 10.0,
+) -> float:
     """δ (deg): the follower trails the target by δ of driver angle in the direction of
     motion, measured(θ) ≈ target(θ − sign·δ)."""
     from scipy.optimize import minimize_scalar
@@ -446,8 +498,9 @@ def fit_lag(motion: Any, meas: np.ndarray, theta: np.ndarray, sign: np.ndarray,
 
     grid = np.arange(-span_deg, span_deg + 1e-9, 0.25)
     k = int(np.argmin([cost(g) for g in grid]))
-    r = minimize_scalar(cost, bounds=(grid[k] - 0.3, grid[k] + 0.3), method="bounded",
-                        options={"xatol": 1e-4})
+    r = minimize_scalar(
+        cost, bounds=(grid[k] - 0.3, grid[k] + 0.3), method="bounded", options={"xatol": 1e-4}
+    )
     return float(r.x)
 
 
@@ -465,8 +518,13 @@ def _r(v: float | None, nd: int = 4) -> float | None:
     return None if v is None or not math.isfinite(v) else round(float(v), nd)
 
 
-def analyze(log: LogData, mech: dict[str, Any], timing: Timing | None,
-            thresholds: Thresholds, jam_current_a: float | None = None) -> tuple[dict, dict]:
+def analyze(
+    log: LogData,
+    mech: dict[str, Any],
+    timing: Timing | None,
+    thresholds: Thresholds,
+    jam_current_a: float | None = None,
+) -> tuple[dict, dict]:
     """Summary dict (DESIGN.md rig/summary.json keys and more) and arrays for the plots."""
     from synth.mechanism_io import mechanism_motion
 
@@ -476,12 +534,19 @@ def analyze(log: LogData, mech: dict[str, Any], timing: Timing | None,
     dropped = sum(1 for r in frames_test if r.get("dropped") == "1")
     samples = int(sum(len(s.time) for s in log.segments if s.phase in TEST_PHASES))
     summary: dict[str, Any] = {
-        "status": "aborted", "reason": "", "complete": log.complete,
-        "mechanism": log.start.get("mechanism"), "class": mech.get("class"),
-        "sim": bool(log.start.get("sim")), "rpm": log.start.get("rpm"),
-        "periods": log.start.get("periods"), "direction": log.start.get("direction"),
+        "status": "aborted",
+        "reason": "",
+        "complete": log.complete,
+        "mechanism": log.start.get("mechanism"),
+        "class": mech.get("class"),
+        "sim": bool(log.start.get("sim")),
+        "rpm": log.start.get("rpm"),
+        "periods": log.start.get("periods"),
+        "direction": log.start.get("direction"),
         "phases": sorted(set(phases_run), key=TEST_PHASES.index),
-        "frames": len(frames_test), "dropped_frames": dropped, "samples": samples,
+        "frames": len(frames_test),
+        "dropped_frames": dropped,
+        "samples": samples,
         "thresholds": thresholds.to_dict(),
     }
     plots: dict[str, Any] = {}
@@ -489,10 +554,12 @@ def analyze(log: LogData, mech: dict[str, Any], timing: Timing | None,
         summary["reason"] = log.aborted or "no rig calibration (phase/latency): nothing to compare"
         summary["complete"] = log.complete
         return _finish(summary, log, thresholds, None), plots
-    summary["calibration"] = {"phase_offset_deg": math.degrees(timing.phase_offset_rad),
-                              "direction": timing.direction,
-                              "camera_latency_ms": 1000 * timing.latency_s,
-                              "backlash_deg": timing.backlash_deg}
+    summary["calibration"] = {
+        "phase_offset_deg": math.degrees(timing.phase_offset_rad),
+        "direction": timing.direction,
+        "camera_latency_ms": 1000 * timing.latency_s,
+        "backlash_deg": timing.backlash_deg,
+    }
     m = match_frames(log, TEST_PHASES, timing.latency_s)
     theta = m.theta(timing.latency_s)
     ok = np.isfinite(theta)
@@ -507,11 +574,20 @@ def analyze(log: LogData, mech: dict[str, Any], timing: Timing | None,
         summary["rms_orientation_error_deg"], summary["max_orientation_error_deg"] = _stats(rot)
         summary["rms_translation_error_mm"], summary["max_translation_error_mm"] = _stats(tr)
         rot_f, tr_f = errors(m.free[ok], target)
-        summary["free_pose"] = {"rms_orientation_error_deg": _stats(rot_f)[0],
-                                "max_orientation_error_deg": _stats(rot_f)[1],
-                                "max_translation_error_mm": _stats(tr_f)[1]}
-        plots.update(driver_deg=drv, rot_err=rot, tr_err=tr, sign=sign, measured=meas,
-                     target=target, cls=mech.get("class"))
+        summary["free_pose"] = {
+            "rms_orientation_error_deg": _stats(rot_f)[0],
+            "max_orientation_error_deg": _stats(rot_f)[1],
+            "max_translation_error_mm": _stats(tr_f)[1],
+        }
+        plots.update(
+            driver_deg=drv,
+            rot_err=rot,
+            tr_err=tr,
+            sign=sign,
+            measured=meas,
+            target=target,
+            cls=mech.get("class"),
+        )
         per_dir: dict[str, Any] = {}
         lags: dict[int, float] = {}
         clear = m.clear_of_reversal(theta, timing.latency_s)[ok]
@@ -523,15 +599,19 @@ def analyze(log: LogData, mech: dict[str, Any], timing: Timing | None,
             lag = fit_lag(motion, meas[sel], th[sel], sign[sel], timing)
             lags[s] = lag
             sel = in_dir
-            per_dir[name] = {"frames": int(sel.sum()), "lag_frames": int((in_dir & clear).sum()),
-                             "rms_orientation_error_deg": _stats(rot[sel])[0],
-                             "max_orientation_error_deg": _stats(rot[sel])[1],
-                             "max_translation_error_mm": _stats(tr[sel])[1],
-                             "lag_deg": lag}
+            per_dir[name] = {
+                "frames": int(sel.sum()),
+                "lag_frames": int((in_dir & clear).sum()),
+                "rms_orientation_error_deg": _stats(rot[sel])[0],
+                "max_orientation_error_deg": _stats(rot[sel])[1],
+                "max_translation_error_mm": _stats(tr[sel])[1],
+                "lag_deg": lag,
+            }
         summary["per_direction"] = per_dir
         summary["hysteresis_deg"] = (lags[1] + lags[-1]) if len(lags) == 2 else None
-        summary["phase_lag_deg"] = (0.5 * (lags[1] + lags[-1]) if len(lags) == 2
-                                    else next(iter(lags.values()), None))
+        summary["phase_lag_deg"] = (
+            0.5 * (lags[1] + lags[-1]) if len(lags) == 2 else next(iter(lags.values()), None)
+        )
         if m.truth is not None:
             truth = m.truth[ok]
             rot_t, tr_t = errors(truth, target)
@@ -548,8 +628,13 @@ def analyze(log: LogData, mech: dict[str, Any], timing: Timing | None,
             }
             plots.update(truth=truth, rot_err_true=rot_t, tr_err_true=tr_t)
     else:
-        summary.update(rms_orientation_error_deg=None, max_orientation_error_deg=None,
-                       max_translation_error_mm=None, hysteresis_deg=None, phase_lag_deg=None)
+        summary.update(
+            rms_orientation_error_deg=None,
+            max_orientation_error_deg=None,
+            max_translation_error_mm=None,
+            hysteresis_deg=None,
+            phase_lag_deg=None,
+        )
     # servo current (or load) against driver angle: the jam margin
     cur_x, cur_y, cur_s = [], [], []
     for s in log.segments:
@@ -565,20 +650,26 @@ def analyze(log: LogData, mech: dict[str, Any], timing: Timing | None,
         peak = float(np.max(np.abs(y[finite]))) if finite.any() else None
         summary["max_current_a"] = peak
         summary["jam_threshold_a"] = jam_current_a
-        summary["jam_margin_a"] = (jam_current_a - peak if (peak is not None and jam_current_a)
-                                   else None)
+        summary["jam_margin_a"] = (
+            jam_current_a - peak if (peak is not None and jam_current_a) else None
+        )
         if peak is not None and len(x) > 10:
             order = np.argsort(x)
-            summary["driver_angle_of_max_current_deg"] = float(x[np.argmax(np.abs(
-                np.where(finite, y, 0)))])
+            summary["driver_angle_of_max_current_deg"] = float(
+                x[np.argmax(np.abs(np.where(finite, y, 0)))]
+            )
             del order
         plots.update(cur_x=x, cur_y=y, cur_s=sg)
     return _finish(summary, log, thresholds, jam_current_a), plots
 
 
 def _finish(summary: dict, log: LogData, th: Thresholds, jam: float | None) -> dict:
-    for k in ("rms_orientation_error_deg", "max_orientation_error_deg",
-              "max_translation_error_mm", "hysteresis_deg"):
+    for k in (
+        "rms_orientation_error_deg",
+        "max_orientation_error_deg",
+        "max_translation_error_mm",
+        "hysteresis_deg",
+    ):
         summary.setdefault(k, None)
     if log.aborted or not log.complete:
         summary["status"] = "aborted"
@@ -590,11 +681,15 @@ def _finish(summary: dict, log: LogData, th: Thresholds, jam: float | None) -> d
         fails.append("no tracked frames to compare")
     else:
         if summary["max_orientation_error_deg"] > th.max_orientation_error_deg:
-            fails.append(f"max orientation error {summary['max_orientation_error_deg']:.2f}° > "
-                         f"{th.max_orientation_error_deg:g}°")
+            fails.append(
+                f"max orientation error {summary['max_orientation_error_deg']:.2f}° > "
+                f"{th.max_orientation_error_deg:g}°"
+            )
         if summary["max_translation_error_mm"] > th.max_translation_error_mm:
-            fails.append(f"max translation error {summary['max_translation_error_mm']:.2f} mm"
-                         f" > {th.max_translation_error_mm:g} mm")
+            fails.append(
+                f"max translation error {summary['max_translation_error_mm']:.2f} mm"
+                f" > {th.max_translation_error_mm:g} mm"
+            )
         h = summary.get("hysteresis_deg")
         if h is not None and abs(h) > th.max_hysteresis_deg:
             fails.append(f"hysteresis {h:.2f}° > {th.max_hysteresis_deg:g}°")
@@ -627,8 +722,11 @@ def _sim_run_status(rec: dict[str, Any] | None) -> tuple[str, str]:
     if rec.get("jam"):
         jd = rec.get("jam_detail") or {}
         where = jd.get("driver_angle_deg")
-        return "jam", (f"jammed at driver angle {where:.1f}°" if isinstance(where, float | int)
-                       else (fails[0] if fails else "jammed"))
+        return "jam", (
+            f"jammed at driver angle {where:.1f}°"
+            if isinstance(where, float | int)
+            else (fails[0] if fails else "jammed")
+        )
     if rec.get("pass"):
         return "pass", "within the sim's limits"
     return "fail", fails[0] if fails else "failed"
@@ -650,8 +748,7 @@ def read_sim(out_dir: Path) -> dict[str, Any] | None:
     try:
         summ = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
-        return {"summary": None, "series": None, "runs": [],
-                "note": f"{path} is not readable JSON"}
+        return {"summary": None, "series": None, "runs": [], "note": f"{path} is not readable JSON"}
     res: dict[str, Any] = {"summary": summ, "series": None, "runs": [], "note": None}
     files = sorted(sim.glob("*.csv"), key=lambda f: (f.name != SIM_SERIES_FILE, f.name))
     recs = summ.get("runs") or []
@@ -675,19 +772,33 @@ def read_sim(out_dir: Path) -> dict[str, Any] | None:
         for i in sorted({int(v) for v in idx[np.isfinite(idx)]}):
             sel = idx == i
             rec = recs[i] if i < len(recs) else None
-            grav = ([num(rows[int(np.argmax(sel))].get(f"gravity_{c}")) for c in "xyz"]
-                    if "gravity_x" in cols else (rec or {}).get("gravity"))
+            grav = (
+                [num(rows[int(np.argmax(sel))].get(f"gravity_{c}")) for c in "xyz"]
+                if "gravity_x" in cols
+                else (rec or {}).get("gravity")
+            )
             status, detail = _sim_run_status(rec)
-            res["runs"].append({"run": i, "gravity": grav, "status": status,
-                                "status_detail": detail, "driver_deg": x[sel],
-                                "rot_err": y[sel], "tr_err": z[sel], "file": f.name})
+            res["runs"].append(
+                {
+                    "run": i,
+                    "gravity": grav,
+                    "status": status,
+                    "status_detail": detail,
+                    "driver_deg": x[sel],
+                    "rot_err": y[sel],
+                    "tr_err": z[sel],
+                    "file": f.name,
+                }
+            )
         break
     if res["runs"]:
+
         def off_upright(r: dict[str, Any]) -> float:
             g = r.get("gravity")
             if not g or not np.all(np.isfinite(g)):
                 return math.inf
             return float(np.linalg.norm(np.asarray(g, float) - UPRIGHT_GRAVITY))
+
         res["series"] = min(res["runs"], key=off_upright)
     else:
         res["note"] = "OUT/sim/ has no error-vs-driver-angle series (run mpcmech sim again)"
@@ -696,9 +807,13 @@ def read_sim(out_dir: Path) -> dict[str, Any] | None:
 
 def _err_stats(rot: np.ndarray, tr: np.ndarray) -> dict[str, Any]:
     ro, tr_ = _stats(np.asarray(rot, float)), _stats(np.asarray(tr, float))
-    return {"samples": int(np.isfinite(rot).sum()),
-            "rms_orientation_error_deg": ro[0], "max_orientation_error_deg": ro[1],
-            "rms_translation_error_mm": tr_[0], "max_translation_error_mm": tr_[1]}
+    return {
+        "samples": int(np.isfinite(rot).sum()),
+        "rms_orientation_error_deg": ro[0],
+        "max_orientation_error_deg": ro[1],
+        "rms_translation_error_mm": tr_[0],
+        "max_translation_error_mm": tr_[1],
+    }
 
 
 def _in_range_mod_360(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
@@ -709,8 +824,9 @@ def _in_range_mod_360(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
     return (x >= a) & (x <= b) if a <= b else (x >= a) | (x <= b)
 
 
-def sim_comparison(sim: dict[str, Any] | None, plots: dict[str, Any]
-                   ) -> tuple[dict[str, Any] | None, str | None]:
+def sim_comparison(
+    sim: dict[str, Any] | None, plots: dict[str, Any]
+) -> tuple[dict[str, Any] | None, str | None]:
     """The MuJoCo prediction beside the measurement: (block, None) or (None, why not).
 
     Errors of the sim run closest to upright over its samples, of the measured frames over
@@ -734,16 +850,28 @@ def sim_comparison(sim: dict[str, Any] | None, plots: dict[str, Any]
     m_in["frames"] = m_in.pop("samples")
 
     def diff(a: dict[str, Any]) -> dict[str, float | None]:
-        return {k: (None if a.get(k) is None or s_stats.get(k) is None else a[k] - s_stats[k])
-                for k in ("rms_orientation_error_deg", "max_orientation_error_deg",
-                          "rms_translation_error_mm", "max_translation_error_mm")}
+        return {
+            k: (None if a.get(k) is None or s_stats.get(k) is None else a[k] - s_stats[k])
+            for k in (
+                "rms_orientation_error_deg",
+                "max_orientation_error_deg",
+                "rms_translation_error_mm",
+                "max_translation_error_mm",
+            )
+        }
 
     block = {
-        "file": f"sim/{ser['file']}", "run": ser["run"], "gravity": ser["gravity"],
-        "sim_status": ser["status"], "sim_status_detail": ser["status_detail"],
+        "file": f"sim/{ser['file']}",
+        "run": ser["run"],
+        "gravity": ser["gravity"],
+        "sim_status": ser["status"],
+        "sim_status_detail": ser["status_detail"],
         "sim_driver_angle_range_deg": [lo, hi],
-        "sim": s_stats, "measured": m_stats, "difference": diff(m_stats),
-        "measured_in_sim_range": m_in, "difference_in_sim_range": diff(m_in),
+        "sim": s_stats,
+        "measured": m_stats,
+        "difference": diff(m_stats),
+        "measured_in_sim_range": m_in,
+        "difference_in_sim_range": diff(m_in),
     }
     return block, None
 
@@ -755,8 +883,9 @@ def _angle_about_z(m: np.ndarray) -> np.ndarray:
     return np.unwrap(np.arctan2(m[:, 1, 0], m[:, 0, 0]))
 
 
-def make_plots(rig_dir: Path, plots: dict[str, Any], summary: dict, sim: dict | None
-               ) -> list[tuple[str, str]]:
+def make_plots(
+    rig_dir: Path, plots: dict[str, Any], summary: dict, sim: dict | None
+) -> list[tuple[str, str]]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -795,13 +924,13 @@ def make_plots(rig_dir: Path, plots: dict[str, Any], summary: dict, sim: dict | 
             rv_t = np.degrees(matrix_to_rotvec(tgt[order, :3, :3]))
             rv_m = np.degrees(matrix_to_rotvec(meas[:, :3, :3]))
             for i, c in enumerate("xyz"):
-                axes[0].plot(x[order], rv_t[:, i], "-", color=f"C{i}", lw=1,
-                             label=f"target r{c}")
+                axes[0].plot(x[order], rv_t[:, i], "-", color=f"C{i}", lw=1, label=f"target r{c}")
                 axes[0].plot(x, rv_m[:, i], ".", color=f"C{i}", ms=3)
             axes[0].set_ylabel("rotation vector (deg)")
             for i, c in enumerate("xyz"):
-                axes[1].plot(x[order], tgt[order, i, 3], "-", color=f"C{i}", lw=1,
-                             label=f"target {c}")
+                axes[1].plot(
+                    x[order], tgt[order, i, 3], "-", color=f"C{i}", lw=1, label=f"target {c}"
+                )
                 axes[1].plot(x, meas[:, i, 3], ".", color=f"C{i}", ms=3)
             axes[1].set_ylabel("translation (mm)")
         axes[0].legend(fontsize=7)
@@ -816,8 +945,7 @@ def make_plots(rig_dir: Path, plots: dict[str, Any], summary: dict, sim: dict | 
                 axes[0].plot(x[sel], plots["rot_err"][sel], ".", color=c, ms=4, label=name)
                 axes[1].plot(x[sel], plots["tr_err"][sel], ".", color=c, ms=4, label=name)
         if "rot_err_true" in plots:
-            axes[0].plot(x, plots["rot_err_true"], "x", color="0.4", ms=3,
-                         label="plant truth")
+            axes[0].plot(x, plots["rot_err_true"], "x", color="0.4", ms=3, label="plant truth")
             axes[1].plot(x, plots["tr_err_true"], "x", color="0.4", ms=3, label="plant truth")
         axes[0].set_ylabel("orientation error (deg)")
         axes[1].set_ylabel("translation error (mm)")
@@ -829,10 +957,12 @@ def make_plots(rig_dir: Path, plots: dict[str, Any], summary: dict, sim: dict | 
         for s, name, c in dirs:
             sel = sg == s
             if sel.any():
-                axes[0].plot(x[sel], plots["rot_err"][sel], ".", color=c, ms=4,
-                             label=f"measured {name}")
-                axes[1].plot(x[sel], plots["tr_err"][sel], ".", color=c, ms=4,
-                             label=f"measured {name}")
+                axes[0].plot(
+                    x[sel], plots["rot_err"][sel], ".", color=c, ms=4, label=f"measured {name}"
+                )
+                axes[1].plot(
+                    x[sel], plots["tr_err"][sel], ".", color=c, ms=4, label=f"measured {name}"
+                )
         runs = (sim or {}).get("runs") or []
         chosen = (sim or {}).get("series")
         for r in runs:
@@ -840,27 +970,35 @@ def make_plots(rig_dir: Path, plots: dict[str, Any], summary: dict, sim: dict | 
             # turn so that it is drawn over [0, 360) like the measurement
             xs = np.mod(r["driver_deg"], 360.0)
             brk = np.r_[False, np.diff(xs) < -180.0]
-            xs, ys_r, ys_t = (np.where(brk, np.nan, v).astype(float)
-                              for v in (xs, r["rot_err"], r["tr_err"]))
+            xs, ys_r, ys_t = (
+                np.where(brk, np.nan, v).astype(float) for v in (xs, r["rot_err"], r["tr_err"])
+            )
             g = r.get("gravity") or []
-            lab = (f"MuJoCo g=({', '.join(f'{v:+.1f}' for v in g)}): {r['status']}"
-                   + (f" ({r['status_detail']})" if r["status"] != "pass" else ""))
+            lab = f"MuJoCo g=({', '.join(f'{v:+.1f}' for v in g)}): {r['status']}" + (
+                f" ({r['status_detail']})" if r["status"] != "pass" else ""
+            )
             bold = r is chosen
             for ax, ys in ((axes[0], ys_r), (axes[1], ys_t)):
-                ax.plot(xs, ys, "-", color="C2" if bold else "0.6", lw=1.4 if bold else 0.8,
-                        label=lab)
+                ax.plot(
+                    xs, ys, "-", color="C2" if bold else "0.6", lw=1.4 if bold else 0.8, label=lab
+                )
                 if r["status"] == "jam" and np.isfinite(xs).any():
                     k = int(np.flatnonzero(np.isfinite(xs))[-1])
                     ax.plot(xs[k], ys[k], "X", color="C3", ms=8)
         if chosen is not None:
             cmp_ = summary.get("sim_comparison") or {}
             d = (cmp_.get("difference") or {}).get("rms_orientation_error_deg")
-            axes[0].set_title(f"MuJoCo ({chosen['status']}) vs measured"
-                              + (f": RMS orientation error measured − sim {d:+.3f}°"
-                                 if d is not None else ""), fontsize=9)
+            axes[0].set_title(
+                f"MuJoCo ({chosen['status']}) vs measured"
+                + (f": RMS orientation error measured − sim {d:+.3f}°" if d is not None else ""),
+                fontsize=9,
+            )
         else:
-            note = ("no simulation found, run mpcmech sim" if sim is None
-                    else "OUT/sim has no error-vs-driver-angle series")
+            note = (
+                "no simulation found, run mpcmech sim"
+                if sim is None
+                else "OUT/sim has no error-vs-driver-angle series"
+            )
             axes[0].set_title(f"sim vs measured ({note})", fontsize=9)
         axes[0].set_ylabel("orientation error (deg)")
         axes[1].set_ylabel("translation error (mm)")
@@ -873,8 +1011,9 @@ def make_plots(rig_dir: Path, plots: dict[str, Any], summary: dict, sim: dict | 
         for s, name, c in dirs:
             sel = plots["cur_s"] == s
             if sel.any():
-                ax.plot(plots["cur_x"][sel], np.abs(plots["cur_y"][sel]), ".", color=c, ms=2,
-                        label=name)
+                ax.plot(
+                    plots["cur_x"][sel], np.abs(plots["cur_y"][sel]), ".", color=c, ms=2, label=name
+                )
         if summary.get("jam_threshold_a"):
             ax.axhline(summary["jam_threshold_a"], color="r", ls="--", label="jam threshold")
         ax.set_xlabel("driver angle (deg)")
@@ -897,58 +1036,92 @@ def _comparison_html(c: dict[str, Any] | None, why: str | None) -> str:
     if c is None:
         return f"<p>No sim-vs-measured comparison: {html.escape(str(why))}.</p>"
     colour = {"pass": "#2a7", "jam": "#c22"}.get(c["sim_status"], "#c60")
-    head = (f"<p id='sim-comparison'>MuJoCo run {c['run']} (g = {_fmt(c['gravity'])} m/s², "
-            f"{html.escape(c['file'])}): <b style='color:{colour}'>"
-            f"{html.escape(c['sim_status'])}</b> — {html.escape(c['sim_status_detail'])}; "
-            f"it covers driver angles {c['sim_driver_angle_range_deg'][0]:.1f}° to "
-            f"{c['sim_driver_angle_range_deg'][1]:.1f}°.</p>")
-    keys = ("rms_orientation_error_deg", "max_orientation_error_deg",
-            "rms_translation_error_mm", "max_translation_error_mm")
+    head = (
+        f"<p id='sim-comparison'>MuJoCo run {c['run']} (g = {_fmt(c['gravity'])} m/s², "
+        f"{html.escape(c['file'])}): <b style='color:{colour}'>"
+        f"{html.escape(c['sim_status'])}</b> — {html.escape(c['sim_status_detail'])}; "
+        f"it covers driver angles {c['sim_driver_angle_range_deg'][0]:.1f}° to "
+        f"{c['sim_driver_angle_range_deg'][1]:.1f}°.</p>"
+    )
+    keys = (
+        "rms_orientation_error_deg",
+        "max_orientation_error_deg",
+        "rms_translation_error_mm",
+        "max_translation_error_mm",
+    )
     rows = "".join(
         f"<tr><th>{k}</th><td>{_fmt(c['sim'].get(k))}</td><td>{_fmt(c['measured'].get(k))}"
         f"</td><td>{_fmt(c['difference'].get(k))}</td>"
         f"<td>{_fmt(c['measured_in_sim_range'].get(k))}</td>"
-        f"<td>{_fmt(c['difference_in_sim_range'].get(k))}</td></tr>" for k in keys)
-    return (head + "<table><tr><th></th><th>MuJoCo</th><th>measured</th>"
-            "<th>measured − MuJoCo</th><th>measured, in the sim's range</th>"
-            "<th>difference there</th></tr>" + rows + "</table>")
+        f"<td>{_fmt(c['difference_in_sim_range'].get(k))}</td></tr>"
+        for k in keys
+    )
+    return (
+        head + "<table><tr><th></th><th>MuJoCo</th><th>measured</th>"
+        "<th>measured − MuJoCo</th><th>measured, in the sim's range</th>"
+        "<th>difference there</th></tr>" + rows + "</table>"
+    )
 
 
-def write_html(rig_dir: Path, summary: dict, images: list[tuple[str, str]],
-               sim: dict | None, events: list[dict[str, Any]]) -> Path:
+def write_html(
+    rig_dir: Path,
+    summary: dict,
+    images: list[tuple[str, str]],
+    sim: dict | None,
+    events: list[dict[str, Any]],
+) -> Path:
     status = summary["status"]
     colour = {"pass": "#2a7", "fail": "#c60", "aborted": "#c22"}.get(status, "#555")
-    rows = "".join(f"<tr><th>{html.escape(k)}</th><td>{_fmt(v)}</td></tr>"
-                   for k, v in summary.items())
+    rows = "".join(
+        f"<tr><th>{html.escape(k)}</th><td>{_fmt(v)}</td></tr>" for k, v in summary.items()
+    )
     if sim is None:
         sim_html = "<p>No simulation found, run <code>mpcmech sim OUT</code>.</p>"
     else:
         s = sim.get("summary") or {}
-        keys = ("pass", "max_orientation_error_deg", "max_translation_error_mm", "jam",
-                "periods", "real_time_factor")
-        sim_html = ("<table><tr><th></th><th>MuJoCo (OUT/sim)</th><th>rig</th></tr>"
-                    + "".join(f"<tr><th>{k}</th><td>{_fmt(s.get(k))}</td>"
-                              f"<td>{_fmt(summary.get(k, ''))}</td></tr>" for k in keys)
-                    + "</table>")
-        sim_html += _comparison_html(summary.get("sim_comparison"),
-                                     summary.get("sim_comparison_reason"))
+        keys = (
+            "pass",
+            "max_orientation_error_deg",
+            "max_translation_error_mm",
+            "jam",
+            "periods",
+            "real_time_factor",
+        )
+        sim_html = (
+            "<table><tr><th></th><th>MuJoCo (OUT/sim)</th><th>rig</th></tr>"
+            + "".join(
+                f"<tr><th>{k}</th><td>{_fmt(s.get(k))}</td><td>{_fmt(summary.get(k, ''))}</td></tr>"
+                for k in keys
+            )
+            + "</table>"
+        )
+        sim_html += _comparison_html(
+            summary.get("sim_comparison"), summary.get("sim_comparison_reason")
+        )
         for name in ("error.png", "trajectory.png"):
             if (rig_dir.parent / "sim" / name).exists():
-                sim_html += (f"<h3>MuJoCo: {name[:-4]} (OUT/sim/{name})</h3>"
-                             f"<img src='../sim/{name}' style='max-width:100%'>")
+                sim_html += (
+                    f"<h3>MuJoCo: {name[:-4]} (OUT/sim/{name})</h3>"
+                    f"<img src='../sim/{name}' style='max-width:100%'>"
+                )
     faults = [e for e in events if e.get("event") in ("fault", "aborted")]
-    fault_html = "".join(f"<li>{html.escape(e['event'])}: "
-                         f"{html.escape(str(e.get('reason') or e.get('what') or ''))}</li>"
-                         for e in faults)
-    imgs = "".join(f"<h3>{html.escape(t)}</h3><img src='{n}' style='max-width:100%'>"
-                   for n, t in images)
-    logs = "".join(f"<li><a href='log/{n}'>{n}</a></li>"
-                   for n in ("events.jsonl", "servo.csv", "frames.csv", "poses.csv"))
+    fault_html = "".join(
+        f"<li>{html.escape(e['event'])}: "
+        f"{html.escape(str(e.get('reason') or e.get('what') or ''))}</li>"
+        for e in faults
+    )
+    imgs = "".join(
+        f"<h3>{html.escape(t)}</h3><img src='{n}' style='max-width:100%'>" for n, t in images
+    )
+    logs = "".join(
+        f"<li><a href='log/{n}'>{n}</a></li>"
+        for n in ("events.jsonl", "servo.csv", "frames.csv", "poses.csv")
+    )
     page = f"""<!doctype html><html><head><meta charset="utf-8"><title>mpcmech rig report</title>
 <style>body{{font-family:sans-serif;max-width:980px;margin:auto}}
 td,th{{text-align:left;padding:2px 8px;border-bottom:1px solid #ddd;font-size:13px}}</style>
 </head><body><h1>Rig run: <span style="color:{colour}">{html.escape(status)}</span></h1>
-<p>{html.escape(str(summary.get('reason', '')))}</p>
+<p>{html.escape(str(summary.get("reason", "")))}</p>
 {"<h2>Faults</h2><ul>" + fault_html + "</ul>" if fault_html else ""}
 <h2>Summary</h2><table>{rows}</table>
 <h2>Physics check beside it</h2>{sim_html}
@@ -960,9 +1133,13 @@ td,th{{text-align:left;padding:2px 8px;border-bottom:1px solid #ddd;font-size:13
     return path
 
 
-def build_report(out_dir: str | Path, mech: dict[str, Any], timing: Timing | None,
-                 thresholds: Thresholds | None = None, jam_current_a: float | None = None
-                 ) -> dict[str, Any]:
+def build_report(
+    out_dir: str | Path,
+    mech: dict[str, Any],
+    timing: Timing | None,
+    thresholds: Thresholds | None = None,
+    jam_current_a: float | None = None,
+) -> dict[str, Any]:
     """Analyze `OUT/rig/log`, write summary.json, the plots and report.html; the summary."""
     out = Path(out_dir)
     rig_dir = out / "rig"
@@ -973,10 +1150,14 @@ def build_report(out_dir: str | Path, mech: dict[str, Any], timing: Timing | Non
     summary, plots = analyze(log, mech, timing, thresholds, jam_current_a)
     sim = read_sim(out)
     summary["sim"] = bool(log.start.get("sim"))
-    summary["simulation"] = (None if sim is None else
-                             {k: (sim.get("summary") or {}).get(k) for k in (
-                                 "pass", "max_orientation_error_deg",
-                                 "max_translation_error_mm", "jam")})
+    summary["simulation"] = (
+        None
+        if sim is None
+        else {
+            k: (sim.get("summary") or {}).get(k)
+            for k in ("pass", "max_orientation_error_deg", "max_translation_error_mm", "jam")
+        }
+    )
     if sim is None:
         summary["simulation_note"] = "no simulation found, run mpcmech sim"
     summary["sim_comparison"], why = sim_comparison(sim, plots)

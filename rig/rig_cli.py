@@ -30,8 +30,9 @@ def load_thresholds(path: str | None, overrides: dict[str, float | None]) -> Any
         try:
             data = yaml.safe_load(Path(path).read_text()) or {}
         except (OSError, yaml.YAMLError) as exc:
-            raise InputError(path, None, f"cannot read thresholds ({exc.__class__.__name__})")\
-                from None
+            raise InputError(
+                path, None, f"cannot read thresholds ({exc.__class__.__name__})"
+            ) from None
         if not isinstance(data, dict):
             raise InputError(path, None, "must be a mapping of threshold names to numbers")
         for k, v in data.items():
@@ -63,20 +64,26 @@ def print_summary(s: dict[str, Any]) -> None:
         f"complete {s.get('complete')}",
     ]
     if s.get("max_current_a") is not None:
-        lines.append(f"  servo current max {s['max_current_a']:.3f} A, jam margin "
-                     f"{f(s.get('jam_margin_a'), ' A')}")
+        lines.append(
+            f"  servo current max {s['max_current_a']:.3f} A, jam margin "
+            f"{f(s.get('jam_margin_a'), ' A')}"
+        )
     if s.get("truth"):
         t = s["truth"]
-        lines.append(f"  plant truth: orientation error rms "
-                     f"{f(t['rms_orientation_error_deg'], '°')}"
-                     f" max {f(t['max_orientation_error_deg'], '°')}; tracking error rms "
-                     f"{f(t['tracking_rms_orientation_deg'], '°')}")
+        lines.append(
+            f"  plant truth: orientation error rms "
+            f"{f(t['rms_orientation_error_deg'], '°')}"
+            f" max {f(t['max_orientation_error_deg'], '°')}; tracking error rms "
+            f"{f(t['tracking_rms_orientation_deg'], '°')}"
+        )
     c = s.get("sim_comparison")
     if c:
-        lines.append(f"  MuJoCo ({c['sim_status']}: {c['sim_status_detail']}): orientation "
-                     f"error rms {f(c['sim']['rms_orientation_error_deg'], '°')} max "
-                     f"{f(c['sim']['max_orientation_error_deg'], '°')}; measured − sim rms "
-                     f"{f(c['difference']['rms_orientation_error_deg'], '°')}")
+        lines.append(
+            f"  MuJoCo ({c['sim_status']}: {c['sim_status_detail']}): orientation "
+            f"error rms {f(c['sim']['rms_orientation_error_deg'], '°')} max "
+            f"{f(c['sim']['max_orientation_error_deg'], '°')}; measured − sim rms "
+            f"{f(c['difference']['rms_orientation_error_deg'], '°')}"
+        )
     elif s.get("simulation_note"):
         lines.append(f"  {s['simulation_note']}")
     for line in lines:
@@ -93,8 +100,13 @@ def _exit_for(summary: dict[str, Any]) -> None:
 
 
 _THRESHOLD_OPTIONS = [
-    click.option("--thresholds", "thresholds_file", type=click.Path(), default=None,
-                 help="YAML of threshold names → values (see docs/rig.md)"),
+    click.option(
+        "--thresholds",
+        "thresholds_file",
+        type=click.Path(),
+        default=None,
+        help="YAML of threshold names → values (see docs/rig.md)",
+    ),
     click.option("--max-orientation-error", type=float, default=None, help="deg"),
     click.option("--max-translation-error", type=float, default=None, help="mm"),
     click.option("--max-hysteresis", type=float, default=None, help="deg"),
@@ -119,58 +131,135 @@ def rig_group() -> None:
 @click.option("--camera-calib", type=click.Path(), default=None, help="camera.yaml")
 @click.option("--rpm", type=float, default=30.0, show_default=True, help="driver speed")
 @click.option("--periods", type=float, default=1.0, show_default=True)
-@click.option("--direction", type=click.Choice(["forward", "both"]), default="forward",
-              show_default=True)
+@click.option(
+    "--direction", type=click.Choice(["forward", "both"]), default="forward", show_default=True
+)
 @click.option("--sim", is_flag=True, help="virtual servo bus, kinematic plant, virtual camera")
-@click.option("--backlash", "backlash_deg", type=float, default=0.0, show_default=True,
-              help="--sim: dead band on the driver angle (deg)")
-@click.option("--compliance", "compliance", type=float, default=0.0, show_default=True,
-              help="--sim: driver compliance (deg per Nm)")
-@click.option("--friction", type=float, default=0.05, show_default=True,
-              help="--sim: mechanism friction torque (Nm)")
-@click.option("--plant-phase", type=float, default=25.0, show_default=True,
-              help="--sim: servo angle (deg) where the mechanism is at t = 0")
-@click.option("--camera-latency-ms", type=float, default=40.0, show_default=True,
-              help="--sim: the virtual camera's timestamp latency (the run measures it)")
-@click.option("--fault", "faults", multiple=True,
-              help="--sim: bus-lost=1.5s, overload=1.5s, jam=1.5s, camera-lost=1.5s, "
-                   "camera-drop=0.05, drop=/corrupt=/latency= (virtual bus)")
+@click.option(
+    "--backlash",
+    "backlash_deg",
+    type=float,
+    default=0.0,
+    show_default=True,
+    help="--sim: dead band on the driver angle (deg)",
+)
+@click.option(
+    "--compliance",
+    "compliance",
+    type=float,
+    default=0.0,
+    show_default=True,
+    help="--sim: driver compliance (deg per Nm)",
+)
+@click.option(
+    "--friction",
+    type=float,
+    default=0.05,
+    show_default=True,
+    help="--sim: mechanism friction torque (Nm)",
+)
+@click.option(
+    "--plant-phase",
+    type=float,
+    default=25.0,
+    show_default=True,
+    help="--sim: servo angle (deg) where the mechanism is at t = 0",
+)
+@click.option(
+    "--camera-latency-ms",
+    type=float,
+    default=40.0,
+    show_default=True,
+    help="--sim: the virtual camera's timestamp latency (the run measures it)",
+)
+@click.option(
+    "--fault",
+    "faults",
+    multiple=True,
+    help="--sim: bus-lost=1.5s, overload=1.5s, jam=1.5s, camera-lost=1.5s, "
+    "camera-drop=0.05, drop=/corrupt=/latency= (virtual bus)",
+)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--id", "servo_id", type=int, default=1, show_default=True)
 @click.option("--baud", type=int, default=57600, show_default=True)
 @click.option("--fps", type=float, default=15.0, show_default=True)
-@click.option("--current-limit", type=float, default=1.0, show_default=True,
-              help="servo current limit (A); the jam threshold is 95 %% of it")
+@click.option(
+    "--current-limit",
+    type=float,
+    default=1.0,
+    show_default=True,
+    help="servo current limit (A); the jam threshold is 95 %% of it",
+)
 @click.option("--recalibrate", is_flag=True, help="redo the rig calibration sweeps")
 @_thresholds_opts
 @click.option("--quiet", is_flag=True)
 @click.option("--json", "as_json", is_flag=True)
-def rig_run_command(out: str, port: str | None, camera: str | None, camera_calib: str | None,
-                    rpm: float, periods: float, direction: str, sim: bool, backlash_deg: float,
-                    compliance: float, friction: float, plant_phase: float,
-                    camera_latency_ms: float, faults: tuple[str, ...], seed: int,
-                    servo_id: int, baud: int, fps: float, current_limit: float,
-                    recalibrate: bool, thresholds_file: str | None,
-                    max_orientation_error: float | None, max_translation_error: float | None,
-                    max_hysteresis: float | None, quiet: bool, as_json: bool) -> None:
+def rig_run_command(
+    out: str,
+    port: str | None,
+    camera: str | None,
+    camera_calib: str | None,
+    rpm: float,
+    periods: float,
+    direction: str,
+    sim: bool,
+    backlash_deg: float,
+    compliance: float,
+    friction: float,
+    plant_phase: float,
+    camera_latency_ms: float,
+    faults: tuple[str, ...],
+    seed: int,
+    servo_id: int,
+    baud: int,
+    fps: float,
+    current_limit: float,
+    recalibrate: bool,
+    thresholds_file: str | None,
+    max_orientation_error: float | None,
+    max_translation_error: float | None,
+    max_hysteresis: float | None,
+    quiet: bool,
+    as_json: bool,
+) -> None:
     """Run the driver N periods, record servo and camera, compare with the target."""
     from mpcmech.errors import AbortedSafely
     from rig.run import RunOptions, SimOptions, run_rig
 
-    th = load_thresholds(thresholds_file, {
-        "max_orientation_error_deg": max_orientation_error,
-        "max_translation_error_mm": max_translation_error,
-        "max_hysteresis_deg": max_hysteresis})
+    th = load_thresholds(
+        thresholds_file,
+        {
+            "max_orientation_error_deg": max_orientation_error,
+            "max_translation_error_mm": max_translation_error,
+            "max_hysteresis_deg": max_hysteresis,
+        },
+    )
     opts = RunOptions(
-        out=Path(out), port=port, camera=camera,
-        camera_calib=Path(camera_calib) if camera_calib else None, rpm=rpm, periods=periods,
-        direction=direction, sim=sim, servo_id=servo_id, baud=baud, fps=fps,
-        current_limit_a=current_limit, recalibrate=recalibrate, thresholds=th,
-        sim_options=SimOptions(backlash_deg=backlash_deg, compliance_deg_per_nm=compliance,
-                               friction_nm=friction, phase_offset_deg=plant_phase,
-                               camera_latency_s=camera_latency_ms / 1000.0,
-                               faults=list(faults), seed=seed),
-        progress=_progress(quiet, as_json))
+        out=Path(out),
+        port=port,
+        camera=camera,
+        camera_calib=Path(camera_calib) if camera_calib else None,
+        rpm=rpm,
+        periods=periods,
+        direction=direction,
+        sim=sim,
+        servo_id=servo_id,
+        baud=baud,
+        fps=fps,
+        current_limit_a=current_limit,
+        recalibrate=recalibrate,
+        thresholds=th,
+        sim_options=SimOptions(
+            backlash_deg=backlash_deg,
+            compliance_deg_per_nm=compliance,
+            friction_nm=friction,
+            phase_offset_deg=plant_phase,
+            camera_latency_s=camera_latency_ms / 1000.0,
+            faults=list(faults),
+            seed=seed,
+        ),
+        progress=_progress(quiet, as_json),
+    )
     try:
         summary = run_rig(opts)
     except AbortedSafely:
@@ -192,26 +281,39 @@ def rig_run_command(out: str, port: str | None, camera: str | None, camera_calib
 
 @rig_group.command("report")
 @click.argument("out", type=click.Path())
-@click.option("--camera-calib", type=click.Path(), default=None,
-              help="camera.yaml (needed to track frames of a real camera)")
+@click.option(
+    "--camera-calib",
+    type=click.Path(),
+    default=None,
+    help="camera.yaml (needed to track frames of a real camera)",
+)
 @_thresholds_opts
 @click.option("--quiet", is_flag=True)
 @click.option("--json", "as_json", is_flag=True)
-def rig_report_command(out: str, camera_calib: str | None, thresholds_file: str | None,
-                       max_orientation_error: float | None,
-                       max_translation_error: float | None, max_hysteresis: float | None,
-                       quiet: bool, as_json: bool) -> None:
+def rig_report_command(
+    out: str,
+    camera_calib: str | None,
+    thresholds_file: str | None,
+    max_orientation_error: float | None,
+    max_translation_error: float | None,
+    max_hysteresis: float | None,
+    quiet: bool,
+    as_json: bool,
+) -> None:
     """Rebuild OUT/rig/ (summary.json, plots, report.html) from the log, complete or not."""
     from rig.run import report_from_log
 
-    overrides = {"max_orientation_error_deg": max_orientation_error,
-                 "max_translation_error_mm": max_translation_error,
-                 "max_hysteresis_deg": max_hysteresis}
+    overrides = {
+        "max_orientation_error_deg": max_orientation_error,
+        "max_translation_error_mm": max_translation_error,
+        "max_hysteresis_deg": max_hysteresis,
+    }
     th = None
     if thresholds_file or any(v is not None for v in overrides.values()):
         th = load_thresholds(thresholds_file, overrides)
-    summary = report_from_log(Path(out), thresholds=th,
-                              camera_calib=Path(camera_calib) if camera_calib else None)
+    summary = report_from_log(
+        Path(out), thresholds=th, camera_calib=Path(camera_calib) if camera_calib else None
+    )
     if as_json:
         click.echo(json.dumps(summary))
     elif not quiet:
@@ -221,8 +323,7 @@ def rig_report_command(out: str, camera_calib: str | None, thresholds_file: str 
 
 
 @click.command("demo")
-@click.option("-o", "--output", "out", type=click.Path(), default="mpcmech-demo",
-              show_default=True)
+@click.option("-o", "--output", "out", type=click.Path(), default="mpcmech-demo", show_default=True)
 @click.option("--workers", type=int, default=2, show_default=True, help="synthesis workers")
 @click.option("--quiet", is_flag=True)
 def demo_command(out: str, workers: int, quiet: bool) -> None:

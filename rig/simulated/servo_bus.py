@@ -91,7 +91,8 @@ class FaultConfig:
             else:
                 raise ValueError(
                     f"fault {spec!r}: unknown fault (drop, corrupt, latency, overload, "
-                    "voltage, disconnect)")
+                    "voltage, disconnect)"
+                )
         return cfg
 
 
@@ -113,18 +114,27 @@ def _parse_seconds(value: str, spec: str) -> float:
 class VirtualServo:
     """One X-series servo: control table, instruction semantics and motor model."""
 
-    def __init__(self, dxl_id: int, model: T.ModelSpec | str = "XM430-W350", *,
-                 motor: MotorParams | None = None) -> None:
+    def __init__(
+        self,
+        dxl_id: int,
+        model: T.ModelSpec | str = "XM430-W350",
+        *,
+        motor: MotorParams | None = None,
+    ) -> None:
         self.model = T.MODELS[model] if isinstance(model, str) else model
         self._motor_params = motor
         self._factory_id = dxl_id
         self.table = bytearray(T.TABLE_SIZE)
         self._reset_table(eeprom=True, keep_id=False, keep_baud=False)
         self.table[T.ADDR_ID] = dxl_id
-        self.motor = MotorModel(motor or MotorParams(
-            stall_torque_nm=self.model.stall_torque_nm,
-            stall_current_a=self.model.stall_current_a,
-            no_load_speed_rad_s=self.model.no_load_speed_rad_s))
+        self.motor = MotorModel(
+            motor
+            or MotorParams(
+                stall_torque_nm=self.model.stall_torque_nm,
+                stall_current_a=self.model.stall_current_a,
+                no_load_speed_rad_s=self.model.no_load_speed_rad_s,
+            )
+        )
         self.supply_v = NOMINAL_SUPPLY_V
         self.temperature = AMBIENT_C
         self.hardware_error = 0
@@ -148,10 +158,10 @@ class VirtualServo:
 
     def get(self, name: str) -> int:
         f = self.model.field(name)
-        return T.unpack(self.table[f.address:f.address + f.size], f.signed)
+        return T.unpack(self.table[f.address : f.address + f.size], f.signed)
 
     def _set(self, f: T.Field, value: int) -> None:
-        self.table[f.address:f.address + f.size] = T.pack(value, f.size)
+        self.table[f.address : f.address + f.size] = T.pack(value, f.size)
 
     def _setn(self, name: str, value: int) -> None:
         self._set(self.model.field(name), value)
@@ -175,8 +185,10 @@ class VirtualServo:
 
     def _resolve(self, address: int) -> int:
         """The control-table address an access to `address` really touches (indirect)."""
-        for ia, da in ((T.ADDR_INDIRECT_ADDRESS_1, T.ADDR_INDIRECT_DATA_1),
-                       (T.ADDR_INDIRECT_ADDRESS_29, T.ADDR_INDIRECT_DATA_29)):
+        for ia, da in (
+            (T.ADDR_INDIRECT_ADDRESS_1, T.ADDR_INDIRECT_DATA_1),
+            (T.ADDR_INDIRECT_ADDRESS_29, T.ADDR_INDIRECT_DATA_29),
+        ):
             if da <= address < da + T.INDIRECT_COUNT:
                 i = address - da
                 target = self.table[ia + 2 * i] | (self.table[ia + 2 * i + 1] << 8)
@@ -196,17 +208,22 @@ class VirtualServo:
             # Timed faults fire once per servo, so a REBOOT (or a restored supply) clears
             # them like the real thing.
             since = now - self.first_torque_on
-            if (faults.overload_after_s is not None and since >= faults.overload_after_s
-                    and "overload" not in self.fired):
+            if (
+                faults.overload_after_s is not None
+                and since >= faults.overload_after_s
+                and "overload" not in self.fired
+            ):
                 self.fired.add("overload")
                 m.overloaded = True
-            if (faults.voltage_after_s is not None and since >= faults.voltage_after_s
-                    and "voltage" not in self.fired):
+            if (
+                faults.voltage_after_s is not None
+                and since >= faults.voltage_after_s
+                and "voltage" not in self.fired
+            ):
                 self.fired.add("voltage")
                 self.supply_v = FAULT_SUPPLY_V
         # Long idle gaps with nothing moving need no integration.
-        idle = (not m.torque_on and m.omega == 0.0 and m.load_torque == 0.0
-                and m.load_fn is None)
+        idle = not m.torque_on and m.omega == 0.0 and m.load_torque == 0.0 and m.load_fn is None
         if idle or elapsed > 30.0:
             self._t = now
         else:
@@ -268,10 +285,13 @@ class VirtualServo:
         m = self.motor
         homing = self.get("homing_offset")
         frac = max(0.0, min(m.p.dt, self._now - self._t))  # see shaft_angle_now
-        pos_ticks = int(math.floor(self.shaft_angle_now() / T.RAD_PER_TICK + 0.5)) \
+        pos_ticks = (
+            int(math.floor(self.shaft_angle_now() / T.RAD_PER_TICK + 0.5)) - self.pos_offset_ticks
+        )
+        traj_ticks = (
+            int(math.floor((m.ref_theta + m.ref_omega * frac) / T.RAD_PER_TICK + 0.5))
             - self.pos_offset_ticks
-        traj_ticks = int(math.floor((m.ref_theta + m.ref_omega * frac) / T.RAD_PER_TICK + 0.5)) \
-            - self.pos_offset_ticks
+        )
         self._setn("present_position", pos_ticks + homing)
         self._setn("position_trajectory", traj_ticks + homing)
         self._setn("present_velocity", int(round(m.omega / T.RAD_S_PER_VELOCITY_UNIT)))
@@ -288,8 +308,11 @@ class VirtualServo:
         threshold = self.get("moving_threshold") * T.RAD_S_PER_VELOCITY_UNIT
         moving = abs(m.omega) > threshold or (m.torque_on and not m.profile_done)
         self.table[T.ADDR_MOVING] = int(moving)
-        in_position = (not m.mode_velocity and m.profile_done
-                       and abs(m.theta - m.goal_theta) < 4 * T.RAD_PER_TICK)
+        in_position = (
+            not m.mode_velocity
+            and m.profile_done
+            and abs(m.theta - m.goal_theta) < 4 * T.RAD_PER_TICK
+        )
         profiling = m.torque_on and not m.profile_done
         self.table[T.ADDR_MOVING_STATUS] = int(in_position) | (int(profiling) << 1)
         self._setn("realtime_tick", int((self._t - self.born) * 1000.0) % 32768)
@@ -301,8 +324,7 @@ class VirtualServo:
         pv = self.get("profile_velocity")
         pa = self.get("profile_acceleration")
         # Velocity mode ignores Profile Velocity (Goal Velocity is the speed asked for).
-        m.v_max = min(vlim, pv * T.RAD_S_PER_VELOCITY_UNIT) if pv and not m.mode_velocity \
-            else vlim
+        m.v_max = min(vlim, pv * T.RAD_S_PER_VELOCITY_UNIT) if pv and not m.mode_velocity else vlim
         if m.v_max <= 0:
             m.v_max = 1e-9
         m.a_max = pa * T.RAD_S2_PER_ACCEL_UNIT if pa else math.inf
@@ -389,8 +411,11 @@ class VirtualServo:
             raise _WriteError(T.ERR_DATA_LIMIT)
         if name == "goal_pwm" and abs(value) > self.get("pwm_limit"):
             raise _WriteError(T.ERR_DATA_LIMIT)
-        if name == "torque_enable" and value == 1 and self.hardware_error & self.table[
-                T.ADDR_SHUTDOWN]:
+        if (
+            name == "torque_enable"
+            and value == 1
+            and self.hardware_error & self.table[T.ADDR_SHUTDOWN]
+        ):
             # After a shutdown only a REBOOT gives the torque back.
             raise _WriteError(T.ERR_RESULT_FAIL)
 
@@ -473,19 +498,27 @@ class VirtualServo:
 
 
 def _is_indirect_data(a: int) -> bool:
-    return (T.ADDR_INDIRECT_DATA_1 <= a < T.ADDR_INDIRECT_DATA_1 + T.INDIRECT_COUNT
-            or T.ADDR_INDIRECT_DATA_29 <= a < T.ADDR_INDIRECT_DATA_29 + T.INDIRECT_COUNT)
+    return (
+        T.ADDR_INDIRECT_DATA_1 <= a < T.ADDR_INDIRECT_DATA_1 + T.INDIRECT_COUNT
+        or T.ADDR_INDIRECT_DATA_29 <= a < T.ADDR_INDIRECT_DATA_29 + T.INDIRECT_COUNT
+    )
 
 
 class VirtualBus:
     """Several virtual servos on one pty; serve from a thread or the foreground."""
 
-    def __init__(self, ids: Iterable[int] = (1,), model: str = "XM430-W350", *,
-                 link: str | os.PathLike[str] | None = None,
-                 faults: FaultConfig | None = None,
-                 servos: Iterable[VirtualServo] | None = None) -> None:
-        self._servos: list[VirtualServo] = (list(servos) if servos is not None
-                                            else [VirtualServo(i, model) for i in ids])
+    def __init__(
+        self,
+        ids: Iterable[int] = (1,),
+        model: str = "XM430-W350",
+        *,
+        link: str | os.PathLike[str] | None = None,
+        faults: FaultConfig | None = None,
+        servos: Iterable[VirtualServo] | None = None,
+    ) -> None:
+        self._servos: list[VirtualServo] = (
+            list(servos) if servos is not None else [VirtualServo(i, model) for i in ids]
+        )
         if len({s.id for s in self._servos}) != len(self._servos):
             raise ValueError("duplicate servo IDs on one bus")
         self.link = os.fspath(link) if link is not None else None
@@ -542,8 +575,9 @@ class VirtualBus:
         """Open and serve from a daemon thread of this process."""
         self.open()
         self._stop.clear()
-        self._thread = threading.Thread(target=self.serve_forever, name="virtual-dxl-bus",
-                                        daemon=True)
+        self._thread = threading.Thread(
+            target=self.serve_forever, name="virtual-dxl-bus", daemon=True
+        )
         self._thread.start()
         return self
 
@@ -605,8 +639,11 @@ class VirtualBus:
                 break
             now = time.monotonic()
             f = self.faults
-            if (f.disconnect_after_s is not None and self._first_packet is not None
-                    and now - self._first_packet >= f.disconnect_after_s):
+            if (
+                f.disconnect_after_s is not None
+                and self._first_packet is not None
+                and now - self._first_packet >= f.disconnect_after_s
+            ):
                 self.disconnect()
                 break
             if master not in ready:
@@ -671,8 +708,7 @@ class VirtualBus:
         with self._lock:
             self._sync(dxl_id).motor.load_torque = float(nm)
 
-    def set_load_function(self, dxl_id: int,
-                          fn: Callable[[float, float], float] | None) -> None:
+    def set_load_function(self, dxl_id: int, fn: Callable[[float, float], float] | None) -> None:
         """Load torque (Nm) as `fn(shaft_angle_rad, shaft_velocity_rad_s)`, evaluated at
         every 1 ms physics step in the bus thread (keep it quick; None removes it)."""
         with self._lock:
@@ -732,9 +768,12 @@ class VirtualBus:
             return []
         if inst == T.INST_PING:
             servos = self._servos if target is None else [target]
-            return [self._status(s, 0, T.pack(s.model.number, 2)
-                                 + bytes([s.table[T.ADDR_FIRMWARE_VERSION]]))
-                    for s in servos]
+            return [
+                self._status(
+                    s, 0, T.pack(s.model.number, 2) + bytes([s.table[T.ADDR_FIRMWARE_VERSION]])
+                )
+                for s in servos
+            ]
         if inst == T.INST_SYNC_READ or inst == T.INST_FAST_SYNC_READ:
             return self._sync_read(p.id, params, fast=inst == T.INST_FAST_SYNC_READ)
         if inst == T.INST_SYNC_WRITE:
@@ -845,7 +884,7 @@ class VirtualBus:
         for i in range(0, len(rest), length + 1):
             s = self._find(rest[i])
             if s is not None:
-                s.write(addr, rest[i + 1:i + 1 + length])
+                s.write(addr, rest[i + 1 : i + 1 + length])
 
     def _bulk_read(self, pid: int, params: bytes) -> list[tuple[int, bytes]]:
         if pid != T.BROADCAST_ID or len(params) % 5 or not params:
@@ -869,7 +908,7 @@ class VirtualBus:
             s = self._find(params[i])
             addr = params[i + 1] | params[i + 2] << 8
             length = params[i + 3] | params[i + 4] << 8
-            data = params[i + 5:i + 5 + length]
+            data = params[i + 5 : i + 5 + length]
             if len(data) != length:
                 return
             if s is not None:
