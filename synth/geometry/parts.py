@@ -66,6 +66,9 @@ class GeometryParams:
     tag_follower_mm: float = 16.0
     tag_support_mm: float = 24.0
     carve_poses: int = 360
+    carve_stride: int = 6  # ridge samples per convex carve piece
+    carve_fine_mm: float = 0.01  # over-carve bound of a window near a designed contact
+    carve_coarse_mm: float = 0.15  # ... elsewhere
     samples: int = 360
 
     def __post_init__(self) -> None:
@@ -103,21 +106,22 @@ def thick_polyline(points: np.ndarray, r: float) -> list[np.ndarray]:
     ]
 
 
-_DIL = np.concatenate(
-    [
-        np.eye(3),
-        -np.eye(3),
-        np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).T.reshape(-1, 3) / 3**0.5,
-    ]
-)
+def _dilation_dirs() -> np.ndarray:
+    g = np.array(np.meshgrid([-1, 0, 1], [-1, 0, 1], [-1, 0, 1])).reshape(3, -1).T
+    g = g[np.abs(g).sum(axis=1) > 0].astype(float)
+    return g / np.linalg.norm(g, axis=1, keepdims=True)
+
+
+_DIL = _dilation_dirs()  # 26 unit directions; their hull's inradius is 0.886
+_DIL_SCALE = 1.0 / 0.8864
 
 
 def dilate(points: np.ndarray, r: float) -> np.ndarray:
-    """Point set whose hull approximates the hull of `points` grown by r (14 directions;
-    inside the true offset by at most ~0.2 r, enough for a carve clearance)."""
+    """Point set whose hull contains the hull of `points` grown by r (26 directions,
+    scaled so that the polytope contains the ball; at most 13 % more than r)."""
     if r <= 0:
         return points
-    return (points[:, None, :] + r * _DIL[None]).reshape(-1, 3)
+    return (points[:, None, :] + r * _DIL_SCALE * _DIL[None]).reshape(-1, 3)
 
 
 def transform_pts(m: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -142,21 +146,65 @@ def box(lo, hi) -> m3.Manifold:
     return m3.Manifold.cube(tuple(hi - lo)).translate(tuple(lo))
 
 
+# ------------------------------------------------------------------ convex pieces
+
+
+@dataclass
+class Pieces:
+    """Convex pieces of one body (point sets; each piece is the hull of its points)."""
+
+    points: list[np.ndarray] = field(default_factory=list)
+    feature: list[str] = field(default_factory=list)
+
+    def add(self, pts: np.ndarray | list[np.ndarray], feature: str) -> None:
+        if isinstance(pts, np.ndarray) and pts.ndim == 2:
+            pts = [pts]
+        for p in pts:
+            self.points.append(np.asarray(p, dtype=float).reshape(-1, 3))
+            self.feature.append(feature)
+
+    def extend(self, other: Pieces) -> None:
+        self.points += other.points
+        self.feature += other.feature
+
+    def solid(self) -> m3.Manifold:
+        return union([hull(p) for p in self.points])
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Bounding-sphere centres (M,3) and radii (M,) of the pieces."""
+        cen = np.array([0.5 * (p.min(axis=0) + p.max(axis=0)) for p in self.points])
+        rad = np.array([np.linalg.norm(p - c, axis=1).max() for p, c in zip(self.points, cen)])
+        return cen, rad
+
+
+def _circle_pts(r: float, z: float, n: int = 48, center=(0.0, 0.0)) -> np.ndarray:
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    return np.stack([center[0] + r * np.cos(a), center[1] + r * np.sin(a), np.full(n, z)], -1)
+
+
+def _plane_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    ref = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(normal, ref)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(normal, e1)
+
+
 # ------------------------------------------------------------------ follower
 
 
 @dataclass
 class FollowerPlan:
-    """The follower as convex pieces (point sets, follower frame), grouped by feature."""
+    """The follower: ridge/web/connector/joint/pad convex pieces and the plates (follower
+    frame). `carve` holds the same body grown by the clearance, as convex pieces, for the
+    swept subtraction from the driver."""
 
-    ridges: list[list[np.ndarray]]  # per band, per sample
-    ridges_dilated: list[list[np.ndarray]]  # the same grown by the clearance (the carve)
-    plates: list[list[np.ndarray]]
-    connectors: list[np.ndarray]
-    joint_add: list[np.ndarray]
+    pieces: Pieces
+    plates: list[m3.Manifold]
+    carve: Pieces
     plate_normal: list[np.ndarray]
     plate_core: list[np.ndarray]
     info: dict[str, Any]
+    carve_spans: list[tuple[int, int, int, int, int]]  # (carve piece, pair, i0, i1, N)
 
 
 def plate_normal_and_core(ps: PairSamples, prm: GeometryParams) -> tuple[np.ndarray, np.ndarray]:
@@ -168,46 +216,96 @@ def plate_normal_and_core(ps: PairSamples, prm: GeometryParams) -> tuple[np.ndar
     return pn, core
 
 
+def plate_solid(
+    ps: PairSamples,
+    pn: np.ndarray,
+    core: np.ndarray,
+    prm: GeometryParams,
+    grow: float = 0.0,
+    simplify: float = 0.0,
+) -> tuple[m3.Manifold, list[np.ndarray]]:
+    """The plate filling band k's ridge loop: the loop of ridge-base centres projected on
+    the band's plane, filled with the non-zero rule (self-overlapping loops are fine),
+    extruded to `plate_thickness_mm` (+2·grow) centred on the plane. Also returns the
+    plate's convex pieces (triangle prisms of its triangulation), for the carve."""
+    base = ps.c2 + prm.ridge_along_mm * sweeps.ridge_frames(ps)[0]
+    e1, e2 = _plane_basis(pn)
+    rel = base - core
+    poly = np.stack([rel @ e1, rel @ e2], -1)
+    cs = m3.CrossSection([poly], m3.FillRule.NonZero)
+    if grow > 0:
+        cs = cs.offset(grow, m3.JoinType.Round, circular_segments=16)
+    if simplify > 0:
+        cs = cs.simplify(simplify)
+    h = 0.5 * prm.plate_thickness_mm + grow
+    rot = np.column_stack([e1, e2, pn, core - h * pn])  # local (x, y, z) → follower frame
+    solid = m3.Manifold.extrude(cs, 2 * h).transform(rot)
+    polys = cs.to_polygons()
+    verts2 = np.concatenate(polys)
+    tris = m3.triangulate(polys)
+    v3 = core + verts2[:, :1] * e1 + verts2[:, 1:] * e2
+    prisms = [np.concatenate([v3[t] + h * pn, v3[t] - h * pn]) for t in np.asarray(tris)]
+    return solid, prisms
+
+
 def plan_follower(
     pairs: list[PairSamples], cls: str, prm: GeometryParams, motion_translation: tuple[float, float]
 ) -> FollowerPlan:
-    """Ridge, plate, connector and joint pieces of the follower (before booleans)."""
-    ridges, ridges_d, plates, pns, cores = [], [], [], [], []
-    for ps in pairs:
-        sec = sweeps.ridge_section_points(ps, slice(None), prm.ridge_along_mm, prm.ridge_across_mm)
-        n = len(sec)
-        ridges.append([np.concatenate([sec[i], sec[(i + 2) % n]]) for i in range(n)])
-        sec = sweeps.ridge_section_points(
-            ps, slice(None), prm.ridge_along_mm, prm.ridge_across_mm, prm.clearance_mm
-        )
-        ridges_d.append([np.concatenate([sec[i], sec[(i + 2) % n]]) for i in range(n)])
+    """Convex pieces of the follower (before booleans) and of its clearance-grown copy."""
+    c = prm.clearance_mm
+    a, b = prm.ridge_along_mm, prm.ridge_across_mm
+    pieces, carve = Pieces(), Pieces()
+    plates, pns, cores = [], [], []
+    spans: list[tuple[int, int, int, int, int]] = []
+    s = max(1, prm.carve_stride)
+    for k, ps in enumerate(pairs):
+        n = len(ps.c2)
+        sec = sweeps.ridge_section_points(ps, slice(None), a, b)
         pn, core = plate_normal_and_core(ps, prm)
-        base = ps.c2 + prm.ridge_along_mm * sweeps.ridge_frames(ps)[0]
-        h = 0.5 * prm.plate_thickness_mm * pn
-        cpts = np.array([core + h, core - h])
-        plates.append(
-            [
-                np.concatenate([cpts, base[[i, (i + 2) % n]] + h, base[[i, (i + 2) % n]] - h])
-                for i in range(n)
-            ]
+        plate, _ = plate_solid(ps, pn, core, prm)
+        plates.append(plate)
+        # web: the ridge's base joined to the plate slab, wherever the band leaves its
+        # best-fit plane (inside the half ellipse where the band is planar)
+        centre = ps.c2 + a * sweeps.ridge_frames(ps)[0]
+        proj = centre - np.outer((centre - core) @ pn, pn)
+        hh = 0.5 * prm.plate_thickness_mm * pn
+        slab = np.stack([proj + hh, proj - hh], axis=1)  # (N,2,3)
+        # ridge pieces: hulls of 4 consecutive sections (stride 2, so that neighbours
+        # overlap in volume, not just touch) with their web to the plate slab
+        for i in range(0, n, 2):
+            idx = np.arange(i, i + 4) % n
+            pieces.add(
+                np.concatenate([sec[idx].reshape(-1, 3), slab[idx].reshape(-1, 3)]), f"ridge{k}"
+            )
+        # carve pieces: `s` grown ridge sections and their grown web in one convex piece
+        secg = sweeps.ridge_section_points(
+            ps, slice(None), a, b, c, theta_deg=sweeps.CARVE_THETA_DEG
         )
+        slabg = np.stack([proj + (hh + c * pn), proj - (hh + c * pn)], axis=1)
+        for i in range(0, n, s):
+            idx = np.arange(i, i + s + 1) % n
+            spans.append((len(carve.points), k, i, i + s, n))
+            carve.add(
+                np.concatenate([secg[idx].reshape(-1, 3), slabg[idx].reshape(-1, 3)]),
+                f"ridge{k}",
+            )
+        _, prisms = plate_solid(ps, pn, core, prm, grow=c + 0.05, simplify=0.05)
+        carve.add(prisms, f"plate{k}")
         pns.append(pn)
         cores.append(core)
-    order = np.argsort([c[2] for c in cores])
-    connectors: list[np.ndarray] = []
+    order = np.argsort([cc[2] for cc in cores])
     r = prm.connector_radius_mm
+    conn: list[np.ndarray] = []
     # consecutive plates (sorted by height) joined by a three-segment polyline that leaves
-    # each core towards the joint axis, where the driver (on the far side) cannot reach
-    for a, b in zip(order[:-1], order[1:], strict=True):
-        ca, cb = cores[a], cores[b]
+    # each core towards the joint axis
+    for ia, ib in zip(order[:-1], order[1:], strict=True):
+        ca, cb = cores[ia], cores[ib]
         pa = np.array([0.3 * ca[0], 0.3 * ca[1], ca[2]])
         pb = np.array([0.3 * cb[0], 0.3 * cb[1], cb[2]])
-        connectors += thick_polyline(np.array([ca, pa, pb, cb]), r)
-    zlo = (
-        min(float(ps.c2[:, 2].min()) for ps in pairs) - prm.ridge_along_mm - prm.plate_thickness_mm
-    )
+        conn += thick_polyline(np.array([ca, pa, pb, cb]), r)
+    zlo = min(float(ps.c2[:, 2].min()) for ps in pairs) - a - prm.plate_thickness_mm
     bottom = cores[order[0]]
-    joint_add: list[np.ndarray] = []
+    joint: list[np.ndarray] = []
     info: dict[str, Any] = {"type": {"1R": "pin", "1R1T": "rod", "3R": "ball"}[cls]}
     rb = prm.joint_boss_d_mm / 2
     if cls in ("1R", "1R1T"):
@@ -215,11 +313,19 @@ def plan_follower(
         boss_len = max(10.0, (t_hi - t_lo) + 8.0)
         z1 = zlo - 1.0
         z0 = z1 - boss_len
-        ring = np.linspace(0, 2 * np.pi, 40, endpoint=False)
-        circ = np.stack([rb * np.cos(ring), rb * np.sin(ring), np.zeros_like(ring)], -1)
-        joint_add.append(np.concatenate([circ + [0, 0, z0], circ + [0, 0, z1]]))
-        connectors += thick_polyline(
-            np.array([bottom, [0.3 * bottom[0], 0.3 * bottom[1], bottom[2]], [0, 0, z1 - 1.0]]), r
+        joint.append(np.concatenate([_circle_pts(rb, z0, 40), _circle_pts(rb, z1, 40)]))
+        # the last segment ends in the boss wall (not on the axis, which the bore removes)
+        u = bottom[:2] / max(float(np.linalg.norm(bottom[:2])), 1e-9)
+        rw = 0.5 * (rb + 0.5 * prm.joint_pin_d_mm + prm.clearance_mm)
+        conn += thick_polyline(
+            np.array(
+                [
+                    bottom,
+                    [0.3 * bottom[0], 0.3 * bottom[1], bottom[2]],
+                    [rw * u[0], rw * u[1], z1 - 1.0],
+                ]
+            ),
+            r,
         )
         info.update(
             {
@@ -234,8 +340,8 @@ def plan_follower(
         )
     else:
         rs = prm.joint_ball_d_mm / 2 + prm.clearance_mm + prm.wall_mm + 1.0
-        joint_add.append(_sphere_pts(np.zeros(3), rs, 24))
-        connectors += thick_polyline(
+        joint.append(_sphere_pts(np.zeros(3), rs, 24))
+        conn += thick_polyline(
             np.array([bottom, [0.3 * bottom[0], 0.3 * bottom[1], bottom[2]], [0, 0, 0]]), r
         )
         info.update(
@@ -247,7 +353,11 @@ def plan_follower(
                 "post_d_mm": prm.joint_pin_d_mm,
             }
         )
-    return FollowerPlan(ridges, ridges_d, plates, connectors, joint_add, pns, cores, info)
+    pieces.add(conn, "connector")
+    pieces.add(joint, "joint")
+    carve.add([dilate(p, c) for p in conn], "connector")
+    carve.add([dilate(p, c) for p in joint], "joint")
+    return FollowerPlan(pieces, plates, carve, pns, cores, info, spans)
 
 
 def follower_joint_cut(plan: FollowerPlan, cls: str, prm: GeometryParams) -> m3.Manifold:
@@ -294,25 +404,156 @@ class Parts:
     timings: dict[str, float]
 
 
-def band_solid(ps: PairSamples, plan: FollowerPlan, k: int, prm: GeometryParams,
-               grow: float, idx: np.ndarray | None = None) -> m3.Manifold:
-    """Follower band k: the ridge tube (half-ellipse sweep along c2) ∪ the plate filling it.
-    `grow` dilates both (the carve); `idx` (a run of sample indices) gives an open, capped
-    piece of the ridge only."""
-    if idx is not None:
-        sec = sweeps.ridge_section_points(ps, idx, prm.ridge_along_mm, prm.ridge_across_mm, grow)
-        return to_manifold(*sweeps.tube_mesh(sec, closed=False))
-    sec = sweeps.ridge_section_points(ps, slice(None), prm.ridge_along_mm, prm.ridge_across_mm,
-                                      grow)
-    ridge = to_manifold(*sweeps.tube_mesh(sec, closed=True))
-    base = ps.c2 + prm.ridge_along_mm * sweeps.ridge_frames(ps)[0]
-    pn, core = plan.plate_normal[k], plan.plate_core[k]
-    plate = to_manifold(*sweeps.plate_mesh(core, base, pn, prm.plate_thickness_mm + 2 * grow))
-    return ridge + plate
+def pad_points(pose: np.ndarray, side: float, thick: float) -> np.ndarray:
+    """Corners of `pad_solid(pose, side, thick)` in the body frame (one convex piece)."""
+    g = np.array(np.meshgrid([-side / 2, side / 2], [-side / 2, side / 2], [-thick, 0.0]))
+    return transform_pts(pose, g.reshape(3, -1).T)
 
 
-def _pieces_to_manifold(pieces: list[np.ndarray]) -> m3.Manifold:
-    return union([hull(p) for p in pieces])
+def plan_driver(pairs: list[PairSamples], prm: GeometryParams) -> tuple[Pieces, np.ndarray, dict]:
+    """Driver bands (hulls of consecutive rectangles along c1), spokes, hub and flange as
+    convex pieces (driver frame), plus points filling their volume (for the carve's
+    prefilter) and the hub's dimensions."""
+    pieces = Pieces()
+    fill = []
+    zs_all = []
+    for k, ps in enumerate(pairs):
+        n = len(ps.c1)
+        sec = sweeps.driver_section_points(
+            ps, slice(None), prm.band_depth_mm, prm.band_over_mm, prm.band_width_mm
+        )
+        # hulls of 4 consecutive rectangles, stride 2: neighbours overlap in volume
+        pieces.add(
+            [sec[np.arange(i, i + 4) % n].reshape(-1, 3) for i in range(0, n, 2)], f"band{k}"
+        )
+        nn, bb = sweeps.driver_frames(ps)
+        uu, vv = np.meshgrid(
+            np.linspace(-prm.band_depth_mm, prm.band_over_mm, 5),
+            np.linspace(-prm.band_width_mm / 2, prm.band_width_mm / 2, 7),
+        )
+        fill.append(
+            (
+                ps.c1[:, None, :]
+                + uu.reshape(-1)[None, :, None] * nn[:, None, :]
+                + vv.reshape(-1)[None, :, None] * bb[:, None, :]
+            ).reshape(-1, 3)
+        )
+        zs_all.append(ps.c1[:, 2])
+        ang = np.arctan2(ps.c1[:, 1], ps.c1[:, 0])
+        for j in range(prm.spokes_per_band):
+            target = -np.pi + (j + 0.5) * 2 * np.pi / prm.spokes_per_band
+            i = int(np.argmin(np.abs(np.angle(np.exp(1j * (ang - target))))))
+            inner = sec[i][:2]  # the two deep corners of the band section
+            cc = ps.c1[i]
+            w = prm.spoke_width_mm / 2
+            axis = np.array([[0, 0, cc[2] - w], [0, 0, cc[2] + w]])
+            u = np.array([cc[0], cc[1], 0]) / max(np.linalg.norm(cc[:2]), 1e-9)
+            v = np.cross([0, 0, 1.0], u) * w
+            spoke = np.concatenate([axis + v, axis - v, inner])
+            pieces.add(spoke, "spoke")
+            lam = np.random.default_rng(j).dirichlet(np.ones(len(spoke)), 64)
+            fill.append(np.concatenate([spoke, lam @ spoke]))
+    zmin = float(min(z.min() for z in zs_all)) - prm.band_width_mm
+    zmax = float(max(z.max() for z in zs_all)) + prm.band_width_mm / 2
+    hp = prm.horn_params
+    z_flange = zmin - hp["flange_t"]
+    hub = np.concatenate(
+        [_circle_pts(prm.hub_radius_mm, zmin), _circle_pts(prm.hub_radius_mm, zmax)]
+    )
+    flange = np.concatenate(
+        [_circle_pts(hp["flange_d"] / 2, z_flange), _circle_pts(hp["flange_d"] / 2, zmin + 0.01)]
+    )
+    pieces.add(hub, "hub")
+    pieces.add(flange, "flange")
+    for p in (hub, flange):
+        zz = np.linspace(p[:, 2].min(), p[:, 2].max(), max(2, int(np.ptp(p[:, 2])) + 1))
+        rr = np.linspace(0.0, np.linalg.norm(p[0, :2]), 6)
+        aa = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+        g = np.array(np.meshgrid(rr, aa, zz)).reshape(3, -1).T
+        fill.append(np.stack([g[:, 0] * np.cos(g[:, 1]), g[:, 0] * np.sin(g[:, 1]), g[:, 2]], -1))
+    return pieces, np.concatenate(fill), {"z": (zmin, zmax), "z_flange": z_flange}
+
+
+def _windows(pos: np.ndarray, near: np.ndarray, tol: np.ndarray) -> list[tuple[int, int]]:
+    """Pose windows [j0, j1] for one piece: maximal runs of poses where the piece is near,
+    split so that its representative points (pos: (P+1,R,3)) stay within tol[j] of the
+    chord between the window's end positions (the hull over the window then over-carves
+    by at most that much on the inside of the path)."""
+    out = []
+    npos = len(near)
+    j = 0
+    while j < npos - 1:
+        if not (near[j] or near[j + 1]):
+            j += 1
+            continue
+        j0, j1 = j, j + 1
+        while j1 + 1 < npos and (near[j1] or near[j1 + 1]):
+            a, b = pos[j0], pos[j1 + 1]
+            mid = pos[j0 + 1 : j1 + 1]
+            ab = b - a
+            w = np.clip(
+                np.einsum("mri,ri->mr", mid - a, ab) / np.maximum((ab * ab).sum(-1), 1e-12), 0, 1
+            )
+            dev = np.linalg.norm(mid - (a + w[..., None] * ab), axis=-1).max()
+            if dev > tol[j0 : j1 + 2].min():
+                break
+            j1 += 1
+        out.append((j0, j1))
+        j = j1
+    return out
+
+
+def carve_cutter(
+    mech: dict[str, Any],
+    carve: Pieces,
+    driver_fill: np.ndarray,
+    prm: GeometryParams,
+    contact_piece: np.ndarray | None = None,
+) -> tuple[m3.Manifold, dict[str, Any]]:
+    """The follower grown by the clearance, *swept* over the whole period, in the driver
+    frame, as a union of convex hulls: for each grown convex piece and each window of
+    carve poses t_j0..t_j1 (P = `carve_poses` per turn) in which the piece comes near the
+    uncarved driver, hull(piece at every pose of the window). It contains the piece's
+    path up to the chord sag between poses, r·Δφ²/8 (≈ 0.002 mm at 1°, 40 mm); it
+    over-carves by the path's deviation from a straight line over the window, kept
+    ≤ `carve_fine_mm` where the piece carries a designed contact (contact_piece[i, j])
+    and ≤ `carve_coarse_mm` elsewhere. Near = the piece's bounding sphere comes within
+    1 mm (> half the fill spacing) of a point filling the uncarved driver (KD-tree)."""
+    nposes = prm.carve_poses
+    rel = relative_poses(mech, np.arange(nposes + 1) / nposes)
+    tree = cKDTree(driver_fill)
+    cen, rad = carve.bounds()
+    margin = 1.0
+    pts = carve.points
+    m = len(pts)
+    near = np.zeros((m, nposes + 1), bool)
+    for j in range(nposes + 1):
+        cj = cen @ rel[j][:3, :3].T + rel[j][:3, 3]
+        d, _ = tree.query(cj, distance_upper_bound=float(rad.max()) + margin)
+        near[:, j] = d < rad + margin
+    hulls: list[m3.Manifold] = []
+    per_feature: dict[str, int] = {}
+    fine = np.zeros((m, nposes + 1), bool) if contact_piece is None else contact_piece
+    for i in np.nonzero(near.any(axis=1))[0]:
+        p = pts[i]
+        # representative points: the centre and the three points farthest from it
+        far = np.argsort(np.linalg.norm(p - cen[i], axis=1))[-3:]
+        rep = np.concatenate([cen[i][None], p[far]])
+        pos = np.einsum("jab,rb->jra", rel[:, :3, :3], rep) + rel[:, None, :3, 3]
+        tol = np.where(fine[i], prm.carve_fine_mm, prm.carve_coarse_mm)
+        for j0, j1 in _windows(pos, near[i], tol):
+            r = rel[j0 : j1 + 1]
+            hulls.append(hull(np.einsum("jab,pb->jpa", r[:, :3, :3], p) + r[:, None, :3, 3]))
+            f = carve.feature[i].rstrip("0123456789")
+            per_feature[f] = per_feature.get(f, 0) + 1
+    info = {
+        "poses": nposes,
+        "pieces": len(hulls),
+        "pieces_by_feature": per_feature,
+        "fine_mm": prm.carve_fine_mm,
+        "coarse_mm": prm.carve_coarse_mm,
+    }
+    return union(hulls), info
 
 
 def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
@@ -325,21 +566,20 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     tr = mech["motion"].get("translation_mm") or [0.0]
     plan = plan_follower(pairs, cls, prm, (float(min(tr)), float(max(tr))))
 
-    # follower: ridges ∪ plates ∪ connectors ∪ joint, then the joint cut and tag/EE pad
+    # follower: ridges ∪ webs ∪ plates ∪ connectors ∪ joint ∪ post ∪ pad, then the joint
+    # cut and the pad's holes
     top = int(np.argmax([c[2] for c in plan.plate_core]))
-    _pn_top, core_top = plan.plate_normal[top], plan.plate_core[top]
+    core_top = plan.plate_core[top]
     side_f = 1.25 * prm.tag_follower_mm + 12.0  # quiet zone + room for four M3 holes
     pad_z = max(float(ps.c2[:, 2].max()) for ps in pairs) + prm.ridge_along_mm + 8.0
     pad_c = np.array([core_top[0], core_top[1], pad_z])
     tag_f_pose = tag_pad_pose(pad_c, (0, 0, 1))
     post = thick_polyline(np.array([core_top, pad_c - [0, 0, 2.0]]), 3.0)
-    follower = union(
-        [band_solid(ps, plan, k, prm, 0.0) for k, ps in enumerate(pairs)]
-        + [
-            _pieces_to_manifold(plan.connectors + plan.joint_add + post),
-            pad_solid(tag_f_pose, side_f, 3.0),
-        ]
-    )
+    pad = pad_points(tag_f_pose, side_f, 3.0)
+    plan.pieces.add(post, "post")
+    plan.pieces.add(pad, "pad")
+    plan.carve.add([dilate(p, prm.clearance_mm) for p in post + [pad]], "post")
+    follower = union([plan.pieces.solid(), *plan.plates])
     holes = [
         cylinder_z(1.7, pad_z - 10, pad_z + 1, pad_c[:2] + np.array(s) * (side_f / 2 - 3.5))
         for s in ((1, 1), (1, -1), (-1, 1), (-1, -1))
@@ -349,41 +589,11 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
 
     # driver: bands along c1, spokes to the hub, hub + horn flange; then carved
     t1 = time.perf_counter()
-    band_pieces, spoke_pieces = [], []
-    zs_all = []
-    for ps in pairs:
-        sec = sweeps.driver_section_points(
-            ps, slice(None), prm.band_depth_mm, prm.band_over_mm, prm.band_width_mm
-        )
-
-        band_pieces.append(_pieces_to_manifold(
-            [np.concatenate([sec[i], sec[(i + 2) % len(sec)]]) for i in range(len(sec))]))
-        zs_all.append(ps.c1[:, 2])
-        ang = np.arctan2(ps.c1[:, 1], ps.c1[:, 0])
-        for k in range(prm.spokes_per_band):
-            target = -np.pi + (k + 0.5) * 2 * np.pi / prm.spokes_per_band
-            i = int(np.argmin(np.abs(np.angle(np.exp(1j * (ang - target))))))
-            inner = sec[i][:2]  # the two deep corners of the band section
-            c = ps.c1[i]
-            w = prm.spoke_width_mm / 2
-            axis = np.array([[0, 0, c[2] - w], [0, 0, c[2] + w]])
-            u = np.array([c[0], c[1], 0]) / max(np.linalg.norm(c[:2]), 1e-9)
-            v = np.cross([0, 0, 1.0], u) * w
-            spoke = np.concatenate([axis + v, axis - v, inner])
-            spoke_pieces.append(spoke)
-    zmin = float(min(z.min() for z in zs_all)) - prm.band_width_mm
-    zmax = float(max(z.max() for z in zs_all)) + prm.band_width_mm / 2
+    dpieces, dfill, hub = plan_driver(pairs, prm)
+    zmin, zmax = hub["z"]
+    z_flange = hub["z_flange"]
     hp = prm.horn_params
-    z_flange = zmin - hp["flange_t"]
-    hub = union(
-        [
-            cylinder_z(prm.hub_radius_mm, zmin, zmax),
-            cylinder_z(hp["flange_d"] / 2, z_flange, zmin + 0.01),
-        ]
-    )
-    driver = union(
-        list(band_pieces) + [_pieces_to_manifold(spoke_pieces), hub]
-    )
+    driver = dpieces.solid()
     horn_cut = []
     if hp["n_bolts"]:
         for k in range(int(hp["n_bolts"])):
@@ -395,16 +605,23 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
                 )
             )
         horn_cut.append(cylinder_z(hp["bore_d"] / 2, z_flange - 1, z_flange + hp["bore_depth"]))
-    if horn_cut:
-        driver = driver - union(horn_cut)
     timings["driver_sweep_s"] = time.perf_counter() - t1
 
     t2 = time.perf_counter()
-    cutter, n_cut = carve_cutter(mech, pairs, plan, driver, prm,
-                                 [dilate(p, prm.clearance_mm) for p in post])
-    driver = driver - cutter
+    # the carve pieces that carry a designed contact at a pose (ridge span around the
+    # sample of that pose, ± one span) are carved with the fine tolerance
+    fine = np.zeros((len(plan.carve.points), prm.carve_poses + 1), bool)
+    tj = np.arange(prm.carve_poses + 1) / prm.carve_poses
+    for ip, _k, i0, i1, n in plan.carve_spans:
+        span = i1 - i0
+        ij = (tj * n) % n
+        fine[ip] = ((ij - (i0 - span)) % n) <= 3 * span
+    cutter, carve_info = carve_cutter(mech, plan.carve, dfill, prm, fine)
+    timings["carve_hulls_s"] = time.perf_counter() - t2
+    driver = m3.Manifold.batch_boolean([driver, cutter, *horn_cut], m3.OpType.Subtract)
+    driver.num_tri()  # evaluate (manifold is lazy) so the timing is the carve's
     timings["carve_s"] = time.perf_counter() - t2
-    timings["carve_pieces"] = n_cut
+    timings["carve_pieces"] = carve_info["pieces"]
 
     # support: base plate, follower pillar with pin / post+ball, driver pillar + servo mount
     t3 = time.perf_counter()
@@ -420,6 +637,8 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
             "section": "half-ellipse",
             "along_minus_n_mm": prm.ridge_along_mm,
             "across_mm": prm.ridge_across_mm,
+            "height_mm": prm.ridge_along_mm,  # the names sim/collision.py reads
+            "half_width_mm": prm.ridge_across_mm,
             "theta_deg": sweeps._THETA_DEG.tolist(),
         },
         "plate_thickness_mm": prm.plate_thickness_mm,
@@ -447,14 +666,16 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
             {
                 "id": t["id"],
                 "body": t["body"],
-                "center": t["pose"][:3][:, 3].tolist()
-                if isinstance(t["pose"], np.ndarray)
-                else [r[3] for r in t["pose"][:3]],
+                "center": np.asarray(t["pose"])[:3, 3].tolist(),
                 "side_mm": t["pad_mm"],
             }
             for t in tags
         ],
-        "carve": {"poses": prm.carve_poses, "pieces": n_cut},
+        "carve": carve_info,
+        "convex_pieces": {
+            "follower": len(plan.pieces.points) + len(plan.plates),
+            "driver": len(dpieces.points),
+        },
     }
     return Parts(follower, driver, support, tags, geometry, timings)
 
@@ -462,93 +683,6 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
 def relative_poses(mech: dict[str, Any], t: np.ndarray) -> np.ndarray:
     """Follower frame → driver frame at t: D(t)⁻¹ M2(t)."""
     return np.linalg.inv(driver_poses(mech, t)) @ follower_poses(mech, t)
-
-
-def _runs(mask: np.ndarray) -> list[np.ndarray]:
-    """Index runs (cyclic) where `mask` is true, each grown by one sample on both sides."""
-    n = mask.size
-    if mask.all():
-        return [np.arange(n + 1) % n]
-    grown = mask | np.roll(mask, 1) | np.roll(mask, -1)
-    start = int(np.argmin(grown))  # a False: runs do not wrap across it
-    order = (np.arange(n) + start) % n
-    g = grown[order]
-    runs, cur = [], []
-    for i, on in zip(order, g, strict=True):
-        if on:
-            cur.append(i)
-        elif cur:
-            runs.append(np.array(cur))
-            cur = []
-    if cur:
-        runs.append(np.array(cur))
-    return [r for r in runs if r.size >= 2]
-
-
-def _surface_tree(solid: m3.Manifold, spacing: float) -> cKDTree:
-    """KD-tree of points sampled over a solid's surface about `spacing` apart."""
-    mesh = solid.to_mesh()
-    v = np.asarray(mesh.vert_properties)[:, :3]
-    tri = v[np.asarray(mesh.tri_verts)]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    rng = np.random.default_rng(0)
-    cnt = rng.poisson(area / (0.5 * spacing**2)) + 1
-    fi = np.repeat(np.arange(len(tri)), cnt)
-    r1, r2 = rng.random((2, fi.size))
-    s1 = np.sqrt(r1)
-    w = np.stack([1 - s1, s1 * (1 - r2), s1 * r2], -1)
-    return cKDTree(np.concatenate([v, np.einsum("nk,nkj->nj", w, tri[fi])]))
-
-
-def carve_cutter(mech: dict[str, Any], pairs: list[PairSamples], plan: FollowerPlan,
-                 driver: m3.Manifold, prm: GeometryParams,
-                 extra: list[np.ndarray]) -> tuple[m3.Manifold, int]:
-    """Union of the follower grown by the clearance, posed at `carve_poses` driver angles in
-    the driver frame — only the pieces that reach the driver.
-
-    Per pose and band, the ridge samples whose section comes within reach of the uncarved
-    driver's surface (KD-tree of surface samples) form runs; each run becomes one open,
-    capped tube of the grown half-ellipse sections (no per-piece booleans). A band's plate,
-    the connectors and the joint are added whole (as grown convex pieces) when they reach.
-    Between two carve angles the follower moves by less than the clearance for the default
-    360 poses, which the half-step interference check measures.
-    """
-    c = prm.clearance_mm
-    spacing = 0.7
-    tree = _surface_tree(driver, spacing)
-    reach = 1.15 * (prm.ridge_along_mm + c) + spacing
-    nposes = prm.carve_poses
-    rel = relative_poses(mech, np.arange(nposes) / nposes)
-    secs = [sweeps.ridge_section_points(ps, slice(None), prm.ridge_along_mm,
-                                        prm.ridge_across_mm, c) for ps in pairs]
-    centres = [ps.c2 + prm.ridge_along_mm * sweeps.ridge_frames(ps)[0] for ps in pairs]
-    plates = []
-    for k, _ps in enumerate(pairs):
-        base = centres[k]
-        plates.append(sweeps.plate_mesh(plan.plate_core[k], base, plan.plate_normal[k],
-                                        prm.plate_thickness_mm + 2 * c))
-    small = [dilate(p, c) for p in plan.connectors + plan.joint_add] + extra
-    s_cen = np.array([p.mean(axis=0) for p in small])
-    s_rad = np.array([np.linalg.norm(p - p.mean(axis=0), axis=1).max() for p in small])
-    cuts: list[m3.Manifold] = []
-    for j in range(nposes):
-        r = rel[j]
-        for k in range(len(pairs)):
-            cen = centres[k] @ r[:3, :3].T + r[:3, 3]
-            d, _ = tree.query(cen, distance_upper_bound=reach + 1.0)
-            for run in _runs(d < reach):
-                sec = secs[k][run] @ r[:3, :3].T + r[:3, 3]
-                cuts.append(to_manifold(*sweeps.tube_mesh(sec, closed=False)))
-            # the plate: its faces sit ≥ along-plate/2 behind the crest; test its rim + core
-            pv = plates[k][0] @ r[:3, :3].T + r[:3, 3]
-            dp, _ = tree.query(pv, distance_upper_bound=spacing + 2.0)
-            if (dp < spacing + 0.5 * prm.plate_thickness_mm + c + 0.5).any():
-                cuts.append(to_manifold(pv, plates[k][1]))
-        sc = s_cen @ r[:3, :3].T + r[:3, 3]
-        ds, _ = tree.query(sc, distance_upper_bound=float(s_rad.max()) + spacing)
-        for i in np.nonzero(ds < s_rad + spacing)[0]:
-            cuts.append(hull(transform_pts(r, small[i])))
-    return union(cuts), len(cuts)
 
 
 def build_support(

@@ -18,6 +18,9 @@ from synth.mechanism_io import PairSamples
 # Section angles of the half ellipse, dense near the crest (θ = 0) so that the facets next
 # to the contact point are within ~2° of the true tangent plane (the check allows 5°).
 _THETA_DEG = np.array([-90, -70, -50, -32, -18, -8, -3, 0, 3, 8, 18, 32, 50, 70, 90], float)
+# Coarser angles for the carve's grown ridge (vertices on the ellipse: the polygon is
+# inside it by at most ~0.02 mm near the crest, well inside the clearance).
+CARVE_THETA_DEG = np.array([-90, -60, -35, -15, -5, 0, 5, 15, 35, 60, 90], float)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -38,6 +41,7 @@ def ridge_section_points(
     along_mm: float,
     across_mm: float,
     offset_mm: float = 0.0,
+    theta_deg: np.ndarray | None = None,
 ) -> np.ndarray:
     """Half-ellipse sections of the follower ridge at sample(s) `i`, follower frame.
 
@@ -45,10 +49,11 @@ def ridge_section_points(
     axis) and `across_mm` (on b = t2 × n2). The crest (θ = 0) is exactly c2; the flat base
     is the segment centre ± across·b, along·n2 inside the follower. `offset_mm` grows both
     semi-axes with the same centre (the crest moves to c2 − offset·n2): the dilated ridge
-    used to carve the driver with a clearance. Returns (P,3) for one i, (len(i),P,3) else.
+    used to carve the driver with a clearance. `theta_deg`: other section angles (default
+    `_THETA_DEG`, dense near the crest). Returns (P,3) for one i, (len(i),P,3) else.
     """
     n, b = ridge_frames(ps)
-    th = np.deg2rad(_THETA_DEG)
+    th = np.deg2rad(_THETA_DEG if theta_deg is None else np.asarray(theta_deg, float))
     a, w = along_mm + offset_mm, across_mm + offset_mm
     centre = ps.c2[i] + along_mm * n[i]
     cn = -a * np.cos(th)
@@ -125,8 +130,9 @@ def tube_mesh(sections: np.ndarray, closed: bool) -> tuple[np.ndarray, np.ndarra
     return verts, faces.astype(np.int64)
 
 
-def plate_mesh(core: np.ndarray, rim: np.ndarray, normal: np.ndarray,
-               thickness_mm: float) -> tuple[np.ndarray, np.ndarray]:
+def plate_mesh(
+    core: np.ndarray, rim: np.ndarray, normal: np.ndarray, thickness_mm: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Closed plate filling a loop `rim` (N,3): a fan from `core` on both faces, the faces
     ±thickness/2 along `normal`, joined by the rim band. Watertight by construction; flat
     enough loops (star-shaped from the core) give no self-intersection."""
@@ -137,12 +143,14 @@ def plate_mesh(core: np.ndarray, rim: np.ndarray, normal: np.ndarray,
     j = (i + 1) % n
     top, bot = 2 + i, 2 + n + i
     topj, botj = 2 + j, 2 + n + j
-    faces = np.concatenate([
-        np.stack([np.zeros(n, int), top, topj], -1),
-        np.stack([np.ones(n, int), botj, bot], -1),
-        np.stack([top, bot, botj], -1),
-        np.stack([top, botj, topj], -1),
-    ])
+    faces = np.concatenate(
+        [
+            np.stack([np.zeros(n, int), top, topj], -1),
+            np.stack([np.ones(n, int), botj, bot], -1),
+            np.stack([top, bot, botj], -1),
+            np.stack([top, botj, topj], -1),
+        ]
+    )
     tri = verts[faces]
     vol = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0
     if vol < 0:
