@@ -10,6 +10,20 @@ def pytest_addoption(parser: pytest.Parser) -> None:
     parser.addoption("--dxl-id", default=1, type=int, help="ID of the servo on --dxl-port")
     parser.addoption("--dxl-baud", default=57600, type=int, help="baud rate of --dxl-port")
     parser.addoption("--camera", default=None, help="camera device index or path for rig tests")
+    parser.addoption(
+        "--camera-calib",
+        default=None,
+        help="camera.yaml of --camera (mpcmech calibrate camera), for rig tests",
+    )
+    parser.addoption(
+        "--rig-mechanism",
+        default=None,
+        help="OUT folder of the printed mechanism on the real rig (mechanism.json "
+        "with tags); the rig tests work on copies of it",
+    )
+    parser.addoption(
+        "--rig-rpm", default=20.0, type=float, help="driver speed of the real-rig tests (rpm)"
+    )
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
