@@ -30,6 +30,7 @@ class CheckSettings:
     normal_tolerance_deg: float = 5.0
     angles: int = 360
     wall_rays: int = 4000
+    tile_mm: float = 12.0  # interference: parts cut into boxes this size (bounding-box prefilter)
 
 
 @dataclass
@@ -63,8 +64,10 @@ class Report:
 
 
 def _manifold(mesh: trimesh.Trimesh) -> m3.Manifold:
-    m = m3.Mesh(vert_properties=np.asarray(mesh.vertices, np.float32),
-                tri_verts=np.asarray(mesh.faces, np.uint32))
+    m = m3.Mesh(
+        vert_properties=np.asarray(mesh.vertices, np.float32),
+        tri_verts=np.asarray(mesh.faces, np.uint32),
+    )
     m.merge()
     return m3.Manifold(m)
 
@@ -76,9 +79,13 @@ def _transform(man: m3.Manifold, mat: np.ndarray) -> m3.Manifold:
 def integrity(name: str, mesh: trimesh.Trimesh, rep: Report) -> None:
     """Watertight, consistently wound, positive volume, one connected body."""
     bodies = len(mesh.split(only_watertight=False))
-    r = {"watertight": bool(mesh.is_watertight), "winding_consistent":
-         bool(mesh.is_winding_consistent), "volume_mm3": float(mesh.volume),
-         "bodies": bodies, "triangles": len(mesh.faces)}
+    r = {
+        "watertight": bool(mesh.is_watertight),
+        "winding_consistent": bool(mesh.is_winding_consistent),
+        "volume_mm3": float(mesh.volume),
+        "bodies": bodies,
+        "triangles": len(mesh.faces),
+    }
     rep.results.setdefault("integrity", {})[name] = r
     c = mesh.bounds.mean(axis=0)
     if not r["watertight"]:
@@ -90,8 +97,13 @@ def integrity(name: str, mesh: trimesh.Trimesh, rep: Report) -> None:
     if bodies != 1:
         parts = mesh.split(only_watertight=False)
         small = min(parts, key=lambda p: abs(p.volume))
-        rep.fail("integrity", name, None, small.centroid,
-                 f"{bodies} separate bodies (smallest {abs(small.volume):.3g} mm³ here)")
+        rep.fail(
+            "integrity",
+            name,
+            None,
+            small.centroid,
+            f"{bodies} separate bodies (smallest {abs(small.volume):.3g} mm³ here)",
+        )
 
 
 def wall_thickness(name: str, mesh: trimesh.Trimesh, st: CheckSettings, rep: Report) -> None:
@@ -99,8 +111,9 @@ def wall_thickness(name: str, mesh: trimesh.Trimesh, st: CheckSettings, rep: Rep
     man = _manifold(mesh)
     rng = np.random.default_rng(0)
     area = mesh.area_faces
-    fi = rng.choice(len(area), size=min(st.wall_rays, len(area)), replace=False,
-                    p=area / area.sum())
+    fi = rng.choice(
+        len(area), size=min(st.wall_rays, len(area)), replace=False, p=area / area.sum()
+    )
     start = mesh.triangles_center[fi] - 1e-4 * mesh.face_normals[fi]
     end = start - 50.0 * mesh.face_normals[fi]
     thick = np.full(len(fi), np.inf)
@@ -109,14 +122,84 @@ def wall_thickness(name: str, mesh: trimesh.Trimesh, st: CheckSettings, rep: Rep
         if hits:
             thick[j] = hits[0].distance * 50.0
     order = np.argsort(thick)
-    worst = [{"thickness_mm": float(thick[k]), "location": start[k].round(3).tolist()}
-             for k in order[:5]]
-    rep.results.setdefault("wall", {})[name] = {"min_mm": float(thick[order[0]]),
-                                                "rays": int(len(fi)), "thinnest": worst}
+    worst = [
+        {"thickness_mm": float(thick[k]), "location": start[k].round(3).tolist()} for k in order[:5]
+    ]
+    rep.results.setdefault("wall", {})[name] = {
+        "min_mm": float(thick[order[0]]),
+        "rays": int(len(fi)),
+        "thinnest": worst,
+    }
     if thick[order[0]] < st.min_wall_mm:
         n_bad = int((thick < st.min_wall_mm).sum())
-        rep.fail("wall", name, None, start[order[0]],
-                 f"wall {thick[order[0]]:.2f} mm < {st.min_wall_mm} mm ({n_bad} of {len(fi)} rays)")
+        rep.fail(
+            "wall",
+            name,
+            None,
+            start[order[0]],
+            f"wall {thick[order[0]]:.2f} mm < {st.min_wall_mm} mm ({n_bad} of {len(fi)} rays)",
+        )
+
+
+def _tiles(man: m3.Manifold, size: float) -> list[tuple[m3.Manifold, np.ndarray]]:
+    """The solid cut into axis-aligned boxes of `size` mm: (piece, (2,3) bounds) per
+    non-empty box. Intersections over the motion then touch only overlapping boxes."""
+    bb = np.array(man.bounding_box()).reshape(2, 3)
+    n = np.maximum(1, np.ceil((bb[1] - bb[0]) / size)).astype(int)
+    edges = [np.linspace(bb[0][a] - 1e-3, bb[1][a] + 1e-3, n[a] + 1) for a in range(3)]
+    out = []
+    for ix in range(n[0]):
+        for iy in range(n[1]):
+            for iz in range(n[2]):
+                lo = np.array([edges[0][ix], edges[1][iy], edges[2][iz]])
+                hi = np.array([edges[0][ix + 1], edges[1][iy + 1], edges[2][iz + 1]])
+                piece = man ^ m3.Manifold.cube(tuple(hi - lo)).translate(tuple(lo))
+                if piece.is_empty() or piece.volume() <= 0:
+                    continue
+                out.append((piece, np.array(piece.bounding_box()).reshape(2, 3)))
+    return out
+
+
+def _posed_bounds(b: np.ndarray, mats: np.ndarray) -> np.ndarray:
+    """Axis-aligned bounds (P,2,3) of the box b (2,3) under each of the poses (P,4,4)."""
+    corners = np.array(np.meshgrid(*b.T)).reshape(3, -1).T  # (8,3)
+    x = np.einsum("pij,cj->pci", mats[:, :3, :3], corners) + mats[:, None, :3, 3]
+    return np.stack([x.min(axis=1), x.max(axis=1)], axis=1)
+
+
+def interference(
+    a_tiles: list[tuple[m3.Manifold, np.ndarray]],
+    b_tiles: list[tuple[m3.Manifold, np.ndarray]],
+    poses: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Overlap volume of A (fixed) with B posed by each of `poses` (B frame → A frame):
+    (P,) volumes and (P,3) the centre of the largest overlapping piece at each pose."""
+    vol = np.zeros(len(poses))
+    loc = np.full((len(poses), 3), np.nan)
+    a_bounds = np.array([b for _, b in a_tiles]) if a_tiles else np.zeros((0, 2, 3))
+    posed = [_posed_bounds(b, poses) for _, b in b_tiles]
+    for j, mat in enumerate(poses):
+        best = 0.0
+        for (tb, _), pb in zip(b_tiles, posed, strict=True):
+            lo, hi = pb[j]
+            hit = np.all((a_bounds[:, 0] < hi) & (a_bounds[:, 1] > lo), axis=1)
+            if not hit.any():
+                continue
+            moved = tb.transform(mat[:3, :4])
+            for ia in np.nonzero(hit)[0]:
+                inter = a_tiles[ia][0] ^ moved
+                v = inter.volume()
+                if v > 0:
+                    vol[j] += v
+                    if v > best:
+                        best = v
+                        bb = np.array(inter.bounding_box()).reshape(2, 3)
+                        loc[j] = bb.mean(axis=0)
+    return vol, loc
+
+
+def _angle(j: int, n: int, offset: float = 0.0) -> float:
+    return 360.0 * (j + offset) / n
 
 
 def run_checks(out: Path, mech: dict[str, Any], st: CheckSettings) -> Report:
@@ -135,83 +218,177 @@ def run_checks(out: Path, mech: dict[str, Any], st: CheckSettings) -> Report:
     rep.timings["wall_s"] = time.perf_counter() - t0
 
     fol, drv = meshes["follower"], meshes["driver"]
-    pairs = pair_samples(mech, st.angles)
-    # surfaces through the curves: follower through every c2 with normal −n2; driver near c1
+    n = st.angles
+    pairs = pair_samples(mech, n)
+    k_pairs = len(pairs)
+    tol = st.gap_tolerance_mm
+    # the follower surface through every c2 sample, its outward normal −n2
     t0 = time.perf_counter()
     c2 = np.concatenate([p.c2 for p in pairs])
     n2 = np.concatenate([p.n2 for p in pairs])
-    cp, d2, tri = trimesh.proximity.closest_point(fol, c2)
-    cosang = np.einsum("ij,ij->i", fol.face_normals[tri], -n2)
-    ang = np.degrees(np.arccos(np.clip(cosang, -1, 1)))
+    t2 = np.concatenate([p.t2 for p in pairs])
+    _, dclose, _ = trimesh.proximity.closest_point(fol, c2)
+    # along the normal: a ray from 1 mm outside the crest (c2 − n2) inwards; the first
+    # surface it enters is the follower's surface there (distance from c2, and its normal)
+    mfol = _manifold(fol)
+    d2 = np.full(len(c2), np.inf)
+    ang = np.full(len(c2), 180.0)
+    for i in range(len(c2)):
+        hits = mfol.ray_cast(tuple(c2[i] - n2[i]), tuple(c2[i] + n2[i]))
+        if hits:
+            d2[i] = abs(hits[0].distance * 2.0 - 1.0)
+        # the normal from two rays 0.04 mm either side along the curve: the sample itself
+        # is a mesh vertex on an edge, where a ray's face normal is arbitrary
+        worst = 0.0
+        for sgn in (-1.0, 1.0):
+            o = c2[i] + sgn * 0.04 * t2[i]
+            hh = mfol.ray_cast(tuple(o - n2[i]), tuple(o + n2[i]))
+            if not hh:
+                worst = 180.0
+                continue
+            nrm = np.asarray(hh[0].normal, float)
+            cosang = float(np.dot(nrm, -n2[i]) / max(np.linalg.norm(nrm), 1e-12))
+            worst = max(worst, float(np.degrees(np.arccos(np.clip(cosang, -1, 1)))))
+        ang[i] = worst
+    d2 = np.maximum(d2, dclose)
     c1 = np.concatenate([p.c1 for p in pairs])
+    n1 = np.concatenate([p.n1 for p in pairs])
     _, d1, _ = trimesh.proximity.closest_point(drv, c1)
-    n = st.angles
-    rep.results["curves"] = {"c2_max_distance_mm": float(d2.max()),
-                             "c2_max_normal_error_deg": float(ang.max()),
-                             "c1_max_distance_mm": float(d1.max())}
+    rep.results["curves"] = {
+        "c2_max_distance_mm": float(d2.max()),
+        "c2_fraction_within_mm": float(np.mean(d2 <= tol)),
+        "c2_max_normal_error_deg": float(ang.max()),
+        "c2_fraction_normal_within": float(np.mean(ang <= st.normal_tolerance_deg)),
+        "c1_max_distance_mm": float(d1.max()),
+        "c1_fraction_within": float(np.mean(d1 <= clearance + tol)),
+        "samples": int(len(c2)),
+    }
+
+    def where(i: int) -> tuple[int, int]:
+        return i // n, i % n
+
     i = int(np.argmax(d2))
-    if d2[i] > st.gap_tolerance_mm:
-        rep.fail("c2", "follower", 360.0 * (i % n) / n, c2[i],
-                 f"follower surface {d2[i]:.3f} mm from c2 sample of pair {i // n}")
+    if d2[i] > tol:
+        k, j = where(i)
+        rep.fail(
+            "c2",
+            "follower",
+            _angle(j, n),
+            c2[i],
+            f"follower surface {d2[i]:.3f} mm from the c2 sample of pair {k} "
+            f"({int((d2 > tol).sum())} of {len(d2)} samples > {tol} mm)",
+        )
     i = int(np.argmax(ang))
     if ang[i] > st.normal_tolerance_deg:
-        rep.fail("c2_normal", "follower", 360.0 * (i % n) / n, c2[i],
-                 f"follower normal {ang[i]:.1f}° from −n2 on pair {i // n}")
+        k, j = where(i)
+        rep.fail(
+            "c2_normal",
+            "follower",
+            _angle(j, n),
+            c2[i],
+            f"follower normal {ang[i]:.1f}° from −n2 on pair {k} "
+            f"({int((ang > st.normal_tolerance_deg).sum())} of {len(ang)} samples)",
+        )
     i = int(np.argmax(d1))
-    if d1[i] > clearance + st.gap_tolerance_mm:
-        rep.fail("c1", "driver", 360.0 * (i % n) / n, c1[i],
-                 f"driver surface {d1[i]:.3f} mm from c1 sample of pair {i // n}")
+    if d1[i] > clearance + tol:
+        k, j = where(i)
+        rep.fail(
+            "c1",
+            "driver",
+            _angle(j, n),
+            c1[i],
+            f"carved driver surface {d1[i]:.3f} mm from the c1 sample of pair {k} > "
+            f"{clearance + tol:.2f} mm ({int((d1 > clearance + tol).sum())} of {len(d1)} "
+            "samples: carved away where the follower sweeps through the contact)",
+        )
     rep.timings["curves_s"] = time.perf_counter() - t0
 
-    # gaps at the designed contacts: from c1 (= the crest at t_i) along −n1 to the driver
+    # gap at each designed contact: from the crest (c1 at t_j) along −n1 to the driver
     t0 = time.perf_counter()
     mdrv = _manifold(drv)
-    gaps = np.full((len(pairs), n), np.nan)
-    for k, p in enumerate(pairs):
-        for j in range(n):
-            a = p.c1[j] + 1.0 * p.n1[j]  # start inside the follower's crest region
-            b = p.c1[j] - 2.0 * p.n1[j]
-            hits = mdrv.ray_cast(tuple(a), tuple(b))
-            gaps[k, j] = hits[0].distance * 3.0 - 1.0 if hits else np.inf
+    gaps = np.full(len(c1), np.inf)
+    back = 1.0  # start inside the follower's crest, where no driver material should be
+    for i in range(len(c1)):
+        a = c1[i] + back * n1[i]
+        b = c1[i] - 3.0 * n1[i]
+        hits = mdrv.ray_cast(tuple(a), tuple(b))
+        if hits:
+            h = hits[0]
+            entering = float(np.dot(np.asarray(h.normal), -n1[i])) < 0
+            gaps[i] = h.distance * (back + 3.0) - back if entering else -back
+    gmax = clearance + tol
+    ok = (gaps >= st.min_gap_mm) & (gaps <= gmax)
+    finite = gaps[np.isfinite(gaps)]
     rep.results["contact_gap"] = {
-        "min_mm": float(np.nanmin(gaps)), "max_mm": float(np.nanmax(gaps)),
-        "allowed_mm": [st.min_gap_mm, clearance + st.gap_tolerance_mm]}
-    k, j = np.unravel_index(np.argmin(gaps), gaps.shape)
-    if gaps[k, j] < st.min_gap_mm:
-        rep.fail("gap", "driver", 360.0 * j / n, pairs[k].c1[j],
-                 f"contact gap {gaps[k, j]:.3f} mm < {st.min_gap_mm} mm on pair {k} "
-                 "(parts would fuse or bind)")
-    k, j = np.unravel_index(np.argmax(gaps), gaps.shape)
-    if gaps[k, j] > clearance + st.gap_tolerance_mm:
-        rep.fail("gap", "driver", 360.0 * j / n, pairs[k].c1[j],
-                 f"contact gap {gaps[k, j]:.3f} mm > {clearance + st.gap_tolerance_mm:.2f} mm "
-                 f"on pair {k}")
+        "min_mm": float(gaps.min()),
+        "max_finite_mm": float(finite.max()) if finite.size else None,
+        "fraction_ok": float(ok.mean()),
+        "fraction_no_driver_within_3mm": float(np.mean(~np.isfinite(gaps))),
+        "per_pair_fraction_ok": [float(ok[k * n : (k + 1) * n].mean()) for k in range(k_pairs)],
+        "allowed_mm": [st.min_gap_mm, gmax],
+    }
+    i = int(np.argmin(gaps))
+    if gaps[i] < st.min_gap_mm:
+        k, j = where(i)
+        rep.fail(
+            "gap",
+            "driver",
+            _angle(j, n),
+            c1[i],
+            f"contact gap {gaps[i]:.3f} mm < {st.min_gap_mm} mm on pair {k} "
+            f"({int((gaps < st.min_gap_mm).sum())} of {len(gaps)} contacts; parts would "
+            "fuse or bind)",
+        )
+    i = int(np.argmax(np.where(np.isfinite(gaps), gaps, 1e9)))
+    if gaps[i] > gmax:
+        k, j = where(i)
+        g = f"{gaps[i]:.3f} mm" if np.isfinite(gaps[i]) else "no driver within 3 mm"
+        rep.fail(
+            "gap",
+            "driver",
+            _angle(j, n),
+            c1[i],
+            f"contact gap {g} > {gmax:.2f} mm on pair {k} ({int((gaps > gmax).sum())} of "
+            f"{len(gaps)} contacts: the driver is carved away at designed contacts)",
+        )
     rep.timings["gap_s"] = time.perf_counter() - t0
 
     # interference over the motion, half a step off the carve angles (the worst case)
     t0 = time.perf_counter()
-    mfol = _manifold(fol)
-    msup = _manifold(meshes["support"])
     t = (np.arange(n) + 0.5) / n
-    rel = relative_poses(mech, t)
-    m2 = follower_poses(mech, t)
-    vd = np.zeros(n)
-    vs = np.zeros(n)
-    for j in range(n):
-        vd[j] = (mdrv ^ _transform(mfol, rel[j])).volume()
-        vs[j] = (msup ^ _transform(mfol, m2[j])).volume()
-    rep.results["interference"] = {"driver_follower_max_mm3": float(vd.max()),
-                                   "support_follower_max_mm3": float(vs.max()),
-                                   "angles": n, "allowed_mm3": st.max_interference_mm3}
-    for name, v in (("driver", vd), ("support", vs)):
+    rel = relative_poses(mech, t)  # follower → driver frame
+    m2 = follower_poses(mech, t)  # follower → W
+    from synth.mechanism_io import driver_poses
+
+    md = driver_poses(mech, t)  # driver → W
+    ft = _tiles(mfol, st.tile_mm)
+    dt = _tiles(mdrv, st.tile_mm)
+    stl = _tiles(_manifold(meshes["support"]), st.tile_mm)
+    rep.timings["tiles_s"] = time.perf_counter() - t0
+    res = {
+        "angles": n,
+        "allowed_mm3": st.max_interference_mm3,
+        "tiles": {"follower": len(ft), "driver": len(dt), "support": len(stl)},
+    }
+    for name, a_t, b_t, poses in (
+        ("driver/follower", dt, ft, rel),
+        ("support/follower", stl, ft, m2),
+        ("support/driver", stl, dt, md),
+    ):
+        v, loc = interference(a_t, b_t, poses)
+        key = name.replace("/", "_")
+        res[f"{key}_max_mm3"] = float(v.max())
+        res[f"{key}_angles_over"] = int((v > st.max_interference_mm3).sum())
         j = int(np.argmax(v))
         if v[j] > st.max_interference_mm3:
-            inter = (mdrv ^ _transform(mfol, rel[j])) if name == "driver" else (
-                msup ^ _transform(mfol, m2[j]))
-            bb = inter.bounding_box()
-            loc = 0.5 * (np.array(bb[:3]) + np.array(bb[3:]))
-            rep.fail("interference", f"{name}/follower", 360.0 * t[j], loc,
-                     f"{v[j]:.2f} mm³ overlap > {st.max_interference_mm3} mm³ "
-                     f"({int((v > st.max_interference_mm3).sum())} of {n} angles)")
+            rep.fail(
+                "interference",
+                name,
+                _angle(j, n, 0.5),
+                loc[j],
+                f"{v[j]:.2f} mm³ overlap > {st.max_interference_mm3} mm³ "
+                f"({int((v > st.max_interference_mm3).sum())} of {n} angles)",
+            )
+    rep.results["interference"] = res
     rep.timings["interference_s"] = time.perf_counter() - t0
     return rep

@@ -15,10 +15,37 @@ import trimesh
 from synth.mechanism_io import driver_poses, follower_poses
 
 
+def _separate_coincident(v: np.ndarray, f: np.ndarray, step: float = 2e-4) -> np.ndarray:
+    """Move vertices that share a position (after float32 rounding, as in an STL) with
+    another vertex by `step` mm towards the mean of their neighbours. Manifold output may
+    have such topologically distinct but coincident vertices where solids touch; an STL
+    reader merges them into non-manifold edges. Topology is unchanged."""
+    v = v.copy()
+    for _ in range(4):
+        key = np.ascontiguousarray(v.astype(np.float32)).view(np.dtype((np.void, 12))).ravel()
+        _, first, inv, cnt = np.unique(
+            key, return_index=True, return_inverse=True, return_counts=True
+        )
+        dup = (cnt[inv] > 1) & (first[inv] != np.arange(len(v)))
+        if not dup.any():
+            break
+        nb = np.zeros_like(v)
+        deg = np.zeros(len(v))
+        for a, b in ((0, 1), (1, 2), (2, 0), (1, 0), (2, 1), (0, 2)):
+            np.add.at(nb, f[:, a], v[f[:, b]])
+            np.add.at(deg, f[:, a], 1.0)
+        d = nb[dup] / np.maximum(deg[dup], 1)[:, None] - v[dup]
+        v[dup] += step * d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+    return v
+
+
 def to_trimesh(man: m3.Manifold) -> trimesh.Trimesh:
+    """The solid as a trimesh whose vertex positions are distinct in float32, so that the
+    STL written from it reads back watertight (see `_separate_coincident`)."""
     mesh = man.to_mesh()
-    return trimesh.Trimesh(np.asarray(mesh.vert_properties)[:, :3].astype(float),
-                           np.asarray(mesh.tri_verts), process=True)
+    f = np.asarray(mesh.tri_verts).astype(np.int64)
+    v = _separate_coincident(np.asarray(mesh.vert_properties)[:, :3].astype(float), f)
+    return trimesh.Trimesh(v, f, process=False)
 
 
 def clean(man: m3.Manifold, min_volume_mm3: float = 1e-3) -> tuple[m3.Manifold, int]:
@@ -30,13 +57,20 @@ def clean(man: m3.Manifold, min_volume_mm3: float = 1e-3) -> tuple[m3.Manifold, 
     return m3.Manifold.compose(keep), len(comps) - len(keep)
 
 
-def assembly_scene(meshes: dict[str, trimesh.Trimesh], mech: dict[str, Any],
-                   t: float = 0.0) -> trimesh.Scene:
+def assembly_scene(
+    meshes: dict[str, trimesh.Trimesh], mech: dict[str, Any], t: float = 0.0
+) -> trimesh.Scene:
     """The three parts posed in W at driver fraction t."""
-    poses = {"support": np.eye(4), "driver": driver_poses(mech, np.array([t]))[0],
-             "follower": follower_poses(mech, np.array([t]))[0]}
-    colors = {"support": [180, 180, 180, 255], "driver": [70, 130, 200, 255],
-              "follower": [230, 140, 40, 255]}
+    poses = {
+        "support": np.eye(4),
+        "driver": driver_poses(mech, np.array([t]))[0],
+        "follower": follower_poses(mech, np.array([t]))[0],
+    }
+    colors = {
+        "support": [180, 180, 180, 255],
+        "driver": [70, 130, 200, 255],
+        "follower": [230, 140, 40, 255],
+    }
     scene = trimesh.Scene()
     for name, m in meshes.items():
         mm = m.copy()
@@ -45,8 +79,9 @@ def assembly_scene(meshes: dict[str, trimesh.Trimesh], mech: dict[str, Any],
     return scene
 
 
-def write_parts(out: Path, meshes: dict[str, trimesh.Trimesh],
-                mech: dict[str, Any]) -> dict[str, str]:
+def write_parts(
+    out: Path, meshes: dict[str, trimesh.Trimesh], mech: dict[str, Any]
+) -> dict[str, str]:
     parts_dir = out / "parts"
     parts_dir.mkdir(parents=True, exist_ok=True)
     rel = {}
@@ -64,8 +99,13 @@ def write_parts(out: Path, meshes: dict[str, trimesh.Trimesh],
     return rel
 
 
-def preview(out_png: Path, meshes: dict[str, trimesh.Trimesh], mech: dict[str, Any],
-            fractions: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75), max_faces: int = 6000) -> None:
+def preview(
+    out_png: Path,
+    meshes: dict[str, trimesh.Trimesh],
+    mech: dict[str, Any],
+    fractions: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75),
+    max_faces: int = 6000,
+) -> None:
     """Assembly at several driver angles, rendered with matplotlib (no display needed)."""
     import matplotlib
 
@@ -73,8 +113,11 @@ def preview(out_png: Path, meshes: dict[str, trimesh.Trimesh], mech: dict[str, A
     import matplotlib.pyplot as plt
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-    colors = {"support": (0.7, 0.7, 0.7, 0.35), "driver": (0.27, 0.5, 0.8, 0.9),
-              "follower": (0.9, 0.55, 0.15, 0.95)}
+    colors = {
+        "support": (0.7, 0.7, 0.7, 0.35),
+        "driver": (0.27, 0.5, 0.8, 0.9),
+        "follower": (0.9, 0.55, 0.15, 0.95),
+    }
     fig = plt.figure(figsize=(4 * len(fractions), 4.4))
     rng = np.random.default_rng(0)
     for a, t in enumerate(fractions):

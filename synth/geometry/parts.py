@@ -148,6 +148,8 @@ def box(lo, hi) -> m3.Manifold:
 
 # ------------------------------------------------------------------ convex pieces
 
+_JITTER = 0.01  # mm, see plan_follower
+
 
 @dataclass
 class Pieces:
@@ -173,7 +175,9 @@ class Pieces:
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Bounding-sphere centres (M,3) and radii (M,) of the pieces."""
         cen = np.array([0.5 * (p.min(axis=0) + p.max(axis=0)) for p in self.points])
-        rad = np.array([np.linalg.norm(p - c, axis=1).max() for p, c in zip(self.points, cen)])
+        rad = np.array(
+            [np.linalg.norm(p - c, axis=1).max() for p, c in zip(self.points, cen, strict=True)]
+        )
         return cen, rad
 
 
@@ -233,8 +237,9 @@ def plate_solid(
     rel = base - core
     poly = np.stack([rel @ e1, rel @ e2], -1)
     cs = m3.CrossSection([poly], m3.FillRule.NonZero)
-    if grow > 0:
-        cs = cs.offset(grow, m3.JoinType.Round, circular_segments=16)
+    # 0.3 mm past the ridge-base line, into the ridge: the plate's rim then lies inside
+    # the ridge, not on its flat base (coincident faces would leave degenerate triangles)
+    cs = cs.offset(0.3 + grow, m3.JoinType.Round, circular_segments=16)
     if simplify > 0:
         cs = cs.simplify(simplify)
     h = 0.5 * prm.plate_thickness_mm + grow
@@ -269,13 +274,21 @@ def plan_follower(
         centre = ps.c2 + a * sweeps.ridge_frames(ps)[0]
         proj = centre - np.outer((centre - core) @ pn, pn)
         hh = 0.5 * prm.plate_thickness_mm * pn
-        slab = np.stack([proj + hh, proj - hh], axis=1)  # (N,2,3)
         # ridge pieces: hulls of 4 consecutive sections (stride 2, so that neighbours
         # overlap in volume, not just touch) with their web to the plate slab
+        # Every other piece is grown by 0.01 mm (its slab 0.01 mm thinner), so that no two
+        # pieces share a face exactly: exactly coincident faces leave coincident vertices
+        # and zero-area triangles, which an STL cannot keep manifold.
+        sec_odd = sweeps.ridge_section_points(ps, slice(None), a, b, _JITTER)
+        slab_odd = np.stack([proj + hh - _JITTER * pn, proj - hh + _JITTER * pn], axis=1)
+        slab_even = np.stack([proj + hh - 2 * _JITTER * pn, proj - hh + 2 * _JITTER * pn], axis=1)
         for i in range(0, n, 2):
             idx = np.arange(i, i + 4) % n
+            sc, sl = (sec, slab_even) if (i // 2) % 2 == 0 else (sec_odd, slab_odd)
+            if n % 4 and i == n - 2:  # odd count of pieces: the last differs from both
+                sc = sweeps.ridge_section_points(ps, slice(None), a, b, 2 * _JITTER)
             pieces.add(
-                np.concatenate([sec[idx].reshape(-1, 3), slab[idx].reshape(-1, 3)]), f"ridge{k}"
+                np.concatenate([sc[idx].reshape(-1, 3), sl[idx].reshape(-1, 3)]), f"ridge{k}"
             )
         # carve pieces: `s` grown ridge sections and their grown web in one convex piece
         secg = sweeps.ridge_section_points(
@@ -423,8 +436,20 @@ def plan_driver(pairs: list[PairSamples], prm: GeometryParams) -> tuple[Pieces, 
             ps, slice(None), prm.band_depth_mm, prm.band_over_mm, prm.band_width_mm
         )
         # hulls of 4 consecutive rectangles, stride 2: neighbours overlap in volume
+        # (every other piece 0.01 mm larger: no exactly shared faces, see plan_follower)
+        secj = sweeps.driver_section_points(
+            ps,
+            slice(None),
+            prm.band_depth_mm + _JITTER,
+            prm.band_over_mm + _JITTER,
+            prm.band_width_mm + 2 * _JITTER,
+        )
         pieces.add(
-            [sec[np.arange(i, i + 4) % n].reshape(-1, 3) for i in range(0, n, 2)], f"band{k}"
+            [
+                (sec if (i // 2) % 2 == 0 else secj)[np.arange(i, i + 4) % n].reshape(-1, 3)
+                for i in range(0, n, 2)
+            ],
+            f"band{k}",
         )
         nn, bb = sweeps.driver_frames(ps)
         uu, vv = np.meshgrid(
@@ -541,9 +566,12 @@ def carve_cutter(
         rep = np.concatenate([cen[i][None], p[far]])
         pos = np.einsum("jab,rb->jra", rel[:, :3, :3], rep) + rel[:, None, :3, 3]
         tol = np.where(fine[i], prm.carve_fine_mm, prm.carve_coarse_mm)
-        for j0, j1 in _windows(pos, near[i], tol):
+        for w, (j0, j1) in enumerate(_windows(pos, near[i], tol)):
             r = rel[j0 : j1 + 1]
-            hulls.append(hull(np.einsum("jab,pb->jpa", r[:, :3, :3], p) + r[:, None, :3, 3]))
+            # scaled by 1 + 3e-4·((i + 2w) mod 4) about its centre (< 0.003 mm): neighbours
+            # in space or time never share a face exactly (see plan_follower)
+            q = cen[i] + (1.0 + 3e-4 * ((i + 2 * w) % 4)) * (p - cen[i])
+            hulls.append(hull(np.einsum("jab,pb->jpa", r[:, :3, :3], q) + r[:, None, :3, 3]))
             f = carve.feature[i].rstrip("0123456789")
             per_feature[f] = per_feature.get(f, 0) + 1
     info = {
