@@ -104,7 +104,7 @@ def preview(
     meshes: dict[str, trimesh.Trimesh],
     mech: dict[str, Any],
     fractions: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75),
-    max_faces: int = 6000,
+    max_faces: int = 30000,
 ) -> None:
     """Assembly at several driver angles, rendered with matplotlib (no display needed)."""
     import matplotlib
@@ -120,15 +120,24 @@ def preview(
     }
     fig = plt.figure(figsize=(4 * len(fractions), 4.4))
     rng = np.random.default_rng(0)
+    # fewer, larger triangles for drawing (manifold's simplify, 0.15 mm)
+    simple = {}
+    for name, m in meshes.items():
+        mm = m3.Mesh(
+            vert_properties=np.asarray(m.vertices, np.float32),
+            tri_verts=np.asarray(m.faces, np.uint32),
+        )
+        mm.merge()
+        s = m3.Manifold(mm).simplify(0.15).to_mesh()
+        simple[name] = (np.asarray(s.vert_properties)[:, :3], np.asarray(s.tri_verts))
     for a, t in enumerate(fractions):
         ax = fig.add_subplot(1, len(fractions), a + 1, projection="3d")
         scene = assembly_scene(meshes, mech, t)
         allv = []
         for name in ("support", "driver", "follower"):
-            geom = scene.geometry[name]
             tf = scene.graph.get(name)[0]
-            v = trimesh.transform_points(geom.vertices, tf)
-            f = geom.faces
+            v, f = simple[name]
+            v = trimesh.transform_points(v, tf)
             if len(f) > max_faces:
                 f = f[rng.choice(len(f), max_faces, replace=False)]
             tris = v[f]
@@ -138,7 +147,8 @@ def preview(
             base = np.array(colors[name])
             fc = np.column_stack([base[:3][None] * shade[:, None], np.full(len(f), base[3])])
             ax.add_collection3d(Poly3DCollection(tris, facecolors=fc, linewidths=0))
-            allv.append(v)
+            if name != "support":
+                allv.append(v)
         v = np.concatenate(allv)
         c, r = v.mean(axis=0), (v.max(axis=0) - v.min(axis=0)).max() / 2
         ax.set_xlim(c[0] - r, c[0] + r)
