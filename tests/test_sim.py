@@ -136,8 +136,8 @@ def test_cli_report(cli_run: tuple[int, dict, str], mech_dir: Path) -> None:
 
 @pytest.mark.xfail(
     strict=True,
-    reason="synthesized mechanisms are undercut by their own ridge near the contacts and"
-    " allow degrees of play at 0.2 mm clearance (see docs/sim.md, 'Findings')",
+    reason="the follower's ridges carve away designed driver contacts (mechanism.json"
+    " metrics.carved) and 0.2 mm clearance allows degrees of play (docs/sim.md, 'Findings')",
 )
 def test_1r1t_meets_acceptance(cli_run: tuple[int, dict, str]) -> None:
     _, summary, _ = cli_run
