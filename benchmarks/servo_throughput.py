@@ -46,11 +46,15 @@ def _measure(port: str, label: str, seconds: float) -> None:
                 raise RuntimeError("sync read failed")
 
         hz, cpu = _rate(raw, seconds)
-        print(f"{label:28s} sync read current+velocity+position (10 B): {hz:7.0f} Hz"
-              f"  (process CPU {100 * cpu:.0f} %)")
+        print(
+            f"{label:28s} sync read current+velocity+position (10 B): {hz:7.0f} Hz"
+            f"  (process CPU {100 * cpu:.0f} %)"
+        )
         hz, cpu = _rate(servo.read_state, seconds)
-        print(f"{label:28s} read_state(), full state block   (23 B): {hz:7.0f} Hz"
-              f"  (process CPU {100 * cpu:.0f} %)")
+        print(
+            f"{label:28s} read_state(), full state block   (23 B): {hz:7.0f} Hz"
+            f"  (process CPU {100 * cpu:.0f} %)"
+        )
         print(f"{label:28s} retries {bus.stats.retries}, failures {bus.stats.failures}")
         bus.servos.clear()
 
@@ -59,14 +63,25 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=3.0)
     args = ap.parse_args()
-    print(f"python {sys.version.split()[0]}, {os.cpu_count()} CPUs, return delay 500 us "
-          "(factory default)")
+    print(
+        f"python {sys.version.split()[0]}, {os.cpu_count()} CPUs, return delay 500 us "
+        "(factory default)"
+    )
     with VirtualBus(ids=[1]) as vb:
         _measure(vb.port, "in-process thread:", args.seconds)
     with tempfile.TemporaryDirectory() as tmp:
         link = os.path.join(tmp, "dxl")
-        proc = subprocess.Popen([sys.executable, "-c", "from mpcmech.cli import main; main()",
-                                 "servo-sim", "--link", link], stderr=subprocess.DEVNULL)
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-c",
+                "from mpcmech.cli import main; main()",
+                "servo-sim",
+                "--link",
+                link,
+            ],
+            stderr=subprocess.DEVNULL,
+        )
         try:
             for _ in range(400):
                 if os.path.islink(link):

@@ -18,7 +18,7 @@ from mpcmech.errors import CheckFailed, InputError
 from rig.camera_model import CameraIntrinsics
 
 _ARUCO_DICTS = {
-    name[len("DICT_"):].upper(): getattr(cv2.aruco, name)
+    name[len("DICT_") :].upper(): getattr(cv2.aruco, name)
     for name in dir(cv2.aruco)
     if name.startswith("DICT_")
 }
@@ -28,8 +28,9 @@ def parse_dictionary(name: str) -> int:
     """`5X5_100`, `DICT_5X5_100`, `APRILTAG_36h11` … → the OpenCV dictionary constant."""
     key = name.upper().removeprefix("DICT_")
     if key not in _ARUCO_DICTS:
-        raise InputError("--dict", None, f"unknown dictionary {name!r}; e.g. 5X5_100, 4X4_50, "
-                                         "APRILTAG_36H11")
+        raise InputError(
+            "--dict", None, f"unknown dictionary {name!r}; e.g. 5X5_100, 4X4_50, APRILTAG_36H11"
+        )
     return _ARUCO_DICTS[key]
 
 
@@ -60,8 +61,9 @@ class CharucoSpec:
     def texture(self, px_per_mm: float = 8.0) -> np.ndarray:
         """The printable board image (board frame x right, y down, origin top-left)."""
         w, h = self.size_mm
-        return self.board().generateImage((round(w * px_per_mm), round(h * px_per_mm)),
-                                          marginSize=0, borderBits=1)
+        return self.board().generateImage(
+            (round(w * px_per_mm), round(h * px_per_mm)), marginSize=0, borderBits=1
+        )
 
 
 def parse_squares(text: str) -> tuple[int, int]:
@@ -93,9 +95,12 @@ class CameraCalibration:
         return {
             "views_used": sum(v.used for v in self.views),
             "views": [
-                {"name": v.name, "corners": v.n_corners,
-                 **({"error_px": round(float(v.error_px), 4)} if v.error_px is not None else {}),
-                 **({} if v.used else {"rejected": v.reason})}
+                {
+                    "name": v.name,
+                    "corners": v.n_corners,
+                    **({"error_px": round(float(v.error_px), 4)} if v.error_px is not None else {}),
+                    **({} if v.used else {"rejected": v.reason}),
+                }
                 for v in self.views
             ],
             "coverage": round(float(self.coverage), 3),
@@ -103,8 +108,9 @@ class CameraCalibration:
         }
 
 
-def detect_charuco(image: np.ndarray, detector: cv2.aruco.CharucoDetector
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def detect_charuco(
+    image: np.ndarray, detector: cv2.aruco.CharucoDetector
+) -> tuple[np.ndarray, np.ndarray]:
     """ChArUco corners (N×2, refined sub-pixel) and their ids (N,); empty if none."""
     if image.ndim == 3:
         image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
@@ -114,8 +120,9 @@ def detect_charuco(image: np.ndarray, detector: cv2.aruco.CharucoDetector
     return cc.reshape(-1, 2).astype(np.float64), ci.ravel().astype(int)
 
 
-def _coverage(points: list[np.ndarray], size: tuple[int, int], grid: tuple[int, int] = (6, 4)
-              ) -> tuple[float, list[str]]:
+def _coverage(
+    points: list[np.ndarray], size: tuple[int, int], grid: tuple[int, int] = (6, 4)
+) -> tuple[float, list[str]]:
     w, h = size
     occ = np.zeros(grid[::-1], bool)
     for p in points:
@@ -123,8 +130,12 @@ def _coverage(points: list[np.ndarray], size: tuple[int, int], grid: tuple[int, 
         iy = np.clip((p[:, 1] / h * grid[1]).astype(int), 0, grid[1] - 1)
         occ[iy, ix] = True
     empty = []
-    names = {(0, 0): "top-left", (0, grid[0] - 1): "top-right", (grid[1] - 1, 0): "bottom-left",
-             (grid[1] - 1, grid[0] - 1): "bottom-right"}
+    names = {
+        (0, 0): "top-left",
+        (0, grid[0] - 1): "top-right",
+        (grid[1] - 1, 0): "bottom-left",
+        (grid[1] - 1, grid[0] - 1): "bottom-right",
+    }
     for (r, c), n in names.items():
         if not occ[r, c]:
             empty.append(n)
@@ -175,28 +186,39 @@ def calibrate_camera(
         if board.checkCharucoCornersCollinear(ids.reshape(-1, 1)):
             rep.reason = "corners are collinear"
             continue
-        op, ip = board.matchImagePoints(corners.reshape(-1, 1, 2).astype(np.float32),
-                                        ids.reshape(-1, 1))
+        op, ip = board.matchImagePoints(
+            corners.reshape(-1, 1, 2).astype(np.float32), ids.reshape(-1, 1)
+        )
         obj_pts.append(op.reshape(-1, 3).astype(np.float32))
         img_pts.append(ip.reshape(-1, 2).astype(np.float32))
         idx.append(len(reports) - 1)
     active = list(range(len(idx)))
     while True:
         if len(active) < min_views:
-            raise CheckFailed(f"camera calibration: only {len(active)} usable views "
-                              f"(need {min_views}); " + "; ".join(
-                                  f"{r.name}: {r.reason}" for r in reports if r.reason)[:400])
+            raise CheckFailed(
+                f"camera calibration: only {len(active)} usable views "
+                f"(need {min_views}); "
+                + "; ".join(f"{r.name}: {r.reason}" for r in reports if r.reason)[:400]
+            )
         assert size is not None
         rms, k, d, _, _, std_in, _, per_view = cv2.calibrateCameraExtended(
-            [obj_pts[i] for i in active], [img_pts[i] for i in active], size, None, None,
-            flags=flags)
+            [obj_pts[i] for i in active],
+            [img_pts[i] for i in active],
+            size,
+            None,
+            None,
+            flags=flags,
+        )
         per_view = per_view.ravel()
         med = float(np.median(per_view))
         worst = int(np.argmax(per_view))
-        if per_view[worst] > max(outlier_factor * med, outlier_floor_px) and len(active) > \
-                min_views:
-            reports[idx[active[worst]]].reason = (
-                f"reprojection outlier: {per_view[worst]:.2f} px RMS vs median {med:.2f} px")
+        if (
+            per_view[worst] > max(outlier_factor * med, outlier_floor_px)
+            and len(active) > min_views
+        ):
+            reports[
+                idx[active[worst]]
+            ].reason = f"reprojection outlier: {per_view[worst]:.2f} px RMS vs median {med:.2f} px"
             reports[idx[active[worst]]].error_px = float(per_view[worst])
             del active[worst]
             continue
@@ -210,6 +232,7 @@ def calibrate_camera(
         warnings.append(
             f"views cover {100 * cov:.0f}% of the image"
             + (f"; no corners near the {', '.join(empty)} corner(s)" if empty else "")
-            + ": distortion there is extrapolated — add views with the board near the edges")
+            + ": distortion there is extrapolated — add views with the board near the edges"
+        )
     intr = CameraIntrinsics(size, k, d.ravel(), float(rms))
     return CameraCalibration(intr, reports, cov, warnings, std_in.ravel()[:4])

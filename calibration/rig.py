@@ -70,8 +70,9 @@ class PivotResult:
         return d
 
 
-def pivot_calibration(poses_W: np.ndarray, joint_type: str,
-                      design: JointConstraint | None = None) -> PivotResult:
+def pivot_calibration(
+    poses_W: np.ndarray, joint_type: str, design: JointConstraint | None = None
+) -> PivotResult:
     """Fit the follower joint (centre for `ball`, axis for `revolute`/`cylindrical`) in W to
     tracked follower poses (N×4×4). Needs rotations that span the joint's freedom."""
     p = np.asarray(poses_W, float)
@@ -83,7 +84,7 @@ def pivot_calibration(poses_W: np.ndarray, joint_type: str,
         a_mat = np.concatenate([r, -np.broadcast_to(np.eye(3), r.shape)], axis=2).reshape(-1, 6)
         x, *_ = np.linalg.lstsq(a_mat, -t.reshape(-1), rcond=None)
         c_f, c_w = x[:3], x[3:]
-        res = (np.einsum("nij,j->ni", r, c_f) + t - c_w)
+        res = np.einsum("nij,j->ni", r, c_f) + t - c_w
         rms = float(np.sqrt(np.mean(np.sum(res**2, 1))))
         axis = design.axis if design is not None else np.array([0.0, 0.0, 1.0])
         joint = JointConstraint("ball", c_w, axis)
@@ -147,15 +148,24 @@ class PhaseResult:
     n_frames: int
 
     def to_dict(self) -> dict[str, Any]:
-        return {"offset_deg": float(np.rad2deg(self.offset_rad)), "direction": self.direction,
-                "rms_rotation_deg": float(self.rms_rotation_deg),
-                "rms_translation_mm": float(self.rms_translation_mm),
-                "n_frames": self.n_frames}
+        return {
+            "offset_deg": float(np.rad2deg(self.offset_rad)),
+            "direction": self.direction,
+            "rms_rotation_deg": float(self.rms_rotation_deg),
+            "rms_translation_mm": float(self.rms_translation_mm),
+            "n_frames": self.n_frames,
+        }
 
 
-def servo_phase(measured_W: np.ndarray, servo_angle_rad: np.ndarray, target_samples: np.ndarray,
-                *, translation_scale_mm: float = 20.0, directions: Sequence[int] = (1, -1),
-                grid: int = 1440) -> PhaseResult:
+def servo_phase(
+    measured_W: np.ndarray,
+    servo_angle_rad: np.ndarray,
+    target_samples: np.ndarray,
+    *,
+    translation_scale_mm: float = 20.0,
+    directions: Sequence[int] = (1, -1),
+    grid: int = 1440,
+) -> PhaseResult:
     """Phase offset φ0 between servo zero and motion t = 0 (t = direction·(θ − φ0)/2π).
 
     Distance per frame: rotation angle² + (translation / `translation_scale_mm`)². The grid
@@ -164,8 +174,7 @@ def servo_phase(measured_W: np.ndarray, servo_angle_rad: np.ndarray, target_samp
     meas = np.asarray(measured_W, float)
     theta = np.asarray(servo_angle_rad, float).ravel()
     if len(meas) != len(theta) or len(meas) < 3:
-        raise InputError("servo phase", None,
-                         "need ≥ 3 measured poses with one servo angle each")
+        raise InputError("servo phase", None, "need ≥ 3 measured poses with one servo angle each")
 
     def cost_terms(phi0: float, direction: int) -> tuple[np.ndarray, np.ndarray]:
         tgt = interpolate_poses(target_samples, direction * (theta - phi0) / (2 * np.pi))
@@ -182,15 +191,23 @@ def servo_phase(measured_W: np.ndarray, servo_angle_rad: np.ndarray, target_samp
     for direction in directions:
         costs = [cost(k * step, direction) for k in range(grid)]
         k = int(np.argmin(costs))
-        r = minimize_scalar(lambda p, d=direction: cost(p, d), bounds=((k - 1.5) * step,
-                            (k + 1.5) * step), method="bounded",
-                            options={"xatol": 1e-7})
+        r = minimize_scalar(
+            lambda p, d=direction: cost(p, d),
+            bounds=((k - 1.5) * step, (k + 1.5) * step),
+            method="bounded",
+            options={"xatol": 1e-7},
+        )
         if best is None or r.fun < best[0]:
             best = (float(r.fun), float(np.mod(r.x, 2 * np.pi)), direction)
     assert best is not None
     rot, tr = cost_terms(best[1], best[2])
-    return PhaseResult(best[1], best[2], float(np.rad2deg(np.sqrt(np.mean(rot**2)))),
-                       float(np.sqrt(np.mean(tr**2))), len(meas))
+    return PhaseResult(
+        best[1],
+        best[2],
+        float(np.rad2deg(np.sqrt(np.mean(rot**2)))),
+        float(np.sqrt(np.mean(tr**2))),
+        len(meas),
+    )
 
 
 # ---------------------------------------------------------------- tag offsets
@@ -207,9 +224,15 @@ class TagOffsetResult:
         return {
             "rms_before_px": float(self.rms_before_px),
             "rms_after_px": float(self.rms_after_px),
-            "tags": [dict(t.to_dict(), correction_deg=float(self.corrections[t.id][0]),
-                          correction_mm=float(self.corrections[t.id][1]))
-                     for t in self.tags if t.id in self.corrections],
+            "tags": [
+                dict(
+                    t.to_dict(),
+                    correction_deg=float(self.corrections[t.id][0]),
+                    correction_mm=float(self.corrections[t.id][1]),
+                )
+                for t in self.tags
+                if t.id in self.corrections
+            ],
         }
 
 
@@ -219,8 +242,13 @@ def _se3_mean(poses: np.ndarray) -> np.ndarray:
     return make_pose(r, poses[:, :3, 3].mean(0))
 
 
-def refine_tag_offsets(images: Sequence[np.ndarray | None], camera: CameraIntrinsics,
-                       tags: Sequence[TagSpec], *, min_frames: int = 5) -> TagOffsetResult:
+def refine_tag_offsets(
+    images: Sequence[np.ndarray | None],
+    camera: CameraIntrinsics,
+    tags: Sequence[TagSpec],
+    *,
+    min_frames: int = 5,
+) -> TagOffsetResult:
     """Refine follower tag poses (in the follower frame) from a sweep of frames.
 
     One sparse bundle adjustment over the follower pose of every frame and the pose of every
@@ -256,13 +284,16 @@ def refine_tag_offsets(images: Sequence[np.ndarray | None], camera: CameraIntrin
     col = {i: 6 * len(frames) + 6 * n for n, i in enumerate(free)}
     obs = [(f, i) for f, (det, _) in enumerate(frames) for i in det if i in refined_ids]
     seen = np.concatenate([frames[f][0][i].reshape(-1) for f, i in obs])
-    local = {i: spec[i].corners() @ design[i][:3, :3] - design[i][:3, 3] @ design[i][:3, :3]
-             for i in refined_ids}  # corners in the tag's own frame
+    local = {
+        i: spec[i].corners() @ design[i][:3, :3] - design[i][:3, 3] @ design[i][:3, :3]
+        for i in refined_ids
+    }  # corners in the tag's own frame
 
     def unpack(x: np.ndarray) -> tuple[np.ndarray, dict[int, np.ndarray]]:
-        fp = np.stack([make_pose(x[6 * f:6 * f + 3], x[6 * f + 3:6 * f + 6])
-                       for f in range(len(frames))])
-        xt = {i: make_pose(x[col[i]:col[i] + 3], x[col[i] + 3:col[i] + 6]) for i in free}
+        fp = np.stack(
+            [make_pose(x[6 * f : 6 * f + 3], x[6 * f + 3 : 6 * f + 6]) for f in range(len(frames))]
+        )
+        xt = {i: make_pose(x[col[i] : col[i] + 3], x[col[i] + 3 : col[i] + 6]) for i in free}
         xt[ref] = design[ref]
         return fp, xt
 
@@ -272,19 +303,20 @@ def refine_tag_offsets(images: Sequence[np.ndarray | None], camera: CameraIntrin
         for f, i in obs:
             t = fp[f] @ xt[i]
             pts.append(local[i] @ t[:3, :3].T + t[:3, 3])
-        uv, _ = cv2.projectPoints(np.concatenate(pts).reshape(-1, 1, 3), np.zeros(3),
-                                  np.zeros(3), k, d)
+        uv, _ = cv2.projectPoints(
+            np.concatenate(pts).reshape(-1, 1, 3), np.zeros(3), np.zeros(3), k, d
+        )
         return uv.reshape(-1) - seen
 
     x0 = np.concatenate(
         [np.concatenate([matrix_to_rotvec(p[:3, :3]), p[:3, 3]]) for _, p in frames]
-        + [np.concatenate([matrix_to_rotvec(design[i][:3, :3]), design[i][:3, 3]])
-           for i in free])
+        + [np.concatenate([matrix_to_rotvec(design[i][:3, :3]), design[i][:3, 3]]) for i in free]
+    )
     sparsity = lil_matrix((8 * len(obs), len(x0)), dtype=int)
     for row, (f, i) in enumerate(obs):
-        sparsity[8 * row:8 * row + 8, 6 * f:6 * f + 6] = 1
+        sparsity[8 * row : 8 * row + 8, 6 * f : 6 * f + 6] = 1
         if i in col:
-            sparsity[8 * row:8 * row + 8, col[i]:col[i] + 6] = 1
+            sparsity[8 * row : 8 * row + 8, col[i] : col[i] + 6] = 1
     r0 = residual(x0)
     sol = least_squares(residual, x0, jac_sparsity=sparsity, method="trf", x_scale="jac")
     _, xt = unpack(sol.x)
@@ -296,8 +328,10 @@ def refine_tag_offsets(images: Sequence[np.ndarray | None], camera: CameraIntrin
         if t.id in xt:
             pose = g_inv @ xt[t.id]
             delta = pose @ invert_pose(design[t.id])
-            corrections[t.id] = (float(np.rad2deg(rotation_angle(delta[:3, :3]))),
-                                 float(np.linalg.norm(pose[:3, 3] - design[t.id][:3, 3])))
+            corrections[t.id] = (
+                float(np.rad2deg(rotation_angle(delta[:3, :3]))),
+                float(np.linalg.norm(pose[:3, 3] - design[t.id][:3, 3])),
+            )
             out.append(TagSpec(t.id, t.size_mm, t.body, pose, t.family))
         else:
             out.append(t)
@@ -354,18 +388,26 @@ def load_rig_calibration(path: str | Path) -> RigCalibration:
     try:
         if "joint" in data:
             j = data["joint"]
-            joint = JointConstraint(j["type"], np.asarray(j["center"], float),
-                                    np.asarray(j["axis"], float))
-            cal.pivot = PivotResult(joint, np.asarray(j.get("center_follower", j["center"]),
-                                                      float), float(j.get("rms_mm", 0.0)),
-                                    int(j.get("n_poses", 0)), j.get("offset_from_design_mm"),
-                                    j.get("axis_error_deg"))
+            joint = JointConstraint(
+                j["type"], np.asarray(j["center"], float), np.asarray(j["axis"], float)
+            )
+            cal.pivot = PivotResult(
+                joint,
+                np.asarray(j.get("center_follower", j["center"]), float),
+                float(j.get("rms_mm", 0.0)),
+                int(j.get("n_poses", 0)),
+                j.get("offset_from_design_mm"),
+                j.get("axis_error_deg"),
+            )
         if "servo_phase" in data:
             s = data["servo_phase"]
-            cal.phase = PhaseResult(float(np.deg2rad(s["offset_deg"])), int(s.get("direction", 1)),
-                                    float(s.get("rms_rotation_deg", np.nan)),
-                                    float(s.get("rms_translation_mm", np.nan)),
-                                    int(s.get("n_frames", 0)))
+            cal.phase = PhaseResult(
+                float(np.deg2rad(s["offset_deg"])),
+                int(s.get("direction", 1)),
+                float(s.get("rms_rotation_deg", np.nan)),
+                float(s.get("rms_translation_mm", np.nan)),
+                int(s.get("n_frames", 0)),
+            )
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(src, "joint/servo_phase", f"malformed ({exc})") from None
     if "tag_offsets" in data:
@@ -374,10 +416,13 @@ def load_rig_calibration(path: str | Path) -> RigCalibration:
             raise InputError(src, "tag_offsets", "must be a mapping")
         entries = t.get("tags", [])
         tags = parse_tags(entries, src) if entries else []
-        corr = {int(e["id"]): (float(e.get("correction_deg", 0)), float(e.get("correction_mm", 0)))
-                for e in entries}
-        cal.tag_offsets = TagOffsetResult(tags, corr, float(t.get("rms_before_px", np.nan)),
-                                          float(t.get("rms_after_px", np.nan)))
+        corr = {
+            int(e["id"]): (float(e.get("correction_deg", 0)), float(e.get("correction_mm", 0)))
+            for e in entries
+        }
+        cal.tag_offsets = TagOffsetResult(
+            tags, corr, float(t.get("rms_before_px", np.nan)), float(t.get("rms_after_px", np.nan))
+        )
     return cal
 
 

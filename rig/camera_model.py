@@ -87,8 +87,9 @@ class CameraIntrinsics:
     def project(self, points_cam: np.ndarray) -> np.ndarray:
         """Project N×3 camera-frame points (mm) to N×2 distorted pixels."""
         pts = np.ascontiguousarray(np.asarray(points_cam, float).reshape(-1, 1, 3))
-        uv, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), self.camera_matrix,
-                                  self.dist_coeffs)
+        uv, _ = cv2.projectPoints(
+            pts, np.zeros(3), np.zeros(3), self.camera_matrix, self.dist_coeffs
+        )
         return uv.reshape(-1, 2)
 
     def to_dict(self) -> dict[str, Any]:
@@ -136,8 +137,9 @@ def load_camera_yaml(path: str | Path) -> CameraIntrinsics:
     except yaml.YAMLError as exc:
         raise InputError(src, None, f"not valid YAML ({str(exc).splitlines()[0]})") from None
     if not isinstance(data, dict):
-        raise InputError(src, None, "must be a YAML mapping with image_size, camera_matrix, "
-                                    "dist_coeffs")
+        raise InputError(
+            src, None, "must be a YAML mapping with image_size, camera_matrix, dist_coeffs"
+        )
     size = _matrix(src, data, "image_size", (2,))
     if np.any(size < 1) or np.any(size != np.round(size)):
         raise InputError(src, "image_size", "must be two positive integers [width, height]")
@@ -148,8 +150,9 @@ def load_camera_yaml(path: str | Path) -> CameraIntrinsics:
         raise InputError(src, "camera_matrix", "last row must be [0, 0, 1] and K upper-triangular")
     d = _matrix(src, data, "dist_coeffs", None).ravel()
     if d.size not in _DIST_LENGTHS:
-        raise InputError(src, "dist_coeffs",
-                         f"must have one of {list(_DIST_LENGTHS)} values, got {d.size}")
+        raise InputError(
+            src, "dist_coeffs", f"must have one of {list(_DIST_LENGTHS)} values, got {d.size}"
+        )
     rms = data.get("rms_px")
     if rms is not None:
         try:

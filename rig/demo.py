@@ -43,11 +43,11 @@ keyframes:
 """
 
 
-
 # The geometry stage runs end to end but its parts do not pass `mpcmech check` yet and a
 # 360-pose carve takes tens of minutes (docs/geometry.md): the demo skips it, says so, and
 # uses stand-in tags, until the stage is done.
 GEOMETRY_READY = False
+
 
 def _available(module: str) -> bool:
     try:
@@ -71,8 +71,10 @@ def _cli(args: list[str]) -> int:
     except SystemExit as exc:
         return int(exc.code or 0) if not isinstance(exc.code, str) else 1
     except Exception as exc:  # noqa: BLE001 - one stage's bug must not end the demo
-        click.echo(f"mpcmech: demo: `mpcmech {' '.join(args[:1])}` crashed: "
-                   f"{type(exc).__name__}: {exc}", err=True)
+        click.echo(
+            f"mpcmech: demo: `mpcmech {' '.join(args[:1])}` crashed: {type(exc).__name__}: {exc}",
+            err=True,
+        )
         return 1
     return 0
 
@@ -95,19 +97,21 @@ def _add_standin_tags(mech_path: Path) -> None:
         return
     tags, _ = example_layout()
     mech["tags"] = [t.to_dict() for t in tags]
-    mech["tags_source"] = ("stand-in: rig.simulated.camera.example_layout() (the geometry "
-                           "stage, which places the real tag pads, is not installed)")
+    mech["tags_source"] = (
+        "stand-in: rig.simulated.camera.example_layout() (the geometry "
+        "stage, which places the real tag pads, is not installed)"
+    )
     mech_path.write_text(json.dumps(mech))
 
 
-def run_demo(out: Path, *, workers: int = 2, quiet: bool = False,
-             rig_args: list[str] | None = None) -> int:
+def run_demo(
+    out: Path, *, workers: int = 2, quiet: bool = False, rig_args: list[str] | None = None
+) -> int:
     """Run the demo into `out`; returns the rig run's exit code (0 pass)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.monotonic()
-    echo: Callable[[str], None] = (lambda m: None) if quiet else (
-        lambda m: click.echo(m, err=True))
+    echo: Callable[[str], None] = (lambda m: None) if quiet else (lambda m: click.echo(m, err=True))
     q = ["--quiet"] if quiet else []
     notes: list[str] = []
 
@@ -123,8 +127,9 @@ def run_demo(out: Path, *, workers: int = 2, quiet: bool = False,
         motion = _motion_file(out)
         code = _cli(["synth", str(motion), "-o", str(out), "--workers", str(workers)])
         if code == 3 and mech_path.exists():
-            notes.append("synthesis did not meet all its targets (status failed); "
-                         "the best mechanism is used")
+            notes.append(
+                "synthesis did not meet all its targets (status failed); the best mechanism is used"
+            )
             echo("  note: " + notes[-1])
         elif code != 0:
             raise MpcmechError(f"demo: synthesis failed (exit {code})")
@@ -136,9 +141,11 @@ def run_demo(out: Path, *, workers: int = 2, quiet: bool = False,
         if code not in (0, 3):
             notes.append(f"mpcmech geometry exited {code}")
     else:
-        notes.append("geometry stage is work in progress (its parts fail mpcmech check and "
-                     "a full carve takes many minutes), skipped: the rig uses the vision "
-                     "module's example tag layout as a labelled stand-in")
+        notes.append(
+            "geometry stage is work in progress (its parts fail mpcmech check and "
+            "a full carve takes many minutes), skipped: the rig uses the vision "
+            "module's example tag layout as a labelled stand-in"
+        )
         echo("  " + notes[-1])
     if not json.loads(mech_path.read_text()).get("tags"):
         _add_standin_tags(mech_path)
@@ -159,13 +166,27 @@ def run_demo(out: Path, *, workers: int = 2, quiet: bool = False,
         if code not in (0, 3):
             notes.append(f"mpcmech sim exited {code}: the report has no MuJoCo prediction")
     else:
-        notes.append("physics stage (MuJoCo) not installed yet, skipped: the report says "
-                     "'no simulation found'")
+        notes.append(
+            "physics stage (MuJoCo) not installed yet, skipped: the report says "
+            "'no simulation found'"
+        )
         echo("  " + notes[-1])
 
     stage(5, "simulated rig run: mpcmech rig run --sim")
-    args = ["rig", "run", str(out), "--sim", "--direction", "both", "--rpm", "30",
-            "--periods", "1", *(rig_args or []), *q]
+    args = [
+        "rig",
+        "run",
+        str(out),
+        "--sim",
+        "--direction",
+        "both",
+        "--rpm",
+        "30",
+        "--periods",
+        "1",
+        *(rig_args or []),
+        *q,
+    ]
     code = _cli(args)
 
     stage(6, "report")

@@ -94,8 +94,16 @@ def describe_status_error(error: int) -> str:
 
 
 # Baud Rate (8) codes -> bit/s.
-BAUD_CODES = {0: 9600, 1: 57600, 2: 115200, 3: 1_000_000, 4: 2_000_000,
-              5: 3_000_000, 6: 4_000_000, 7: 4_500_000}
+BAUD_CODES = {
+    0: 9600,
+    1: 57600,
+    2: 115200,
+    3: 1_000_000,
+    4: 2_000_000,
+    5: 3_000_000,
+    6: 4_000_000,
+    7: 4_500_000,
+}
 
 # Operating Mode (11)
 MODE_CURRENT = 0
@@ -105,9 +113,14 @@ MODE_EXTENDED_POSITION = 4
 MODE_CURRENT_POSITION = 5
 MODE_PWM = 16
 
-MODE_NAMES = {MODE_CURRENT: "current", MODE_VELOCITY: "velocity", MODE_POSITION: "position",
-              MODE_EXTENDED_POSITION: "extended-position",
-              MODE_CURRENT_POSITION: "current-based-position", MODE_PWM: "pwm"}
+MODE_NAMES = {
+    MODE_CURRENT: "current",
+    MODE_VELOCITY: "velocity",
+    MODE_POSITION: "position",
+    MODE_EXTENDED_POSITION: "extended-position",
+    MODE_CURRENT_POSITION: "current-based-position",
+    MODE_PWM: "pwm",
+}
 
 # --- Control table addresses (X-series, Protocol 2.0) ---------------------------------------
 
@@ -199,64 +212,84 @@ class Field:
 
 def _common_fields() -> list[Field]:
     f = Field
-    return [
-        f("model_number", ADDR_MODEL_NUMBER, 2, "R"),
-        f("model_information", ADDR_MODEL_INFORMATION, 4, "R"),
-        f("firmware_version", ADDR_FIRMWARE_VERSION, 1, "R", 46),
-        f("id", ADDR_ID, 1, "RW", 1, 0, 252),
-        f("baud_rate", ADDR_BAUD_RATE, 1, "RW", 1, 0, 7),
-        f("return_delay_time", ADDR_RETURN_DELAY_TIME, 1, "RW", 250, 0, 254),
-        f("drive_mode", ADDR_DRIVE_MODE, 1, "RW", 0, 0, 13),
-        f("operating_mode", ADDR_OPERATING_MODE, 1, "RW", MODE_POSITION, 0, 16),
-        f("secondary_id", ADDR_SECONDARY_ID, 1, "RW", 255, 0, 255),
-        f("protocol_type", ADDR_PROTOCOL_TYPE, 1, "RW", 2, 1, 2),
-        f("homing_offset", ADDR_HOMING_OFFSET, 4, "RW", 0, -1_044_479, 1_044_479, True),
-        f("moving_threshold", ADDR_MOVING_THRESHOLD, 4, "RW", 10, 0, 1023),
-        f("temperature_limit", ADDR_TEMPERATURE_LIMIT, 1, "RW", 80, 0, 100),
-        f("pwm_limit", ADDR_PWM_LIMIT, 2, "RW", 885, 0, 885),
-        f("max_position_limit", ADDR_MAX_POSITION_LIMIT, 4, "RW", 4095, 0, 4095),
-        f("min_position_limit", ADDR_MIN_POSITION_LIMIT, 4, "RW", 0, 0, 4095),
-        f("shutdown", ADDR_SHUTDOWN, 1, "RW", 52, 0, 255),
-        f("torque_enable", ADDR_TORQUE_ENABLE, 1, "RW", 0, 0, 1),
-        f("led", ADDR_LED, 1, "RW", 0, 0, 1),
-        f("status_return_level", ADDR_STATUS_RETURN_LEVEL, 1, "RW", 2, 0, 2),
-        f("registered_instruction", ADDR_REGISTERED_INSTRUCTION, 1, "R"),
-        f("hardware_error_status", ADDR_HARDWARE_ERROR_STATUS, 1, "R"),
-        f("position_d_gain", ADDR_POSITION_D_GAIN, 2, "RW", 0, 0, 16383),
-        f("position_i_gain", ADDR_POSITION_I_GAIN, 2, "RW", 0, 0, 16383),
-        f("feedforward_2nd_gain", ADDR_FEEDFORWARD_2ND_GAIN, 2, "RW", 0, 0, 16383),
-        f("feedforward_1st_gain", ADDR_FEEDFORWARD_1ST_GAIN, 2, "RW", 0, 0, 16383),
-        f("bus_watchdog", ADDR_BUS_WATCHDOG, 1, "RW", 0, -1, 127, True),
-        f("goal_pwm", ADDR_GOAL_PWM, 2, "RW", 0, -885, 885, True),
-        f("goal_velocity", ADDR_GOAL_VELOCITY, 4, "RW", 0, -1023, 1023, True),
-        f("profile_acceleration", ADDR_PROFILE_ACCELERATION, 4, "RW", 0, 0, 32767),
-        f("profile_velocity", ADDR_PROFILE_VELOCITY, 4, "RW", 0, 0, 32767),
-        f("goal_position", ADDR_GOAL_POSITION, 4, "RW", 0, -1_048_575, 1_048_575, True),
-        f("realtime_tick", ADDR_REALTIME_TICK, 2, "R"),
-        f("moving", ADDR_MOVING, 1, "R"),
-        f("moving_status", ADDR_MOVING_STATUS, 1, "R"),
-        f("present_pwm", ADDR_PRESENT_PWM, 2, "R", signed=True),
-        f("present_velocity", ADDR_PRESENT_VELOCITY, 4, "R", signed=True),
-        f("present_position", ADDR_PRESENT_POSITION, 4, "R", signed=True),
-        f("velocity_trajectory", ADDR_VELOCITY_TRAJECTORY, 4, "R", signed=True),
-        f("position_trajectory", ADDR_POSITION_TRAJECTORY, 4, "R", signed=True),
-        f("present_input_voltage", ADDR_PRESENT_INPUT_VOLTAGE, 2, "R"),
-        f("present_temperature", ADDR_PRESENT_TEMPERATURE, 1, "R"),
-    ] + [
-        f(f"indirect_address_{i + 1}", ADDR_INDIRECT_ADDRESS_1 + 2 * i, 2, "RW",
-          ADDR_INDIRECT_DATA_1 + i, 64, TABLE_SIZE - 1)
-        for i in range(INDIRECT_COUNT)
-    ] + [
-        f(f"indirect_data_{i + 1}", ADDR_INDIRECT_DATA_1 + i, 1, "RW", 0, 0, 255)
-        for i in range(INDIRECT_COUNT)
-    ] + [
-        f(f"indirect_address_{i + 29}", ADDR_INDIRECT_ADDRESS_29 + 2 * i, 2, "RW",
-          ADDR_INDIRECT_DATA_29 + i, 64, TABLE_SIZE - 1)
-        for i in range(INDIRECT_COUNT)
-    ] + [
-        f(f"indirect_data_{i + 29}", ADDR_INDIRECT_DATA_29 + i, 1, "RW", 0, 0, 255)
-        for i in range(INDIRECT_COUNT)
-    ]
+    return (
+        [
+            f("model_number", ADDR_MODEL_NUMBER, 2, "R"),
+            f("model_information", ADDR_MODEL_INFORMATION, 4, "R"),
+            f("firmware_version", ADDR_FIRMWARE_VERSION, 1, "R", 46),
+            f("id", ADDR_ID, 1, "RW", 1, 0, 252),
+            f("baud_rate", ADDR_BAUD_RATE, 1, "RW", 1, 0, 7),
+            f("return_delay_time", ADDR_RETURN_DELAY_TIME, 1, "RW", 250, 0, 254),
+            f("drive_mode", ADDR_DRIVE_MODE, 1, "RW", 0, 0, 13),
+            f("operating_mode", ADDR_OPERATING_MODE, 1, "RW", MODE_POSITION, 0, 16),
+            f("secondary_id", ADDR_SECONDARY_ID, 1, "RW", 255, 0, 255),
+            f("protocol_type", ADDR_PROTOCOL_TYPE, 1, "RW", 2, 1, 2),
+            f("homing_offset", ADDR_HOMING_OFFSET, 4, "RW", 0, -1_044_479, 1_044_479, True),
+            f("moving_threshold", ADDR_MOVING_THRESHOLD, 4, "RW", 10, 0, 1023),
+            f("temperature_limit", ADDR_TEMPERATURE_LIMIT, 1, "RW", 80, 0, 100),
+            f("pwm_limit", ADDR_PWM_LIMIT, 2, "RW", 885, 0, 885),
+            f("max_position_limit", ADDR_MAX_POSITION_LIMIT, 4, "RW", 4095, 0, 4095),
+            f("min_position_limit", ADDR_MIN_POSITION_LIMIT, 4, "RW", 0, 0, 4095),
+            f("shutdown", ADDR_SHUTDOWN, 1, "RW", 52, 0, 255),
+            f("torque_enable", ADDR_TORQUE_ENABLE, 1, "RW", 0, 0, 1),
+            f("led", ADDR_LED, 1, "RW", 0, 0, 1),
+            f("status_return_level", ADDR_STATUS_RETURN_LEVEL, 1, "RW", 2, 0, 2),
+            f("registered_instruction", ADDR_REGISTERED_INSTRUCTION, 1, "R"),
+            f("hardware_error_status", ADDR_HARDWARE_ERROR_STATUS, 1, "R"),
+            f("position_d_gain", ADDR_POSITION_D_GAIN, 2, "RW", 0, 0, 16383),
+            f("position_i_gain", ADDR_POSITION_I_GAIN, 2, "RW", 0, 0, 16383),
+            f("feedforward_2nd_gain", ADDR_FEEDFORWARD_2ND_GAIN, 2, "RW", 0, 0, 16383),
+            f("feedforward_1st_gain", ADDR_FEEDFORWARD_1ST_GAIN, 2, "RW", 0, 0, 16383),
+            f("bus_watchdog", ADDR_BUS_WATCHDOG, 1, "RW", 0, -1, 127, True),
+            f("goal_pwm", ADDR_GOAL_PWM, 2, "RW", 0, -885, 885, True),
+            f("goal_velocity", ADDR_GOAL_VELOCITY, 4, "RW", 0, -1023, 1023, True),
+            f("profile_acceleration", ADDR_PROFILE_ACCELERATION, 4, "RW", 0, 0, 32767),
+            f("profile_velocity", ADDR_PROFILE_VELOCITY, 4, "RW", 0, 0, 32767),
+            f("goal_position", ADDR_GOAL_POSITION, 4, "RW", 0, -1_048_575, 1_048_575, True),
+            f("realtime_tick", ADDR_REALTIME_TICK, 2, "R"),
+            f("moving", ADDR_MOVING, 1, "R"),
+            f("moving_status", ADDR_MOVING_STATUS, 1, "R"),
+            f("present_pwm", ADDR_PRESENT_PWM, 2, "R", signed=True),
+            f("present_velocity", ADDR_PRESENT_VELOCITY, 4, "R", signed=True),
+            f("present_position", ADDR_PRESENT_POSITION, 4, "R", signed=True),
+            f("velocity_trajectory", ADDR_VELOCITY_TRAJECTORY, 4, "R", signed=True),
+            f("position_trajectory", ADDR_POSITION_TRAJECTORY, 4, "R", signed=True),
+            f("present_input_voltage", ADDR_PRESENT_INPUT_VOLTAGE, 2, "R"),
+            f("present_temperature", ADDR_PRESENT_TEMPERATURE, 1, "R"),
+        ]
+        + [
+            f(
+                f"indirect_address_{i + 1}",
+                ADDR_INDIRECT_ADDRESS_1 + 2 * i,
+                2,
+                "RW",
+                ADDR_INDIRECT_DATA_1 + i,
+                64,
+                TABLE_SIZE - 1,
+            )
+            for i in range(INDIRECT_COUNT)
+        ]
+        + [
+            f(f"indirect_data_{i + 1}", ADDR_INDIRECT_DATA_1 + i, 1, "RW", 0, 0, 255)
+            for i in range(INDIRECT_COUNT)
+        ]
+        + [
+            f(
+                f"indirect_address_{i + 29}",
+                ADDR_INDIRECT_ADDRESS_29 + 2 * i,
+                2,
+                "RW",
+                ADDR_INDIRECT_DATA_29 + i,
+                64,
+                TABLE_SIZE - 1,
+            )
+            for i in range(INDIRECT_COUNT)
+        ]
+        + [
+            f(f"indirect_data_{i + 29}", ADDR_INDIRECT_DATA_29 + i, 1, "RW", 0, 0, 255)
+            for i in range(INDIRECT_COUNT)
+        ]
+    )
 
 
 # --- Models -------------------------------------------------------------------------------
@@ -294,9 +327,18 @@ class ModelSpec:
         raise KeyError(name)
 
 
-def _make_model(name: str, number: int, *, current: bool, modes: tuple[int, ...],
-                stall_nm: float, stall_a: float, rpm: float, overrides: dict[str, dict],
-                extra: list[Field]) -> ModelSpec:
+def _make_model(
+    name: str,
+    number: int,
+    *,
+    current: bool,
+    modes: tuple[int, ...],
+    stall_nm: float,
+    stall_a: float,
+    rpm: float,
+    overrides: dict[str, dict],
+    extra: list[Field],
+) -> ModelSpec:
     fields: dict[int, Field] = {}
     for f in _common_fields() + extra:
         if f.name in overrides:
@@ -315,26 +357,53 @@ def _xm_extra(current_limit: int, velocity_limit: int) -> list[Field]:
         Field("velocity_i_gain", ADDR_VELOCITY_I_GAIN, 2, "RW", 1920, 0, 16383),
         Field("velocity_p_gain", ADDR_VELOCITY_P_GAIN, 2, "RW", 100, 0, 16383),
         Field("position_p_gain", ADDR_POSITION_P_GAIN, 2, "RW", 800, 0, 16383),
-        Field("goal_current", ADDR_GOAL_CURRENT, 2, "RW", 0, -current_limit, current_limit,
-              True),
+        Field("goal_current", ADDR_GOAL_CURRENT, 2, "RW", 0, -current_limit, current_limit, True),
         Field("present_current", ADDR_PRESENT_CURRENT, 2, "R", signed=True),
     ]
 
 
-XM_MODES = (MODE_CURRENT, MODE_VELOCITY, MODE_POSITION, MODE_EXTENDED_POSITION,
-            MODE_CURRENT_POSITION, MODE_PWM)
+XM_MODES = (
+    MODE_CURRENT,
+    MODE_VELOCITY,
+    MODE_POSITION,
+    MODE_EXTENDED_POSITION,
+    MODE_CURRENT_POSITION,
+    MODE_PWM,
+)
 XL_MODES = (MODE_VELOCITY, MODE_POSITION, MODE_EXTENDED_POSITION, MODE_PWM)
 
 MODELS: dict[str, ModelSpec] = {
     # Stall torque / current / no-load speed at 12 V from the e-manual specification tables.
     "XM430-W350": _make_model(
-        "XM430-W350", 1020, current=True, modes=XM_MODES, stall_nm=4.1, stall_a=2.3, rpm=46.0,
-        overrides={}, extra=_xm_extra(current_limit=1193, velocity_limit=200)),
+        "XM430-W350",
+        1020,
+        current=True,
+        modes=XM_MODES,
+        stall_nm=4.1,
+        stall_a=2.3,
+        rpm=46.0,
+        overrides={},
+        extra=_xm_extra(current_limit=1193, velocity_limit=200),
+    ),
     "XM430-W210": _make_model(
-        "XM430-W210", 1030, current=True, modes=XM_MODES, stall_nm=3.0, stall_a=2.3, rpm=77.0,
-        overrides={}, extra=_xm_extra(current_limit=1193, velocity_limit=330)),
+        "XM430-W210",
+        1030,
+        current=True,
+        modes=XM_MODES,
+        stall_nm=3.0,
+        stall_a=2.3,
+        rpm=77.0,
+        overrides={},
+        extra=_xm_extra(current_limit=1193, velocity_limit=330),
+    ),
     "XL430-W250": _make_model(
-        "XL430-W250", 1060, current=False, modes=XL_MODES, stall_nm=1.5, stall_a=1.4, rpm=61.0,
+        "XL430-W250",
+        1060,
+        current=False,
+        modes=XL_MODES,
+        stall_nm=1.5,
+        stall_a=1.4,
+        rpm=61.0,
         overrides={},
         extra=[
             Field("max_voltage_limit", ADDR_MAX_VOLTAGE_LIMIT, 2, "RW", 140, 60, 140),
@@ -345,7 +414,8 @@ MODELS: dict[str, ModelSpec] = {
             Field("position_p_gain", ADDR_POSITION_P_GAIN, 2, "RW", 640, 0, 16383),
             # No current sensing: 126 is Present Load, 0.1 % of maximum torque.
             Field("present_load", ADDR_PRESENT_LOAD, 2, "R", signed=True),
-        ]),
+        ],
+    ),
 }
 MODELS_BY_NUMBER: dict[int, ModelSpec] = {m.number: m for m in MODELS.values()}
 

@@ -35,15 +35,59 @@ from typing import Any
 
 import numpy as np
 
-SERVO_COLUMNS = ("phase", "time", "position_rad", "velocity_rad_s", "current_a", "load_fraction",
-                 "voltage_v", "temperature_c", "hardware_error", "moving",
-                 "position_trajectory_rad", "velocity_trajectory_rad_s", "logged_time")
-FRAME_COLUMNS = ("frame", "phase", "time", "file", "dropped",
-                 "true_qw", "true_qx", "true_qy", "true_qz", "true_x", "true_y", "true_z",
-                 "true_driver_rad")
-POSE_COLUMNS = ("frame", "found", "qw", "qx", "qy", "qz", "x", "y", "z", "n_tags", "reproj_px",
-                "joint_found", "jqw", "jqx", "jqy", "jqz", "jx", "jy", "jz", "joint_reproj_px",
-                "reason")
+SERVO_COLUMNS = (
+    "phase",
+    "time",
+    "position_rad",
+    "velocity_rad_s",
+    "current_a",
+    "load_fraction",
+    "voltage_v",
+    "temperature_c",
+    "hardware_error",
+    "moving",
+    "position_trajectory_rad",
+    "velocity_trajectory_rad_s",
+    "logged_time",
+)
+FRAME_COLUMNS = (
+    "frame",
+    "phase",
+    "time",
+    "file",
+    "dropped",
+    "true_qw",
+    "true_qx",
+    "true_qy",
+    "true_qz",
+    "true_x",
+    "true_y",
+    "true_z",
+    "true_driver_rad",
+)
+POSE_COLUMNS = (
+    "frame",
+    "found",
+    "qw",
+    "qx",
+    "qy",
+    "qz",
+    "x",
+    "y",
+    "z",
+    "n_tags",
+    "reproj_px",
+    "joint_found",
+    "jqw",
+    "jqx",
+    "jqy",
+    "jqz",
+    "jx",
+    "jy",
+    "jz",
+    "joint_reproj_px",
+    "reason",
+)
 
 
 def _fmt(v: Any) -> str:
@@ -140,10 +184,23 @@ class RunLog:
         self.event("phase", phase=phase, **data)
 
     def servo_state(self, st: Any, phase: str | None = None) -> None:
-        self.servo.append((phase or self.phase, st.time, st.position_rad, st.velocity_rad_s,
-                           st.current_a, st.load_fraction, st.voltage_v, st.temperature_c,
-                           st.hardware_error, st.moving, st.position_trajectory_rad,
-                           st.velocity_trajectory_rad_s, time.monotonic()))
+        self.servo.append(
+            (
+                phase or self.phase,
+                st.time,
+                st.position_rad,
+                st.velocity_rad_s,
+                st.current_a,
+                st.load_fraction,
+                st.voltage_v,
+                st.temperature_c,
+                st.hardware_error,
+                st.moving,
+                st.position_trajectory_rad,
+                st.velocity_trajectory_rad_s,
+                time.monotonic(),
+            )
+        )
 
     def close(self) -> None:
         self.servo.close()

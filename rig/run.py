@@ -153,8 +153,10 @@ class RigFaults:
                 elif name in ("drop", "corrupt", "latency", "seed"):
                     f.bus.append(spec)
                 else:
-                    raise ValueError("unknown fault (bus-lost, overload, jam, camera-lost, "
-                                     "camera-drop, drop, corrupt, latency, seed)")
+                    raise ValueError(
+                        "unknown fault (bus-lost, overload, jam, camera-lost, "
+                        "camera-drop, drop, corrupt, latency, seed)"
+                    )
             except ValueError as exc:
                 raise InputError("--fault", spec, str(exc)) from None
         return f
@@ -168,12 +170,14 @@ class FrameSink:
 
     recording: bool
 
-    def deliver(self, stamp: float, image: np.ndarray | None,
-                truth: tuple[np.ndarray, float] | None = None) -> None: ...
+    def deliver(
+        self, stamp: float, image: np.ndarray | None, truth: tuple[np.ndarray, float] | None = None
+    ) -> None: ...
 
 
-def _render_main(conn: Any, intr: Any, camera_pose: np.ndarray, tags: list, meshes: Any,
-                 options: Any) -> None:
+def _render_main(
+    conn: Any, intr: Any, camera_pose: np.ndarray, tags: list, meshes: Any, options: Any
+) -> None:
     from rig.simulated.camera import VirtualCamera
 
     cam = VirtualCamera(intr, camera_pose, tags, meshes=meshes, options=options)
@@ -192,16 +196,20 @@ class RenderProcess:
     ~40 ms of CPU that would otherwise hold this process's GIL against the servo loop and
     the virtual bus thread (the loop then misses the servo's bus watchdog)."""
 
-    def __init__(self, intr: Any, camera_pose: np.ndarray, tags: list, meshes: Any,
-                 options: Any) -> None:
+    def __init__(
+        self, intr: Any, camera_pose: np.ndarray, tags: list, meshes: Any, options: Any
+    ) -> None:
         import multiprocessing
 
         ctx = multiprocessing.get_context("spawn")  # no fork of a process with threads
         self.intrinsics = intr
         self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_render_main, name="virtual-camera-render",
-                                 args=(child, intr, camera_pose, tags, meshes, options),
-                                 daemon=True)
+        self._proc = ctx.Process(
+            target=_render_main,
+            name="virtual-camera-render",
+            args=(child, intr, camera_pose, tags, meshes, options),
+            daemon=True,
+        )
         self._proc.start()
         child.close()
 
@@ -222,8 +230,15 @@ class RenderProcess:
 class VirtualCameraSource:
     """Renders the plant's follower at `fps`; timestamps `latency_s` after exposure."""
 
-    def __init__(self, plant: Any, camera: Any, fps: float, latency_s: float,
-                 drop_rate: float = 0.0, seed: int = 0) -> None:
+    def __init__(
+        self,
+        plant: Any,
+        camera: Any,
+        fps: float,
+        latency_s: float,
+        drop_rate: float = 0.0,
+        seed: int = 0,
+    ) -> None:
         self.plant, self.camera = plant, camera
         self.period = 1.0 / fps
         self.latency_s = latency_s
@@ -243,8 +258,9 @@ class VirtualCameraSource:
         return img.shape[1], img.shape[0]
 
     def start(self, sink: FrameSink) -> None:
-        self._thread = threading.Thread(target=self._run, args=(sink,), name="virtual-camera",
-                                        daemon=True)
+        self._thread = threading.Thread(
+            target=self._run, args=(sink,), name="virtual-camera", daemon=True
+        )
         self._thread.start()
 
     def _run(self, sink: FrameSink) -> None:
@@ -310,8 +326,7 @@ class OpenCVCameraSource:
         return img.shape[1], img.shape[0]
 
     def start(self, sink: FrameSink) -> None:
-        self._thread = threading.Thread(target=self._run, args=(sink,), name="camera",
-                                        daemon=True)
+        self._thread = threading.Thread(target=self._run, args=(sink,), name="camera", daemon=True)
         self._thread.start()
 
     def _run(self, sink: FrameSink) -> None:
@@ -334,7 +349,8 @@ class OpenCVCameraSource:
                     sink.deliver(stamp, None)
                 if fails > 30 or self._is_file:
                     self.error = "camera stopped delivering frames" + (
-                        " (end of video)" if self._is_file else "")
+                        " (end of video)" if self._is_file else ""
+                    )
                     return
                 continue
             fails = 0
@@ -382,8 +398,9 @@ class FrameRecorder(FrameSink):
             self.recording = False
             self.phase = "idle"
 
-    def deliver(self, stamp: float, image: np.ndarray | None,
-                truth: tuple[np.ndarray, float] | None = None) -> None:
+    def deliver(
+        self, stamp: float, image: np.ndarray | None, truth: tuple[np.ndarray, float] | None = None
+    ) -> None:
         with self._lock:
             if not self.recording:
                 return
@@ -404,8 +421,9 @@ class FrameRecorder(FrameSink):
             now = time.monotonic()
             quiet = now - max(self.last_image, self.since)
             if quiet > self.timeout_s:
-                raise CameraLost(f"lost camera: no frame for {quiet:.1f} s "
-                                 f"({self.dropped} frames dropped)")
+                raise CameraLost(
+                    f"lost camera: no frame for {quiet:.1f} s ({self.dropped} frames dropped)"
+                )
 
     def _write(self) -> None:
         import cv2
@@ -461,21 +479,42 @@ def load_timing(path: Path) -> Timing | None:
     notes = yaml.safe_load(path.read_text()) or {}
     lat = notes.get("camera_latency_s")
     if lat is None:
-        raise InputError(str(path), "camera_latency_s",
-                         "missing: recalibrate with `mpcmech rig run --recalibrate`")
-    return Timing(cal.phase.offset_rad, cal.phase.direction, float(lat),
-                  float(notes.get("backlash_deg", 0.0)), cal.phase.rms_rotation_deg,
-                  cal.phase.rms_translation_mm, cal.phase.n_frames)
+        raise InputError(
+            str(path),
+            "camera_latency_s",
+            "missing: recalibrate with `mpcmech rig run --recalibrate`",
+        )
+    return Timing(
+        cal.phase.offset_rad,
+        cal.phase.direction,
+        float(lat),
+        float(notes.get("backlash_deg", 0.0)),
+        cal.phase.rms_rotation_deg,
+        cal.phase.rms_translation_mm,
+        cal.phase.n_frames,
+    )
 
 
 def save_timing(path: Path, timing: Timing, pivot: Any, rpm: float) -> None:
     from calibration.rig import PhaseResult, RigCalibration, save_rig_calibration
 
-    phase = PhaseResult(timing.phase_offset_rad, timing.direction, timing.rms_rotation_deg,
-                        timing.rms_translation_mm, timing.n_frames)
-    cal = RigCalibration(pivot=pivot, phase=phase, notes={
-        "camera_latency_s": float(timing.latency_s), "backlash_deg": float(timing.backlash_deg),
-        "calibration_rpm": float(rpm), "made_by": "mpcmech rig run (calibration sweeps)"})
+    phase = PhaseResult(
+        timing.phase_offset_rad,
+        timing.direction,
+        timing.rms_rotation_deg,
+        timing.rms_translation_mm,
+        timing.n_frames,
+    )
+    cal = RigCalibration(
+        pivot=pivot,
+        phase=phase,
+        notes={
+            "camera_latency_s": float(timing.latency_s),
+            "backlash_deg": float(timing.backlash_deg),
+            "calibration_rpm": float(rpm),
+            "made_by": "mpcmech rig run (calibration sweeps)",
+        },
+    )
     save_rig_calibration(path, cal)
 
 
@@ -485,8 +524,12 @@ def timing_from_log(log_events: list[dict[str, Any]]) -> Timing | None:
     if not cal:
         return None
     c = cal[-1]
-    return Timing(math.radians(c["phase_offset_deg"]), int(c["direction"]),
-                  float(c["camera_latency_ms"]) / 1000.0, float(c.get("backlash_deg", 0.0)))
+    return Timing(
+        math.radians(c["phase_offset_deg"]),
+        int(c["direction"]),
+        float(c["camera_latency_ms"]) / 1000.0,
+        float(c.get("backlash_deg", 0.0)),
+    )
 
 
 # ---------------------------------------------------------------- the run
@@ -499,11 +542,13 @@ def _read_mechanism(out: Path) -> tuple[dict[str, Any], list[Any], Any]:
     path = out / "mechanism.json"
     mech = load_mechanism(path)
     if not mech.get("tags"):
-        raise InputError(str(path), "tags", "missing: the tag layout comes from the geometry "
-                         "stage, run mpcmech geometry first")
+        raise InputError(
+            str(path),
+            "tags",
+            "missing: the tag layout comes from the geometry stage, run mpcmech geometry first",
+        )
     tags = parse_tags(mech["tags"], str(path))
-    if not any(t.body == "follower" for t in tags) or not any(t.body == "support"
-                                                             for t in tags):
+    if not any(t.body == "follower" for t in tags) or not any(t.body == "support" for t in tags):
         raise InputError(str(path), "tags", "needs tags on both the follower and the support")
     return mech, tags, JointConstraint.from_mechanism(mech, str(path))
 
@@ -547,16 +592,16 @@ def run_rig(opts: RunOptions) -> dict[str, Any]:
     if opts.sim:
         from rig.simulated.camera import example_intrinsics
 
-        intr = (load_camera_yaml(opts.camera_calib) if opts.camera_calib
-                else example_intrinsics())
+        intr = load_camera_yaml(opts.camera_calib) if opts.camera_calib else example_intrinsics()
     else:
         if not opts.port:
             raise InputError("--port", None, "needed (or --sim)")
         if not opts.camera:
             raise InputError("--camera", None, "needed (or --sim)")
         if not opts.camera_calib:
-            raise InputError("--camera-calib", None,
-                             "needed with a real camera (mpcmech calibrate camera)")
+            raise InputError(
+                "--camera-calib", None, "needed with a real camera (mpcmech calibrate camera)"
+            )
         intr = load_camera_yaml(opts.camera_calib)
     cal_file = calibration_path(out)
     timing = None if opts.recalibrate else load_timing(cal_file)
@@ -566,14 +611,24 @@ def run_rig(opts: RunOptions) -> dict[str, Any]:
 
     log = RunLog(log_dir)
     jam_a = 0.95 * opts.current_limit_a
-    log.event("start", mechanism=str(out / "mechanism.json"), sim=opts.sim, rpm=opts.rpm,
-              periods=opts.periods, direction=opts.direction, fps=opts.fps,
-              port=opts.port, camera=opts.camera, servo_id=opts.servo_id,
-              camera_calib=str(opts.camera_calib.resolve()) if opts.camera_calib else None,
-              jam_current_a=jam_a, current_limit_a=opts.current_limit_a,
-              clock="time.monotonic", sim_options=(opts.sim_options.__dict__ if opts.sim
-                                                   else None),
-              thresholds=opts.thresholds.to_dict())
+    log.event(
+        "start",
+        mechanism=str(out / "mechanism.json"),
+        sim=opts.sim,
+        rpm=opts.rpm,
+        periods=opts.periods,
+        direction=opts.direction,
+        fps=opts.fps,
+        port=opts.port,
+        camera=opts.camera,
+        servo_id=opts.servo_id,
+        camera_calib=str(opts.camera_calib.resolve()) if opts.camera_calib else None,
+        jam_current_a=jam_a,
+        current_limit_a=opts.current_limit_a,
+        clock="time.monotonic",
+        sim_options=(opts.sim_options.__dict__ if opts.sim else None),
+        thresholds=opts.thresholds.to_dict(),
+    )
     recorder = FrameRecorder(log, opts.camera_timeout_s)
     switch = sys.getswitchinterval()
     if opts.sim:
@@ -595,9 +650,12 @@ def run_rig(opts: RunOptions) -> dict[str, Any]:
         _say(opts, f"checking {source.name}")
         size = source.open()
         if tuple(size) != tuple(intr.image_size):
-            raise InputError(str(opts.camera_calib or "camera"), "image_size",
-                             f"camera gives {size[0]}x{size[1]}, calibration is "
-                             f"{intr.image_size[0]}x{intr.image_size[1]}")
+            raise InputError(
+                str(opts.camera_calib or "camera"),
+                "image_size",
+                f"camera gives {size[0]}x{size[1]}, calibration is "
+                f"{intr.image_size[0]}x{intr.image_size[1]}",
+            )
         source.start(recorder)
         _say(opts, f"checking servo {opts.servo_id} on {port}")
         # The virtual bus answers from a thread of this process: on a loaded machine it can
@@ -609,19 +667,30 @@ def run_rig(opts: RunOptions) -> dict[str, Any]:
 
             vmax = T.velocity_units_to_rad_s(bus.read_int(servo.id, T.ADDR_VELOCITY_LIMIT, 4))
             if opts.rpm * 2 * math.pi / 60 > vmax:
-                raise InputError("--rpm", None, f"{opts.rpm:g} rpm is above the servo's "
-                                 f"velocity limit ({vmax * 60 / (2 * math.pi):.1f} rpm)")
-            jam = JamDetector(current_a=jam_a if servo.has_current_sensing else None,
-                              load_fraction=None if servo.has_current_sensing else 0.9,
-                              following_error_rad=math.radians(opts.following_error_deg),
-                              window_s=0.1)
+                raise InputError(
+                    "--rpm",
+                    None,
+                    f"{opts.rpm:g} rpm is above the servo's "
+                    f"velocity limit ({vmax * 60 / (2 * math.pi):.1f} rpm)",
+                )
+            jam = JamDetector(
+                current_a=jam_a if servo.has_current_sensing else None,
+                load_fraction=None if servo.has_current_sensing else 0.9,
+                following_error_rad=math.radians(opts.following_error_deg),
+                window_s=0.1,
+            )
             rig = _Rig(bus, servo, source, recorder, log, jam, vbus, plant, faults)
             try:
                 if timing is None:
                     timing = _calibrate(opts, rig, mech, tags, joint, intr, cal_file)
-                log.event("calibration", phase_offset_deg=math.degrees(timing.phase_offset_rad),
-                          direction=timing.direction, camera_latency_ms=1000 * timing.latency_s,
-                          backlash_deg=timing.backlash_deg, source=str(cal_file))
+                log.event(
+                    "calibration",
+                    phase_offset_deg=math.degrees(timing.phase_offset_rad),
+                    direction=timing.direction,
+                    camera_latency_ms=1000 * timing.latency_s,
+                    backlash_deg=timing.backlash_deg,
+                    source=str(cal_file),
+                )
                 _measure(opts, rig, timing)
             except AbortedSafely as exc:
                 aborted = exc
@@ -659,15 +728,24 @@ def run_rig(opts: RunOptions) -> dict[str, Any]:
     if aborted is not None and interrupted:
         raise aborted
     _say(opts, "tracking the frames")
-    summary = report_from_log(out, mech=mech, tags=tags, joint=joint, intr=intr,
-                              timing=timing, thresholds=opts.thresholds, progress=opts.progress)
+    summary = report_from_log(
+        out,
+        mech=mech,
+        tags=tags,
+        joint=joint,
+        intr=intr,
+        timing=timing,
+        thresholds=opts.thresholds,
+        progress=opts.progress,
+    )
     if aborted is not None:
         raise AbortedSafely(f"{aborted}; partial report in {out / 'rig' / 'report.html'}")
     return summary
 
 
-def _start_sim(opts: RunOptions, mech: dict, tags: list, intr: Any, faults: RigFaults | None
-               ) -> tuple[Any, Any, VirtualCameraSource]:
+def _start_sim(
+    opts: RunOptions, mech: dict, tags: list, intr: Any, faults: RigFaults | None
+) -> tuple[Any, Any, VirtualCameraSource]:
     from rig.simulated.camera import RenderOptions, example_camera_pose
     from rig.simulated.plant import KinematicPlant, PlantConfig
     from rig.simulated.servo_bus import FaultConfig, VirtualBus
@@ -677,16 +755,24 @@ def _start_sim(opts: RunOptions, mech: dict, tags: list, intr: Any, faults: RigF
     vbus = VirtualBus(ids=[opts.servo_id], faults=fc).start()
     global last_virtual_bus
     last_virtual_bus = vbus
-    plant = KinematicPlant(mech, PlantConfig(so.backlash_deg, so.compliance_deg_per_nm,
-                                             so.friction_nm, so.phase_offset_deg))
+    plant = KinematicPlant(
+        mech,
+        PlantConfig(so.backlash_deg, so.compliance_deg_per_nm, so.friction_nm, so.phase_offset_deg),
+    )
     plant.attach(vbus, opts.servo_id)
     # Follower hull from the tag layout: a grey box under the follower tags, so it hides
     # support tags behind it as the printed part would.
     meshes = _follower_hull(tags)
-    cam = RenderProcess(intr, example_camera_pose(), tags, meshes,
-                        RenderOptions(noise_sigma=so.noise_sigma, seed=so.seed))
-    source = VirtualCameraSource(plant, cam, opts.fps, so.camera_latency_s,
-                                 faults.camera_drop if faults else 0.0, so.seed)
+    cam = RenderProcess(
+        intr,
+        example_camera_pose(),
+        tags,
+        meshes,
+        RenderOptions(noise_sigma=so.noise_sigma, seed=so.seed),
+    )
+    source = VirtualCameraSource(
+        plant, cam, opts.fps, so.camera_latency_s, faults.camera_drop if faults else 0.0, so.seed
+    )
     return vbus, plant, source
 
 
@@ -713,9 +799,12 @@ def _on_state(rig: _Rig, moving: bool = False) -> Callable[[Any], None]:
         if last["pos"] is None or abs(st.position_rad - last["pos"]) > 0.01:
             last["pos"], last["since"] = st.position_rad, st.time
         elif st.time - last["since"] > STALL_S:
-            raise ServoStalled(f"servo {st.id} stopped turning at driver angle "
-                               f"{math.degrees(st.position_rad):.1f}° for {STALL_S:.1f} s "
-                               "although commanded (blocked, or its bus watchdog tripped)")
+            raise ServoStalled(
+                f"servo {st.id} stopped turning at driver angle "
+                f"{math.degrees(st.position_rad):.1f}° for {STALL_S:.1f} s "
+                "although commanded (blocked, or its bus watchdog tripped)"
+            )
+
     return cb
 
 
@@ -725,9 +814,13 @@ def _sweep(opts: RunOptions, rig: _Rig, phase: str, rad_s: float, until: float) 
     # A sample before the camera starts: every frame of the phase lies inside its servo log.
     rig.log.servo_state(rig.servo.read_state())
     rig.recorder.start_phase(phase)
-    rig.servo.run_velocity(rad_s, until_rad=until, jam=rig.jam,
-                           on_state=_on_state(rig, moving=True),
-                           period_s=1.0 / opts.servo_rate_hz)
+    rig.servo.run_velocity(
+        rad_s,
+        until_rad=until,
+        jam=rig.jam,
+        on_state=_on_state(rig, moving=True),
+        period_s=1.0 / opts.servo_rate_hz,
+    )
     # let the last frames of the phase arrive (their exposure is before the stop)
     end = time.monotonic() + 0.15
     while time.monotonic() < end:
@@ -747,8 +840,11 @@ def _watchdog_s(opts: RunOptions) -> float:
 
 
 def _configure_velocity(opts: RunOptions, rig: _Rig) -> None:
-    rig.servo.configure(mode="velocity", profile_acceleration_rad_s2=_accel(opts),
-                        current_limit_a=opts.current_limit_a)
+    rig.servo.configure(
+        mode="velocity",
+        profile_acceleration_rad_s2=_accel(opts),
+        current_limit_a=opts.current_limit_a,
+    )
 
 
 def _accel(opts: RunOptions) -> float:
@@ -761,8 +857,12 @@ def _home(opts: RunOptions, rig: _Rig, timing: Timing | None) -> None:
     """Extended-position move to motion t = 0 (servo zero when not yet calibrated)."""
     s = rig.servo
     w = opts.rpm * 2 * math.pi / 60
-    s.configure(mode="extended", profile_velocity_rad_s=w, profile_acceleration_rad_s2=_accel(
-        opts), current_limit_a=opts.current_limit_a)
+    s.configure(
+        mode="extended",
+        profile_velocity_rad_s=w,
+        profile_acceleration_rad_s2=_accel(opts),
+        current_limit_a=opts.current_limit_a,
+    )
     with rig.bus.guard(servo_watchdog_s=_watchdog_s(opts), host_watchdog_s=_host_wd(opts)):
         s.torque_on()
         pos = s.read_state().position_rad
@@ -773,8 +873,9 @@ def _home(opts: RunOptions, rig: _Rig, timing: Timing | None) -> None:
     _configure_velocity(opts, rig)
 
 
-def _calibrate(opts: RunOptions, rig: _Rig, mech: dict, tags: list, joint: Any, intr: Any,
-               cal_file: Path) -> Timing:
+def _calibrate(
+    opts: RunOptions, rig: _Rig, mech: dict, tags: list, joint: Any, intr: Any, cal_file: Path
+) -> Timing:
     """Calibration sweeps: one period forward and back at the run speed and half a period
     forward at a quarter of it; then φ0, direction, camera latency (and any dead band) are
     fitted."""
@@ -813,13 +914,22 @@ def _calibrate(opts: RunOptions, rig: _Rig, mech: dict, tags: list, joint: Any, 
     with contextlib.suppress(Exception):
         pivot = pivot_calibration(m.free, joint.type, joint)
     save_timing(cal_file, timing, pivot, opts.rpm)
-    rig.log.event("calibrated", file=str(cal_file), phase_offset_deg=math.degrees(
-        timing.phase_offset_rad), direction=timing.direction, camera_latency_ms=1000 *
-        timing.latency_s, backlash_deg=timing.backlash_deg,
-        rms_rotation_deg=timing.rms_rotation_deg, frames=timing.n_frames)
-    _say(opts, f"rig calibration: phase {math.degrees(timing.phase_offset_rad):.2f}°, camera "
-               f"latency {1000 * timing.latency_s:.1f} ms, dead band {timing.backlash_deg:.2f}°"
-               f" -> {cal_file}")
+    rig.log.event(
+        "calibrated",
+        file=str(cal_file),
+        phase_offset_deg=math.degrees(timing.phase_offset_rad),
+        direction=timing.direction,
+        camera_latency_ms=1000 * timing.latency_s,
+        backlash_deg=timing.backlash_deg,
+        rms_rotation_deg=timing.rms_rotation_deg,
+        frames=timing.n_frames,
+    )
+    _say(
+        opts,
+        f"rig calibration: phase {math.degrees(timing.phase_offset_rad):.2f}°, camera "
+        f"latency {1000 * timing.latency_s:.1f} ms, dead band {timing.backlash_deg:.2f}°"
+        f" -> {cal_file}",
+    )
     return timing
 
 
@@ -836,6 +946,7 @@ def _arm_faults(rig: _Rig) -> None:
         def fire() -> None:
             rig.log.event("fault", what=what, injected=True)
             fn()
+
         t = threading.Timer(delay, fire)
         t.daemon = True
         t.start()
@@ -847,6 +958,7 @@ def _arm_faults(rig: _Rig) -> None:
 
     def lose_camera() -> None:
         rig.source.lost_from = time.monotonic()
+
     at(f.camera_lost_s, "camera frames lost", lose_camera)
 
 
@@ -856,8 +968,11 @@ def _measure(opts: RunOptions, rig: _Rig, timing: Timing) -> None:
     w = timing.direction * opts.rpm * 2 * math.pi / 60
     turn = timing.direction * 2 * math.pi * opts.periods
     s = rig.servo
-    _say(opts, f"running {opts.periods:g} period(s) forward at {opts.rpm:g} rpm"
-         + (" and back" if opts.direction == "both" else ""))
+    _say(
+        opts,
+        f"running {opts.periods:g} period(s) forward at {opts.rpm:g} rpm"
+        + (" and back" if opts.direction == "both" else ""),
+    )
     with rig.bus.guard(servo_watchdog_s=_watchdog_s(opts), host_watchdog_s=_host_wd(opts)):
         s.torque_on()
         p0 = s.read_state().position_rad
@@ -867,11 +982,18 @@ def _measure(opts: RunOptions, rig: _Rig, timing: Timing) -> None:
             _sweep(opts, rig, "backward", -w, p0)
 
 
-def report_from_log(out: Path, *, mech: dict | None = None, tags: list | None = None,
-                    joint: Any = None, intr: Any = None, timing: Timing | None = None,
-                    thresholds: Thresholds | None = None, progress: Progress | None = None,
-                    camera_calib: Path | None = None
-                    ) -> dict[str, Any]:
+def report_from_log(
+    out: Path,
+    *,
+    mech: dict | None = None,
+    tags: list | None = None,
+    joint: Any = None,
+    intr: Any = None,
+    timing: Timing | None = None,
+    thresholds: Thresholds | None = None,
+    progress: Progress | None = None,
+    camera_calib: Path | None = None,
+) -> dict[str, Any]:
     """Track what is untracked, then analyze and write the report (`mpcmech rig report`)."""
     from rig.log import read_events
     from rig.report import track_log
@@ -890,15 +1012,19 @@ def report_from_log(out: Path, *, mech: dict | None = None, tags: list | None = 
         from rig.simulated.camera import example_intrinsics
 
         camera_calib = camera_calib or start.get("camera_calib")  # the one the run used
-        intr = (load_camera_yaml(camera_calib) if camera_calib
-                else example_intrinsics() if start.get("sim") else None)
+        intr = (
+            load_camera_yaml(camera_calib)
+            if camera_calib
+            else example_intrinsics()
+            if start.get("sim")
+            else None
+        )
         if intr is None:
             raise InputError("--camera-calib", None, "needed to track a real camera's frames")
     if timing is None:
         timing = timing_from_log(events) or load_timing(calibration_path(out))
     if thresholds is None:
-        thresholds = Thresholds(**start["thresholds"]) if start.get("thresholds") \
-            else Thresholds()
+        thresholds = Thresholds(**start["thresholds"]) if start.get("thresholds") else Thresholds()
     tracker = Tracker(intr, tags, joint)
     n = track_log(log_dir, tracker, progress=None)
     if progress is not None and n:

@@ -85,21 +85,23 @@ class ServoStatusError(ServoError):
 class HardwareFault(ServoError):
     """The servo reports a hardware error (overload, voltage, overheating, ...)."""
 
-    def __init__(self, dxl_id: int, bits: int, position_rad: float | None,
-                 note: str = "") -> None:
+    def __init__(self, dxl_id: int, bits: int, position_rad: float | None, note: str = "") -> None:
         self.dxl_id = dxl_id
         self.bits = bits
         self.position_rad = position_rad
         where = f" at driver angle {_deg(position_rad)}" if position_rad is not None else ""
         super().__init__(
-            f"servo {dxl_id} hardware error: {T.describe_hardware_error(bits)}{where}{note}")
+            f"servo {dxl_id} hardware error: {T.describe_hardware_error(bits)}{where}{note}"
+        )
 
 
 class JamDetected(ServoError):
     def __init__(self, event: JamEvent) -> None:
         self.event = event
-        super().__init__(f"jam on servo {event.servo_id} at driver angle "
-                         f"{_deg(event.position_rad)}: {event.reason}")
+        super().__init__(
+            f"jam on servo {event.servo_id} at driver angle "
+            f"{_deg(event.position_rad)}: {event.reason}"
+        )
 
 
 class WatchdogExpired(ServoError):
@@ -177,13 +179,14 @@ def _block_offsets(direct: bool) -> dict[int, int]:
 _DIRECT_LEN = T.ADDR_PRESENT_TEMPERATURE + 1 - T.ADDR_HARDWARE_ERROR_STATUS
 
 
-def _decode_state(dxl_id: int, model: T.ModelSpec, data: bytes, direct: bool,
-                  stamp: float) -> ServoState:
+def _decode_state(
+    dxl_id: int, model: T.ModelSpec, data: bytes, direct: bool, stamp: float
+) -> ServoState:
     off = _block_offsets(direct)
 
     def get(addr: int, size: int, signed: bool = False) -> int:
         i = off[addr]
-        return T.unpack(data[i:i + size], signed)
+        return T.unpack(data[i : i + size], signed)
 
     raw_effort = get(T.ADDR_PRESENT_CURRENT, 2, True)
     return ServoState(
@@ -192,15 +195,15 @@ def _decode_state(dxl_id: int, model: T.ModelSpec, data: bytes, direct: bool,
         position_rad=T.ticks_to_rad(get(T.ADDR_PRESENT_POSITION, 4, True)),
         velocity_rad_s=T.velocity_units_to_rad_s(get(T.ADDR_PRESENT_VELOCITY, 4, True)),
         current_a=T.current_units_to_a(raw_effort) if model.has_current_sensing else None,
-        load_fraction=None if model.has_current_sensing
-        else raw_effort * T.LOAD_FRACTION_PER_UNIT,
+        load_fraction=None if model.has_current_sensing else raw_effort * T.LOAD_FRACTION_PER_UNIT,
         voltage_v=get(T.ADDR_PRESENT_INPUT_VOLTAGE, 2) * T.V_PER_VOLTAGE_UNIT,
         temperature_c=float(get(T.ADDR_PRESENT_TEMPERATURE, 1)),
         hardware_error=get(T.ADDR_HARDWARE_ERROR_STATUS, 1),
         moving=bool(get(T.ADDR_MOVING, 1)),
         position_trajectory_rad=T.ticks_to_rad(get(T.ADDR_POSITION_TRAJECTORY, 4, True)),
         velocity_trajectory_rad_s=T.velocity_units_to_rad_s(
-            get(T.ADDR_VELOCITY_TRAJECTORY, 4, True)),
+            get(T.ADDR_VELOCITY_TRAJECTORY, 4, True)
+        ),
     )
 
 
@@ -221,8 +224,9 @@ class _Port(PortHandler):
 
     def __init__(self, port_name: str, latency_timer_ms: float | None = None) -> None:
         super().__init__(port_name)
-        self.latency_timer_ms = (latency_timer_ms if latency_timer_ms is not None
-                                 else _sysfs_latency_timer(port_name))
+        self.latency_timer_ms = (
+            latency_timer_ms if latency_timer_ms is not None else _sysfs_latency_timer(port_name)
+        )
 
     def setupPort(self, cflag_baud: int) -> bool:  # noqa: N802 (SDK name)
         ok = super().setupPort(cflag_baud)
@@ -231,8 +235,9 @@ class _Port(PortHandler):
 
     def setPacketTimeout(self, packet_length: int) -> None:  # noqa: N802
         self.packet_start_time = self.getCurrentTime()
-        self.packet_timeout = (self.tx_time_per_byte * packet_length
-                               + self.latency_timer_ms * 2.0 + 2.0)
+        self.packet_timeout = (
+            self.tx_time_per_byte * packet_length + self.latency_timer_ms * 2.0 + 2.0
+        )
 
 
 PTY_LATENCY_MS = 32.0
@@ -286,8 +291,14 @@ class ServoBus:
     off between two cycles of the control loop.
     """
 
-    def __init__(self, port: str, baudrate: int = DEFAULT_BAUD, *, retries: int = 3,
-                 latency_timer_ms: float | None = None) -> None:
+    def __init__(
+        self,
+        port: str,
+        baudrate: int = DEFAULT_BAUD,
+        *,
+        retries: int = 3,
+        latency_timer_ms: float | None = None,
+    ) -> None:
         self.port_name = str(port)
         self.baudrate = int(baudrate)
         self.retries = int(retries)
@@ -340,15 +351,17 @@ class ServoBus:
 
     # transactions
 
-    def _call(self, what: str, fn: Callable[[], tuple[int, int]],
-              *, dxl_id: int | None = None) -> int:
+    def _call(
+        self, what: str, fn: Callable[[], tuple[int, int]], *, dxl_id: int | None = None
+    ) -> int:
         """Run one SDK transaction with retries. `fn` returns (comm_result, error)."""
         if self._port is None:
             raise BusError(f"{self.port_name}: bus is not open")
         if self._watchdog is not None and self._watchdog.expired:
             raise WatchdogExpired(
                 f"control loop stalled for more than {self._watchdog.timeout_s:.2f} s; "
-                "watchdog turned torque off")
+                "watchdog turned torque off"
+            )
         comm = COMM_SUCCESS
         with self.lock:
             for attempt in range(self.retries + 1):
@@ -358,13 +371,11 @@ class ServoBus:
                 except (serial.SerialException, OSError, termios.error) as exc:
                     # termios.error: tcflush on a port whose other side has gone.
                     self.stats.failures += 1
-                    why = ("device disconnected" if "readiness to read" in str(exc)
-                           else str(exc))
+                    why = "device disconnected" if "readiness to read" in str(exc) else str(exc)
                     raise BusLost(f"{self.port_name}: bus lost during {what}: {why}") from None
                 if comm == COMM_SUCCESS:
                     if error & ~T.ERRBIT_ALERT:
-                        raise ServoStatusError(dxl_id if dxl_id is not None else -1, what,
-                                               error)
+                        raise ServoStatusError(dxl_id if dxl_id is not None else -1, what, error)
                     return error
                 if comm == COMM_RX_TIMEOUT:
                     self.stats.rx_timeouts += 1
@@ -375,8 +386,10 @@ class ServoBus:
                 if attempt < self.retries:
                     self.stats.retries += 1
         self.stats.failures += 1
-        raise BusError(f"{self.port_name}: {what}: {self._ph.getTxRxResult(comm).strip()} "
-                       f"after {self.retries + 1} attempts")
+        raise BusError(
+            f"{self.port_name}: {what}: {self._ph.getTxRxResult(comm).strip()} "
+            f"after {self.retries + 1} attempts"
+        )
 
     @property
     def port(self) -> PortHandler:
@@ -437,8 +450,9 @@ class ServoBus:
     def read_int(self, dxl_id: int, address: int, size: int, signed: bool = False) -> int:
         return T.unpack(self.read(dxl_id, address, size), signed)
 
-    def write(self, dxl_id: int, address: int, data: bytes | Sequence[int],
-              what: str | None = None) -> None:
+    def write(
+        self, dxl_id: int, address: int, data: bytes | Sequence[int], what: str | None = None
+    ) -> None:
         payload = list(bytes(data))
 
         def fn() -> tuple[int, int]:
@@ -446,8 +460,9 @@ class ServoBus:
 
         self._call(what or f"write {len(payload)} bytes at {address}", fn, dxl_id=dxl_id)
 
-    def write_int(self, dxl_id: int, address: int, size: int, value: int,
-                  what: str | None = None) -> None:
+    def write_int(
+        self, dxl_id: int, address: int, size: int, value: int, what: str | None = None
+    ) -> None:
         self.write(dxl_id, address, T.pack(value, size), what)
 
     def reboot(self, dxl_id: int) -> None:
@@ -463,8 +478,13 @@ class ServoBus:
         group = GroupSyncRead(self.port, self._ph, address, length)
         for i in ids:
             group.addParam(i)
-        self._call(f"sync read {length} bytes at {address}", lambda: (_check_length(
-            group.txRxPacket(), [group.data_dict[i] for i in ids], length), 0))
+        self._call(
+            f"sync read {length} bytes at {address}",
+            lambda: (
+                _check_length(group.txRxPacket(), [group.data_dict[i] for i in ids], length),
+                0,
+            ),
+        )
         return {i: bytes(group.data_dict[i]) for i in ids}
 
     def sync_write(self, address: int, size: int, values: dict[int, int]) -> None:
@@ -479,10 +499,12 @@ class ServoBus:
         group = GroupBulkRead(self.port, self._ph)
         for i, addr, length in requests:
             group.addParam(i, addr, length)
+
         def fn() -> tuple[int, int]:
             comm = group.txRxPacket()
-            if comm == COMM_SUCCESS and any(len(group.data_dict[i][0]) != n
-                                            for i, _, n in requests):
+            if comm == COMM_SUCCESS and any(
+                len(group.data_dict[i][0]) != n for i, _, n in requests
+            ):
                 comm = COMM_RX_CORRUPT
             return comm, 0
 
@@ -531,8 +553,13 @@ class ServoBus:
         group, direct = self._sync_readers[key]
         t0 = time.monotonic()
         length = group.data_length
-        self._call("sync read of state", lambda: (_check_length(
-            group.txRxPacket(), [group.data_dict[i] for i in ids], length), 0))
+        self._call(
+            "sync read of state",
+            lambda: (
+                _check_length(group.txRxPacket(), [group.data_dict[i] for i in ids], length),
+                0,
+            ),
+        )
         stamp = 0.5 * (t0 + time.monotonic())  # the reply was made about half-way
         states = {}
         for s in servos:
@@ -577,8 +604,9 @@ class ServoBus:
     # safety
 
     @contextlib.contextmanager
-    def guard(self, *, host_watchdog_s: float | None = 1.0,
-              servo_watchdog_s: float | None = 0.1) -> Iterator[ServoBus]:
+    def guard(
+        self, *, host_watchdog_s: float | None = 1.0, servo_watchdog_s: float | None = 0.1
+    ) -> Iterator[ServoBus]:
         """Torque off on every exit path; one clear `AbortedSafely` line on a fault.
 
         Arms the servos' Bus Watchdog (`servo_watchdog_s`, 20 ms steps) so the servo
@@ -589,8 +617,10 @@ class ServoBus:
         old_term = None
         in_main = threading.current_thread() is threading.main_thread()
         if in_main:
+
             def on_term(signum: int, frame: object) -> None:
                 raise _Terminated()
+
             old_term = signal.signal(signal.SIGTERM, on_term)
         armed: list[int] = []
         try:
@@ -640,8 +670,9 @@ class ServoBus:
         if ids and set(ids) <= confirmed:
             safe = "torque off"
         elif armed:
-            safe = ("torque off not confirmed; the servo's bus watchdog stops it"
-                    if ids else "no servo")
+            safe = (
+                "torque off not confirmed; the servo's bus watchdog stops it" if ids else "no servo"
+            )
         else:
             safe = "torque off NOT confirmed: switch the servo power off"
         angle = ""
@@ -736,8 +767,10 @@ class JamDetector:
                 reason_over = f"current {abs(state.current_a):.2f} A above {self.current_a:.2f} A"
         if self.load_fraction is not None and state.load_fraction is not None:
             if abs(state.load_fraction) > self.load_fraction:
-                reason_over = (f"load {100 * abs(state.load_fraction):.0f} % above "
-                               f"{100 * self.load_fraction:.0f} %")
+                reason_over = (
+                    f"load {100 * abs(state.load_fraction):.0f} % above "
+                    f"{100 * self.load_fraction:.0f} %"
+                )
         if velocity_mode:
             self._lag += (state.velocity_trajectory_rad_s - state.velocity_rad_s) * dt
             lag = self._lag
@@ -745,23 +778,28 @@ class JamDetector:
             lag = state.position_trajectory_rad - state.position_rad
         reason_lag = None
         if self.following_error_rad is not None and abs(lag) > self.following_error_rad:
-            reason_lag = (f"following error {math.degrees(abs(lag)):.1f}° above "
-                          f"{math.degrees(self.following_error_rad):.1f}°")
+            reason_lag = (
+                f"following error {math.degrees(abs(lag)):.1f}° above "
+                f"{math.degrees(self.following_error_rad):.1f}°"
+            )
         self._over_since = (self._over_since or t) if reason_over else None
         self._lag_since = (self._lag_since or t) if reason_lag else None
         for since, reason in ((self._over_since, reason_over), (self._lag_since, reason_lag)):
             if since is not None and reason and t - since >= self.window_s:
-                return JamEvent(state.id, t, state.position_rad,
-                                f"{reason} for {t - since:.2f} s")
+                return JamEvent(state.id, t, state.position_rad, f"{reason} for {t - since:.2f} s")
         return None
 
 
 # --- one servo ----------------------------------------------------------------------------
 
-_MODE_ALIASES = {"velocity": T.MODE_VELOCITY, "position": T.MODE_POSITION,
-                 "extended": T.MODE_EXTENDED_POSITION,
-                 "extended-position": T.MODE_EXTENDED_POSITION,
-                 "current": T.MODE_CURRENT, "pwm": T.MODE_PWM}
+_MODE_ALIASES = {
+    "velocity": T.MODE_VELOCITY,
+    "position": T.MODE_POSITION,
+    "extended": T.MODE_EXTENDED_POSITION,
+    "extended-position": T.MODE_EXTENDED_POSITION,
+    "current": T.MODE_CURRENT,
+    "pwm": T.MODE_PWM,
+}
 
 
 class XSeriesServo:
@@ -806,17 +844,21 @@ class XSeriesServo:
         """EEPROM item: the servo refuses it (access error) while torque is on."""
         value = _MODE_ALIASES[mode] if isinstance(mode, str) else int(mode)
         if value not in self.model.operating_modes:
-            raise ServoError(f"servo {self.id} ({self.model.name}) has no operating mode "
-                             f"{T.MODE_NAMES.get(value, value)}")
+            raise ServoError(
+                f"servo {self.id} ({self.model.name}) has no operating mode "
+                f"{T.MODE_NAMES.get(value, value)}"
+            )
         self.bus.write_int(self.id, T.ADDR_OPERATING_MODE, 1, value, "set operating mode")
         self._mode = value
 
-    def set_profile(self, velocity_rad_s: float | None, acceleration_rad_s2: float | None
-                    ) -> None:
+    def set_profile(self, velocity_rad_s: float | None, acceleration_rad_s2: float | None) -> None:
         """Profile Velocity / Acceleration; None or 0 means the servo's maximum."""
         v = 0 if not velocity_rad_s else max(1, T.rad_s_to_velocity_units(abs(velocity_rad_s)))
-        a = (0 if not acceleration_rad_s2
-             else max(1, T.rad_s2_to_accel_units(abs(acceleration_rad_s2))))
+        a = (
+            0
+            if not acceleration_rad_s2
+            else max(1, T.rad_s2_to_accel_units(abs(acceleration_rad_s2)))
+        )
         self.bus.write_int(self.id, T.ADDR_PROFILE_ACCELERATION, 4, a, "set profile accel")
         self.bus.write_int(self.id, T.ADDR_PROFILE_VELOCITY, 4, v, "set profile velocity")
 
@@ -831,9 +873,14 @@ class XSeriesServo:
             return None
         return T.current_units_to_a(self.bus.read_int(self.id, T.ADDR_CURRENT_LIMIT, 2))
 
-    def configure(self, *, mode: int | str | None = None, profile_velocity_rad_s: float | None
-                  = None, profile_acceleration_rad_s2: float | None = None,
-                  current_limit_a: float | None = None) -> None:
+    def configure(
+        self,
+        *,
+        mode: int | str | None = None,
+        profile_velocity_rad_s: float | None = None,
+        profile_acceleration_rad_s2: float | None = None,
+        current_limit_a: float | None = None,
+    ) -> None:
         """Torque off, then the EEPROM items (mode, current limit), then the profile."""
         self.torque_off()
         if mode is not None:
@@ -851,8 +898,12 @@ class XSeriesServo:
             if not exc.error & T.ERRBIT_ALERT:
                 raise
             # After a shutdown the servo refuses torque until it is rebooted: say so.
-            raise HardwareFault(self.id, self.hardware_error(), None,
-                                " (torque refused: reboot the servo to clear it)") from None
+            raise HardwareFault(
+                self.id,
+                self.hardware_error(),
+                None,
+                " (torque refused: reboot the servo to clear it)",
+            ) from None
 
     def torque_off(self) -> None:
         self.bus.write_int(self.id, T.ADDR_TORQUE_ENABLE, 1, 0, "torque off")
@@ -861,12 +912,14 @@ class XSeriesServo:
         return bool(self.bus.read_int(self.id, T.ADDR_TORQUE_ENABLE, 1))
 
     def set_goal_position(self, rad: float) -> None:
-        self.bus.write_int(self.id, T.ADDR_GOAL_POSITION, 4, T.rad_to_ticks(rad),
-                           "set goal position")
+        self.bus.write_int(
+            self.id, T.ADDR_GOAL_POSITION, 4, T.rad_to_ticks(rad), "set goal position"
+        )
 
     def set_goal_velocity(self, rad_s: float) -> None:
-        self.bus.write_int(self.id, T.ADDR_GOAL_VELOCITY, 4, T.rad_s_to_velocity_units(rad_s),
-                           "set goal velocity")
+        self.bus.write_int(
+            self.id, T.ADDR_GOAL_VELOCITY, 4, T.rad_s_to_velocity_units(rad_s), "set goal velocity"
+        )
 
     def hardware_error(self) -> int:
         return self.bus.read_int(self.id, T.ADDR_HARDWARE_ERROR_STATUS, 1)
@@ -884,22 +937,28 @@ class XSeriesServo:
         """Identity and settings, for `mpcmech servo info`."""
         b, i = self.bus, self.id
         out: dict[str, object] = {
-            "id": i, "model": self.model.name, "model_number": self.model.number,
+            "id": i,
+            "model": self.model.name,
+            "model_number": self.model.number,
             "firmware": b.read_int(i, T.ADDR_FIRMWARE_VERSION, 1),
             "baud": T.BAUD_CODES.get(b.read_int(i, T.ADDR_BAUD_RATE, 1)),
             "return_delay_us": 2 * b.read_int(i, T.ADDR_RETURN_DELAY_TIME, 1),
             "operating_mode": T.MODE_NAMES.get(self.operating_mode, self.operating_mode),
             "torque_enabled": self.torque_enabled(),
             "velocity_limit_rad_s": T.velocity_units_to_rad_s(
-                b.read_int(i, T.ADDR_VELOCITY_LIMIT, 4)),
+                b.read_int(i, T.ADDR_VELOCITY_LIMIT, 4)
+            ),
             "status_return_level": b.read_int(i, T.ADDR_STATUS_RETURN_LEVEL, 1),
         }
         if self.has_current_sensing:
             out["current_limit_a"] = self.current_limit()
         st = self.read_state()
-        out.update(position_rad=st.position_rad, voltage_v=st.voltage_v,
-                   temperature_c=st.temperature_c,
-                   hardware_error=T.describe_hardware_error(st.hardware_error))
+        out.update(
+            position_rad=st.position_rad,
+            voltage_v=st.voltage_v,
+            temperature_c=st.temperature_c,
+            hardware_error=T.describe_hardware_error(st.hardware_error),
+        )
         return out
 
     # motions with safety checks
@@ -921,9 +980,15 @@ class XSeriesServo:
         with contextlib.suppress(ServoError):
             self.torque_off()
 
-    def move_to(self, rad: float, *, timeout_s: float = 30.0, jam: JamDetector | None = None,
-                on_state: Callable[[ServoState], None] | None = None,
-                settle_rad: float = math.radians(1.0)) -> ServoState:
+    def move_to(
+        self,
+        rad: float,
+        *,
+        timeout_s: float = 30.0,
+        jam: JamDetector | None = None,
+        on_state: Callable[[ServoState], None] | None = None,
+        settle_rad: float = math.radians(1.0),
+    ) -> ServoState:
         """Profiled move to `rad` (position modes), polling the state until it arrives."""
         if jam is not None:
             jam.reset()
@@ -937,13 +1002,22 @@ class XSeriesServo:
             if not st.moving and abs(st.position_rad - rad) <= settle_rad:
                 return st
             if time.monotonic() > t_end:
-                raise ServoError(f"servo {self.id}: move to {_deg(rad)} not finished after "
-                                 f"{timeout_s:.1f} s (at {_deg(st.position_rad)})")
+                raise ServoError(
+                    f"servo {self.id}: move to {_deg(rad)} not finished after "
+                    f"{timeout_s:.1f} s (at {_deg(st.position_rad)})"
+                )
 
-    def run_velocity(self, rad_s: float, *, duration_s: float | None = None,
-                     until_rad: float | None = None, jam: JamDetector | None = None,
-                     on_state: Callable[[ServoState], None] | None = None,
-                     period_s: float = 0.0, stop: bool = True) -> list[ServoState]:
+    def run_velocity(
+        self,
+        rad_s: float,
+        *,
+        duration_s: float | None = None,
+        until_rad: float | None = None,
+        jam: JamDetector | None = None,
+        on_state: Callable[[ServoState], None] | None = None,
+        period_s: float = 0.0,
+        stop: bool = True,
+    ) -> list[ServoState]:
         """Turn at `rad_s` (velocity mode) for `duration_s` or until the position passes
         `until_rad`, logging every sync read; returns the states read."""
         if duration_s is None and until_rad is None:

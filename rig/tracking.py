@@ -72,8 +72,13 @@ class TagSpec:
         return local @ self.pose[:3, :3].T + self.pose[:3, 3]
 
     def to_dict(self) -> dict[str, Any]:
-        return {"id": self.id, "family": self.family, "size_mm": self.size_mm, "body": self.body,
-                "pose": [[float(v) for v in row] for row in self.pose]}
+        return {
+            "id": self.id,
+            "family": self.family,
+            "size_mm": self.size_mm,
+            "body": self.body,
+            "pose": [[float(v) for v in row] for row in self.pose],
+        }
 
 
 def parse_tags(entries: Any, source: str = "tags") -> list[TagSpec]:
@@ -177,8 +182,9 @@ class JointConstraint:
                 center = np.asarray(fj.get("center", [0, 0, 0]), float).reshape(3)
                 axis = np.asarray(fj.get("axis", [0, 0, 1]), float).reshape(3)
             except (TypeError, ValueError):
-                raise InputError(source, "follower_joint", "center and axis must be 3-vectors")\
-                    from None
+                raise InputError(
+                    source, "follower_joint", "center and axis must be 3-vectors"
+                ) from None
             if np.linalg.norm(axis) < 1e-9:
                 raise InputError(source, "follower_joint.axis", "must be non-zero")
             return cls(jt, center, axis)
@@ -257,27 +263,32 @@ def _distort(ideal: np.ndarray, k: np.ndarray, d: np.ndarray) -> np.ndarray:
         uv, _ = cv2.projectPoints(xyz, np.zeros(3), np.zeros(3), k, d)
         return uv.reshape(shp)
     c = np.zeros(8)
-    c[:d.size] = d
+    c[: d.size] = d
     k1, k2, p1, p2, k3, k4, k5, k6 = c
     r2 = x * x + y * y
     radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
     xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
     yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-    return np.stack([k[0, 0] * xd + k[0, 1] * yd + k[0, 2], k[1, 1] * yd + k[1, 2]],
-                    1).reshape(shp)
+    return np.stack([k[0, 0] * xd + k[0, 1] * yd + k[0, 2], k[1, 1] * yd + k[1, 2]], 1).reshape(shp)
 
 
 def _undistort(px: np.ndarray, k: np.ndarray, d: np.ndarray) -> np.ndarray:
     shp = px.shape
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-9)
-    out = cv2.undistortPoints(px.reshape(-1, 1, 2).astype(np.float64), k, d, P=k,
-                              criteria=crit)
+    out = cv2.undistortPoints(px.reshape(-1, 1, 2).astype(np.float64), k, d, P=k, criteria=crit)
     return out.reshape(shp)
 
 
-def refine_corners_edges(gray: np.ndarray, quads: np.ndarray, k: np.ndarray, d: np.ndarray,
-                         cells: int = 8, iterations: int = 3, samples: int = 16,
-                         max_shift_px: float = 5.0) -> np.ndarray:
+def refine_corners_edges(
+    gray: np.ndarray,
+    quads: np.ndarray,
+    k: np.ndarray,
+    d: np.ndarray,
+    cells: int = 8,
+    iterations: int = 3,
+    samples: int = 16,
+    max_shift_px: float = 5.0,
+) -> np.ndarray:
     """Sub-pixel tag corners from straight-line fits to the four outer edges (n×4×2 → n×4×2).
 
     Each edge is sampled at `samples` points over its middle 76 %; at each, an intensity
@@ -306,8 +317,10 @@ def refine_corners_edges(gray: np.ndarray, quads: np.ndarray, k: np.ndarray, d: 
         outward = np.sign(np.sum((0.5 * (a + b) - centre) * nrm, -1, keepdims=True))
         nrm = nrm * outward
         # the profile across side j spans the cells counted along the adjacent sides
-        cell = np.minimum(np.roll(length[..., 0], 1, axis=1),
-                          np.roll(length[..., 0], -1, axis=1)) / cells
+        cell = (
+            np.minimum(np.roll(length[..., 0], 1, axis=1), np.roll(length[..., 0], -1, axis=1))
+            / cells
+        )
         # the only dark→light step outward within ±1 cell of the edge is the edge itself (the
         # black border is inside, the white quiet zone outside): keep the profile in there
         half = np.clip(0.85 * cell, 1.5, 6.0)
@@ -316,9 +329,13 @@ def refine_corners_edges(gray: np.ndarray, quads: np.ndarray, k: np.ndarray, d: 
         base = a[:, :, None, :] + t[None, None, :, None] * side[:, :, None, :]  # n×4×M×2
         pts = base[:, :, :, None, :] + s[:, :, None, :, None] * nrm[:, :, None, None, :]
         pix = _distort(pts, k, d).astype(np.float32)  # n×4×M×S×2
-        prof = cv2.remap(img, pix[..., 0].reshape(-1, len(s_unit)),
-                         pix[..., 1].reshape(-1, len(s_unit)), cv2.INTER_LINEAR,
-                         borderMode=cv2.BORDER_REPLICATE).reshape(pix.shape[:-1])
+        prof = cv2.remap(
+            img,
+            pix[..., 0].reshape(-1, len(s_unit)),
+            pix[..., 1].reshape(-1, len(s_unit)),
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        ).reshape(pix.shape[:-1])
         g = np.diff(prof, axis=-1)
         g = np.maximum(g - 0.2 * g.max(-1, keepdims=True), 0.0)
         smid = 0.5 * (s[..., 1:] + s[..., :-1])  # n×4×(S-1)
@@ -339,13 +356,21 @@ def refine_corners_edges(gray: np.ndarray, quads: np.ndarray, k: np.ndarray, d: 
             res = np.abs(np.einsum("nkmi,nki->nkm", dev, vecs[..., :, 0]))
             med = np.median(np.where(w > 0, res, np.nan), axis=-1, keepdims=True)
             w = np.where(res > np.maximum(3.0 * np.nan_to_num(med, nan=0.0), 0.3), 0.0, w)
-        line = np.concatenate([np.stack([-direction[..., 1], direction[..., 0]], -1),
-                               np.zeros(direction.shape[:-1] + (1,))], -1)
+        line = np.concatenate(
+            [
+                np.stack([-direction[..., 1], direction[..., 0]], -1),
+                np.zeros(direction.shape[:-1] + (1,)),
+            ],
+            -1,
+        )
         line[..., 2] = -np.sum(line[..., :2] * mean, -1)
         # corner j = intersection of side j-1 and side j
         x = np.cross(np.roll(line, 1, axis=1), line)
-        good = (np.abs(x[..., 2]) > 1e-12) & ((w > 0).sum(-1) >= 4) & \
-            np.roll((w > 0).sum(-1) >= 4, 1, axis=1)
+        good = (
+            (np.abs(x[..., 2]) > 1e-12)
+            & ((w > 0).sum(-1) >= 4)
+            & np.roll((w > 0).sum(-1) >= 4, 1, axis=1)
+        )
         new = x[..., :2] / np.where(np.abs(x[..., 2:]) > 1e-12, x[..., 2:], 1.0)
         ideal = np.where(good[..., None], new, ideal)
     out = _distort(ideal, k, d)
@@ -450,8 +475,12 @@ class Tracker:
         cosang = -np.sum(normal * centre, 1) / np.linalg.norm(centre, axis=1)
         return cosang < np.cos(self.max_view_angle)
 
-    def _fit_body(self, body: str, det: dict[int, np.ndarray],
-                  judge: Callable[[np.ndarray], float] | None = None) -> _BodyFit | None:
+    def _fit_body(
+        self,
+        body: str,
+        det: dict[int, np.ndarray],
+        judge: Callable[[np.ndarray], float] | None = None,
+    ) -> _BodyFit | None:
         """Bundle PnP of one body (body → camera). `judge` scores a pose (lower is better)
         to break the planar ambiguity instead of the previous frame."""
         ids = [i for i in det if self.tags[i].body == body]
@@ -467,8 +496,9 @@ class Tracker:
             for i in by_size[:2]:
                 h = 0.5 * self.tags[i].size_mm
                 local = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], float)
-                _, rvs, tvs, _ = cv2.solvePnPGeneric(local, det[i], self._k, self._d,
-                                                     flags=cv2.SOLVEPNP_IPPE_SQUARE)
+                _, rvs, tvs, _ = cv2.solvePnPGeneric(
+                    local, det[i], self._k, self._d, flags=cv2.SOLVEPNP_IPPE_SQUARE
+                )
                 inv_tag = invert_pose(self.tags[i].pose)
                 for rv, tv in zip(rvs, tvs, strict=True):
                     cands.append(make_pose(cv2.Rodrigues(rv)[0], tv.ravel()) @ inv_tag)
@@ -486,8 +516,11 @@ class Tracker:
             fits.sort(key=lambda f: f[0])
             best = fits[0]
             ambiguous = False
-            rivals = [f for f in fits[1:]
-                      if rotation_angle(f[1][:3, :3] @ best[1][:3, :3].T) > np.deg2rad(3)]
+            rivals = [
+                f
+                for f in fits[1:]
+                if rotation_angle(f[1][:3, :3] @ best[1][:3, :3].T) > np.deg2rad(3)
+            ]
             # a planar view (one tag, or a far flat set) has two minima with similar error:
             # then the joint (if known) or the previous frame decides (motion is smooth)
             if rivals and rivals[0][0] < 1.5 * best[0] + 0.05 and (judge or prev is not None):
@@ -495,13 +528,14 @@ class Tracker:
                 if judge is not None:
                     best = min([best, rivals[0]], key=lambda f: judge(f[1]))
                 else:
-                    best = min([best, rivals[0]], key=lambda f: rotation_angle(
-                        f[1][:3, :3] @ prev[:3, :3].T))
+                    best = min(
+                        [best, rivals[0]],
+                        key=lambda f: rotation_angle(f[1][:3, :3] @ prev[:3, :3].T),
+                    )
             per_tag = np.sqrt(np.mean(best[2].reshape(-1, 4) ** 2, axis=1))
             worst = int(np.argmax(per_tag))
-            if len(ids) > 1 and per_tag[worst] > max(self.outlier_px,
-                                                     4 * np.median(per_tag)):
-                ids = ids[:worst] + ids[worst + 1:]
+            if len(ids) > 1 and per_tag[worst] > max(self.outlier_px, 4 * np.median(per_tag)):
+                ids = ids[:worst] + ids[worst + 1 :]
                 continue
             # a tag seen at a grazing angle has corners off by pixels (its edges are a few
             # pixels apart): drop it when better-facing tags remain
@@ -512,9 +546,14 @@ class Tracker:
             return _BodyFit(best[1], ids, best[0], ambiguous)
 
     # -------------------------------------------------------- joint-constrained fit
-    def _fit_joint(self, det: dict[int, np.ndarray], base: _BodyFit | None,
-                   foll: _BodyFit, t_cw: np.ndarray, m2: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray, float]:
+    def _fit_joint(
+        self,
+        det: dict[int, np.ndarray],
+        base: _BodyFit | None,
+        foll: _BodyFit,
+        t_cw: np.ndarray,
+        m2: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, float]:
         assert self.joint is not None
         joint = self.joint
         f_obj = np.concatenate([self._corners[i] for i in foll.ids])
@@ -606,7 +645,8 @@ class Tracker:
         res.n_tags, res.reproj_px, res.ambiguous = len(foll.ids), foll.rms, foll.ambiguous
         if self.joint is not None:
             res.joint_pose_W, res.joint_q, res.joint_reproj_px = self._fit_joint(
-                det, base, foll, t_cw, m2)
+                det, base, foll, t_cw, m2
+            )
         return res
 
     def track_all(self, images: Iterable[np.ndarray | None]) -> list[TrackResult]:

@@ -48,11 +48,15 @@ def iter_frames(source: str | Path) -> Iterator[tuple[int, str, np.ndarray | Non
     if not src.exists():
         raise InputError(str(src), None, "no such file or folder")
     if src.is_dir():
-        files = sorted((p for p in src.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS),
-                       key=_natural_key)
+        files = sorted(
+            (p for p in src.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS), key=_natural_key
+        )
         if not files:
-            raise InputError(str(src), None, "folder holds no images ("
-                             + ", ".join(sorted(IMAGE_EXTENSIONS)) + ")")
+            raise InputError(
+                str(src),
+                None,
+                "folder holds no images (" + ", ".join(sorted(IMAGE_EXTENSIONS)) + ")",
+            )
         for i, p in enumerate(files):
             yield i, p.name, _read_image(p)
         return
@@ -85,8 +89,14 @@ def pose_row(frame: int, res: TrackResult, joint: bool = False) -> list:
         return [frame, 0, "", "", "", "", "", "", "", res.n_tags, ""]
     q = matrix_to_quat_wxyz(pose[:3, :3])
     rp = res.joint_reproj_px if joint else res.reproj_px
-    return [frame, 1, *(f"{v:.8f}" for v in q), *(f"{v:.5f}" for v in pose[:3, 3]),
-            res.n_tags, f"{rp:.4f}"]
+    return [
+        frame,
+        1,
+        *(f"{v:.8f}" for v in q),
+        *(f"{v:.5f}" for v in pose[:3, 3]),
+        res.n_tags,
+        f"{rp:.4f}",
+    ]
 
 
 def _progress(enabled: bool, text: str) -> None:
@@ -95,8 +105,9 @@ def _progress(enabled: bool, text: str) -> None:
         sys.stderr.flush()
 
 
-def _load_setup(camera: str, mechanism: str, rig_calibration: str | None
-                ) -> tuple[CameraIntrinsics, list[TagSpec], JointConstraint | None]:
+def _load_setup(
+    camera: str, mechanism: str, rig_calibration: str | None
+) -> tuple[CameraIntrinsics, list[TagSpec], JointConstraint | None]:
     cam = load_camera_yaml(camera)
     tags, joint = load_mechanism_vision(mechanism)
     if rig_calibration:
@@ -112,29 +123,64 @@ def _load_setup(camera: str, mechanism: str, rig_calibration: str | None
 
 @click.command("track")
 @click.argument("frames", type=click.Path())
-@click.option("--camera", "camera_path", required=True, type=click.Path(),
-              help="camera.yaml (intrinsics)")
-@click.option("--mechanism", "mechanism_path", required=True, type=click.Path(),
-              help="mechanism.json with `tags` (and class/follower_joint for --joint)")
+@click.option(
+    "--camera", "camera_path", required=True, type=click.Path(), help="camera.yaml (intrinsics)"
+)
+@click.option(
+    "--mechanism",
+    "mechanism_path",
+    required=True,
+    type=click.Path(),
+    help="mechanism.json with `tags` (and class/follower_joint for --joint)",
+)
 @click.option("-o", "--output", required=True, type=click.Path(), help="poses.csv to write")
-@click.option("--joint", "use_joint", is_flag=True,
-              help="write the joint-constrained poses to -o instead of the free ones")
-@click.option("--joint-output", type=click.Path(), default=None,
-              help="also write the joint-constrained poses to this CSV")
-@click.option("--rig-calibration", type=click.Path(), default=None,
-              help="rig_calibration.yaml: calibrated joint and follower tag offsets")
-@click.option("--refine", type=click.Choice(["edge", "apriltag", "subpix", "none"]),
-              default="edge", show_default=True, help="corner refinement")
+@click.option(
+    "--joint",
+    "use_joint",
+    is_flag=True,
+    help="write the joint-constrained poses to -o instead of the free ones",
+)
+@click.option(
+    "--joint-output",
+    type=click.Path(),
+    default=None,
+    help="also write the joint-constrained poses to this CSV",
+)
+@click.option(
+    "--rig-calibration",
+    type=click.Path(),
+    default=None,
+    help="rig_calibration.yaml: calibrated joint and follower tag offsets",
+)
+@click.option(
+    "--refine",
+    type=click.Choice(["edge", "apriltag", "subpix", "none"]),
+    default="edge",
+    show_default=True,
+    help="corner refinement",
+)
 @click.option("--quiet", is_flag=True, help="no progress or summary on stderr")
 @click.option("--json", "as_json", is_flag=True, help="print the summary as JSON on stdout")
-def track_command(frames: str, camera_path: str, mechanism_path: str, output: str,
-                  use_joint: bool, joint_output: str | None, rig_calibration: str | None,
-                  refine: str, quiet: bool, as_json: bool) -> None:
+def track_command(
+    frames: str,
+    camera_path: str,
+    mechanism_path: str,
+    output: str,
+    use_joint: bool,
+    joint_output: str | None,
+    rig_calibration: str | None,
+    refine: str,
+    quiet: bool,
+    as_json: bool,
+) -> None:
     """Track the follower pose in W (relative to the support tags) in every frame."""
     cam, tags, joint = _load_setup(camera_path, mechanism_path, rig_calibration)
     if (use_joint or joint_output) and joint is None:
-        raise InputError(mechanism_path, "follower_joint",
-                         "missing (and no class): cannot apply the joint constraint")
+        raise InputError(
+            mechanism_path,
+            "follower_joint",
+            "missing (and no class): cannot apply the joint constraint",
+        )
     tracker = Tracker(cam, tags, joint if (use_joint or joint_output) else None, refine=refine)
     show = not quiet and sys.stderr.isatty()
     n = found = 0
@@ -152,8 +198,11 @@ def track_command(frames: str, camera_path: str, mechanism_path: str, output: st
             if img is None:
                 res = TrackResult(False, reason="unreadable image")
             elif (img.shape[1], img.shape[0]) != cam.image_size:
-                res = TrackResult(False, reason=f"image size {img.shape[1]}x{img.shape[0]} is "
-                                  f"not camera.yaml's {cam.image_size[0]}x{cam.image_size[1]}")
+                res = TrackResult(
+                    False,
+                    reason=f"image size {img.shape[1]}x{img.shape[0]} is "
+                    f"not camera.yaml's {cam.image_size[0]}x{cam.image_size[1]}",
+                )
                 if n == 1:
                     raise InputError(name, None, res.reason)
             else:
@@ -175,15 +224,23 @@ def track_command(frames: str, camera_path: str, mechanism_path: str, output: st
         for f in out_files:
             f.close()
     _progress(show, "\n")
-    summary = {"frames": n, "found": found, "not_found": n - found, "reasons": problems,
-               "median_reproj_px": float(np.median(reproj)) if reproj else None,
-               "output": output, "joint_constrained": use_joint}
+    summary = {
+        "frames": n,
+        "found": found,
+        "not_found": n - found,
+        "reasons": problems,
+        "median_reproj_px": float(np.median(reproj)) if reproj else None,
+        "output": output,
+        "joint_constrained": use_joint,
+    }
     if as_json:
         click.echo(json.dumps(summary))
     elif not quiet:
-        click.echo(f"tracked {found}/{n} frames -> {output}"
-                   + (f" (median reprojection {summary['median_reproj_px']:.3f} px)"
-                      if reproj else ""), err=True)
+        click.echo(
+            f"tracked {found}/{n} frames -> {output}"
+            + (f" (median reprojection {summary['median_reproj_px']:.3f} px)" if reproj else ""),
+            err=True,
+        )
 
 
 @click.group("calibrate")
@@ -201,9 +258,17 @@ def calibrate_group() -> None:
 @click.option("-o", "--output", required=True, type=click.Path(), help="camera.yaml to write")
 @click.option("--quiet", is_flag=True)
 @click.option("--json", "as_json", is_flag=True)
-def calibrate_camera_command(images: tuple[str, ...], board: str, squares: str,
-                             square_mm: float, marker_mm: float, dictionary: str, output: str,
-                             quiet: bool, as_json: bool) -> None:
+def calibrate_camera_command(
+    images: tuple[str, ...],
+    board: str,
+    squares: str,
+    square_mm: float,
+    marker_mm: float,
+    dictionary: str,
+    output: str,
+    quiet: bool,
+    as_json: bool,
+) -> None:
     """Intrinsics from ChArUco views: per-view errors, rejected views, coverage."""
     from calibration.camera import CharucoSpec, calibrate_camera, parse_squares
 
@@ -212,8 +277,9 @@ def calibrate_camera_command(images: tuple[str, ...], board: str, squares: str,
     for s in images:
         p = Path(s)
         if p.is_dir():
-            paths += sorted((q for q in p.iterdir() if q.suffix.lower() in IMAGE_EXTENSIONS),
-                            key=_natural_key)
+            paths += sorted(
+                (q for q in p.iterdir() if q.suffix.lower() in IMAGE_EXTENSIONS), key=_natural_key
+            )
         elif p.exists():
             paths.append(p)
         else:
@@ -228,9 +294,12 @@ def calibrate_camera_command(images: tuple[str, ...], board: str, squares: str,
         for v in cal.views:
             state = f"{v.error_px:.3f} px" if v.used else f"rejected: {v.reason}"
             click.echo(f"  {v.name:30s} {v.n_corners:3d} corners  {state}", err=True)
-        click.echo(f"RMS {cal.intrinsics.rms_px:.3f} px over {sum(v.used for v in cal.views)} "
-                   f"views; fx {k[0, 0]:.2f} fy {k[1, 1]:.2f} cx {k[0, 2]:.2f} cy {k[1, 2]:.2f}"
-                   f" -> {output}", err=True)
+        click.echo(
+            f"RMS {cal.intrinsics.rms_px:.3f} px over {sum(v.used for v in cal.views)} "
+            f"views; fx {k[0, 0]:.2f} fy {k[1, 1]:.2f} cx {k[0, 2]:.2f} cy {k[1, 2]:.2f}"
+            f" -> {output}",
+            err=True,
+        )
     for w in cal.warnings:
         click.echo(f"mpcmech: warning: {w}", err=True)
 
@@ -249,8 +318,9 @@ def _read_servo_angles(path: str) -> dict[int, float]:
         try:
             out[int(r["frame"])] = float(np.deg2rad(float(r["servo_angle_deg"])))
         except (TypeError, ValueError):
-            raise InputError(path, f"row {i + 2}", "frame and servo_angle_deg must be numbers")\
-                from None
+            raise InputError(
+                path, f"row {i + 2}", "frame and servo_angle_deg must be numbers"
+            ) from None
     return out
 
 
@@ -258,15 +328,26 @@ def _read_servo_angles(path: str) -> dict[int, float]:
 @click.argument("frames", type=click.Path())
 @click.option("--camera", "camera_path", required=True, type=click.Path())
 @click.option("--mechanism", "mechanism_path", required=True, type=click.Path())
-@click.option("--servo-angles", type=click.Path(), default=None,
-              help="CSV frame,servo_angle_deg: enables the servo-phase calibration")
-@click.option("-o", "--output", required=True, type=click.Path(),
-              help="rig_calibration.yaml to write")
+@click.option(
+    "--servo-angles",
+    type=click.Path(),
+    default=None,
+    help="CSV frame,servo_angle_deg: enables the servo-phase calibration",
+)
+@click.option(
+    "-o", "--output", required=True, type=click.Path(), help="rig_calibration.yaml to write"
+)
 @click.option("--quiet", is_flag=True)
 @click.option("--json", "as_json", is_flag=True)
-def calibrate_rig_command(frames: str, camera_path: str, mechanism_path: str,
-                          servo_angles: str | None, output: str, quiet: bool,
-                          as_json: bool) -> None:
+def calibrate_rig_command(
+    frames: str,
+    camera_path: str,
+    mechanism_path: str,
+    servo_angles: str | None,
+    output: str,
+    quiet: bool,
+    as_json: bool,
+) -> None:
     """Follower tag offsets, joint pivot/axis and servo phase from one tracked sweep."""
     from calibration.rig import (
         RigCalibration,
@@ -289,31 +370,54 @@ def calibrate_rig_command(frames: str, camera_path: str, mechanism_path: str,
     ok = [j for j, r in enumerate(results) if r.found]
     poses = np.stack([results[j].pose_W for j in ok]) if ok else np.zeros((0, 4, 4))
     pivot = pivot_calibration(poses, joint.type, joint)
-    cal = RigCalibration(pivot=pivot, tag_offsets=offsets,
-                         notes={"source": {"frames": str(frames), "camera": camera_path,
-                                           "mechanism": mechanism_path}})
+    cal = RigCalibration(
+        pivot=pivot,
+        tag_offsets=offsets,
+        notes={
+            "source": {"frames": str(frames), "camera": camera_path, "mechanism": mechanism_path}
+        },
+    )
     if servo_angles:
         angles = _read_servo_angles(servo_angles)
         mech = json.loads(Path(mechanism_path).read_text())
         try:
             target = np.asarray(mech["samples"]["follower_pose"], float)
         except (KeyError, TypeError, ValueError):
-            raise InputError(mechanism_path, "samples.follower_pose",
-                             "missing or not N×4×4: needed for the servo phase") from None
+            raise InputError(
+                mechanism_path,
+                "samples.follower_pose",
+                "missing or not N×4×4: needed for the servo phase",
+            ) from None
         use = [j for j in ok if idx[j] in angles]
-        cal.phase = servo_phase(np.stack([results[j].pose_W for j in use]),
-                                np.array([angles[idx[j]] for j in use]), target)
+        cal.phase = servo_phase(
+            np.stack([results[j].pose_W for j in use]),
+            np.array([angles[idx[j]] for j in use]),
+            target,
+        )
     save_rig_calibration(output, cal)
-    summary = {"frames": len(imgs), "found": len(ok), "joint": pivot.to_dict(),
-               "tag_offsets_rms_px": [offsets.rms_before_px, offsets.rms_after_px],
-               **({"servo_phase": cal.phase.to_dict()} if cal.phase else {})}
+    summary = {
+        "frames": len(imgs),
+        "found": len(ok),
+        "joint": pivot.to_dict(),
+        "tag_offsets_rms_px": [offsets.rms_before_px, offsets.rms_after_px],
+        **({"servo_phase": cal.phase.to_dict()} if cal.phase else {}),
+    }
     if as_json:
         click.echo(json.dumps(summary))
     elif not quiet:
-        click.echo(f"tag offsets: reprojection {offsets.rms_before_px:.3f} -> "
-                   f"{offsets.rms_after_px:.3f} px", err=True)
-        click.echo(f"joint ({pivot.joint.type}): centre {np.round(pivot.joint.center, 3)} mm, "
-                   f"residual {pivot.rms_mm:.3f} mm", err=True)
+        click.echo(
+            f"tag offsets: reprojection {offsets.rms_before_px:.3f} -> "
+            f"{offsets.rms_after_px:.3f} px",
+            err=True,
+        )
+        click.echo(
+            f"joint ({pivot.joint.type}): centre {np.round(pivot.joint.center, 3)} mm, "
+            f"residual {pivot.rms_mm:.3f} mm",
+            err=True,
+        )
         if cal.phase:
-            click.echo(f"servo phase: {np.rad2deg(cal.phase.offset_rad):.3f} deg, residual "
-                       f"{cal.phase.rms_rotation_deg:.3f} deg", err=True)
+            click.echo(
+                f"servo phase: {np.rad2deg(cal.phase.offset_rad):.3f} deg, residual "
+                f"{cal.phase.rms_rotation_deg:.3f} deg",
+                err=True,
+            )

@@ -44,8 +44,11 @@ def charuco_views(n: int, seed: int = 0, **pose_kw):
     cam = VirtualCamera(intr, np.eye(4), [], options=RenderOptions(seed=seed, **OPTS))
     tex = spec.texture()
     poses = charuco_view_poses(intr, spec.size_mm, n, np.random.default_rng(seed), **pose_kw)
-    return intr, spec, [(f"view{i:02d}.png", cam.render_board(tex, spec.size_mm, p))
-                        for i, p in enumerate(poses)]
+    return (
+        intr,
+        spec,
+        [(f"view{i:02d}.png", cam.render_board(tex, spec.size_mm, p)) for i, p in enumerate(poses)],
+    )
 
 
 @pytest.fixture(scope="module")
@@ -73,8 +76,12 @@ def test_camera_calibration_rejects_bad_views_with_reasons(views20):
     yy, xx = np.mgrid[0:720, 0:1280].astype(np.float32)
     wobble = (xx + 2.5 * np.sin(2 * np.pi * yy / 150)).astype(np.float32)
     shifted = cv2.remap(good, wobble, yy, cv2.INTER_LINEAR)
-    bad = views[:12] + [("unreadable.png", None), ("blank.png", blank),
-                        ("small.png", cv2.resize(good, (640, 360))), ("glitch.png", shifted)]
+    bad = views[:12] + [
+        ("unreadable.png", None),
+        ("blank.png", blank),
+        ("small.png", cv2.resize(good, (640, 360))),
+        ("glitch.png", shifted),
+    ]
     cal = calibrate_camera(bad, spec)
     reasons = {v.name: v.reason for v in cal.views if not v.used}
     assert reasons["unreadable.png"] == "unreadable image"
@@ -108,10 +115,30 @@ def test_calibrate_camera_cli(tmp_path, views20):
         cv2.imwrite(str(tmp_path / name), img)
     (tmp_path / "broken.png").write_bytes(b"\x89PNG garbage")
     p = subprocess.run(
-        [sys.executable, "-c", "from mpcmech.cli import main; main()", "calibrate", "camera",
-         *sorted(str(x.name) for x in tmp_path.glob("*.png")), "--board", "charuco",
-         "--squares", "7x5", "--square-mm", "30", "--marker-mm", "22", "--dict", "5X5_100",
-         "-o", "camera.yaml"], cwd=tmp_path, capture_output=True, text=True)
+        [
+            sys.executable,
+            "-c",
+            "from mpcmech.cli import main; main()",
+            "calibrate",
+            "camera",
+            *sorted(str(x.name) for x in tmp_path.glob("*.png")),
+            "--board",
+            "charuco",
+            "--squares",
+            "7x5",
+            "--square-mm",
+            "30",
+            "--marker-mm",
+            "22",
+            "--dict",
+            "5X5_100",
+            "-o",
+            "camera.yaml",
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+    )
     assert p.returncode == 0, p.stderr
     assert "broken.png" in p.stderr and "rejected: unreadable image" in p.stderr
     cam = load_camera_yaml(tmp_path / "camera.yaml")
@@ -120,9 +147,22 @@ def test_calibrate_camera_cli(tmp_path, views20):
     assert data["calibration"]["views_used"] == 16
     assert len(data["calibration"]["views"]) == 17
     p = subprocess.run(
-        [sys.executable, "-c", "from mpcmech.cli import main; main()", "calibrate", "camera",
-         "view00.png", "--dict", "9X9_1", "-o", "c.yaml"], cwd=tmp_path, capture_output=True,
-        text=True)
+        [
+            sys.executable,
+            "-c",
+            "from mpcmech.cli import main; main()",
+            "calibrate",
+            "camera",
+            "view00.png",
+            "--dict",
+            "9X9_1",
+            "-o",
+            "c.yaml",
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+    )
     assert p.returncode == 2 and p.stderr.startswith("mpcmech: --dict: unknown dictionary")
 
 
@@ -133,8 +173,9 @@ PHI0 = np.deg2rad(37.3)  # servo angle at motion t = 0
 
 
 def motion_3r(t: float) -> np.ndarray:
-    r = make_pose(np.deg2rad([12 * np.sin(4 * np.pi * t), 25 * np.sin(2 * np.pi * t), 0]),
-                  np.zeros(3))
+    r = make_pose(
+        np.deg2rad([12 * np.sin(4 * np.pi * t), 25 * np.sin(2 * np.pi * t), 0]), np.zeros(3)
+    )
     return make_pose(np.zeros(3), C_TRUE) @ r @ make_pose(np.zeros(3), -C_TRUE)
 
 
@@ -152,8 +193,9 @@ def sweep_3r():
     intr = example_intrinsics()
     design, meshes = example_layout()
     printed = misplaced(design)
-    cam = VirtualCamera(intr, example_camera_pose(), printed, meshes,
-                        RenderOptions(seed=11, **OPTS))
+    cam = VirtualCamera(
+        intr, example_camera_pose(), printed, meshes, RenderOptions(seed=11, **OPTS)
+    )
     n = 40
     t = np.arange(n) / n + 0.004
     truth = np.stack([motion_3r(x) for x in t])
@@ -214,8 +256,9 @@ def test_axis_calibration_1r():
     joint_true = JointConstraint("revolute", point, axis)
     intr = example_intrinsics()
     tags, meshes = example_layout()
-    cam = VirtualCamera(intr, example_camera_pose(azimuth_deg=-30), tags, meshes,
-                        RenderOptions(seed=12, **OPTS))
+    cam = VirtualCamera(
+        intr, example_camera_pose(azimuth_deg=-30), tags, meshes, RenderOptions(seed=12, **OPTS)
+    )
     truth = [joint_true.pose([np.deg2rad(40 * np.sin(2 * np.pi * k / 16))]) for k in range(16)]
     tracker = Tracker(intr, tags)
     poses = np.stack([tracker.track(cam.render(m)).pose_W for m in truth])
@@ -246,34 +289,73 @@ def test_calibrate_rig_cli(tmp_path, sweep_3r):
         cv2.imwrite(str(frames / f"{k:04d}.png"), im)
     save_camera_yaml(tmp_path / "camera.yaml", intr)
     target = [motion_3r(i / 180).tolist() for i in range(180)]
-    (tmp_path / "mechanism.json").write_text(json.dumps({
-        "class": "3R", "follower_joint": {"type": "ball", "center": [0, 0, 0],
-                                          "axis": [0, 0, 1]},
-        "tags": [t.to_dict() for t in design], "samples": {"follower_pose": target}}))
+    (tmp_path / "mechanism.json").write_text(
+        json.dumps(
+            {
+                "class": "3R",
+                "follower_joint": {"type": "ball", "center": [0, 0, 0], "axis": [0, 0, 1]},
+                "tags": [t.to_dict() for t in design],
+                "samples": {"follower_pose": target},
+            }
+        )
+    )
     with open(tmp_path / "angles.csv", "w") as f:
         f.write("frame,servo_angle_deg\n")
         for k, th in enumerate(theta):
             f.write(f"{k},{np.rad2deg(th):.6f}\n")
     p = subprocess.run(
-        [sys.executable, "-c", "from mpcmech.cli import main; main()", "calibrate", "rig",
-         "sweep", "--camera", "camera.yaml", "--mechanism", "mechanism.json",
-         "--servo-angles", "angles.csv", "-o", "rig_calibration.yaml", "--json"],
-        cwd=tmp_path, capture_output=True, text=True)
+        [
+            sys.executable,
+            "-c",
+            "from mpcmech.cli import main; main()",
+            "calibrate",
+            "rig",
+            "sweep",
+            "--camera",
+            "camera.yaml",
+            "--mechanism",
+            "mechanism.json",
+            "--servo-angles",
+            "angles.csv",
+            "-o",
+            "rig_calibration.yaml",
+            "--json",
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+    )
     assert p.returncode == 0, p.stderr
     cal = load_rig_calibration(tmp_path / "rig_calibration.yaml")
     assert np.linalg.norm(cal.joint.center - C_TRUE) < 0.5
     assert abs(np.rad2deg(cal.phase_offset_rad - PHI0)) < 0.5
     # the tracker picks the calibration up
     p = subprocess.run(
-        [sys.executable, "-c", "from mpcmech.cli import main; main()", "track", "sweep",
-         "--camera", "camera.yaml", "--mechanism", "mechanism.json", "--rig-calibration",
-         "rig_calibration.yaml", "--joint", "-o", "poses.csv", "--quiet"],
-        cwd=tmp_path, capture_output=True, text=True)
+        [
+            sys.executable,
+            "-c",
+            "from mpcmech.cli import main; main()",
+            "track",
+            "sweep",
+            "--camera",
+            "camera.yaml",
+            "--mechanism",
+            "mechanism.json",
+            "--rig-calibration",
+            "rig_calibration.yaml",
+            "--joint",
+            "-o",
+            "poses.csv",
+            "--quiet",
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+    )
     assert p.returncode == 0, p.stderr
     rows = np.genfromtxt(tmp_path / "poses.csv", delimiter=",", names=True)
     assert rows["found"].all()
     # the calibrated ball centre: joint-constrained translations follow c - R c
     k = 10
     r = truth[k][:3, :3]
-    assert np.allclose([rows["x"][k], rows["y"][k], rows["z"][k]], C_TRUE - r @ C_TRUE,
-                       atol=0.5)
+    assert np.allclose([rows["x"][k], rows["y"][k], rows["z"][k]], C_TRUE - r @ C_TRUE, atol=0.5)

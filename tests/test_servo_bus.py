@@ -44,8 +44,9 @@ def target(request: pytest.FixtureRequest, tmp_path) -> Target:  # type: ignore[
         request.addfinalizer(vbus.stop)
         return Target(vbus.port, 57600, [1, 2], vbus)
     port = request.config.getoption("--dxl-port")
-    return Target(port, request.config.getoption("--dxl-baud"),
-                  [request.config.getoption("--dxl-id")], None)
+    return Target(
+        port, request.config.getoption("--dxl-baud"), [request.config.getoption("--dxl-id")], None
+    )
 
 
 @pytest.fixture
@@ -95,15 +96,19 @@ def test_mode_change_and_eeprom_lock(servo: XSeriesServo) -> None:
     assert servo.bus.read_int(servo.id, T.ADDR_OPERATING_MODE, 1) == T.MODE_EXTENDED_POSITION
 
 
-@pytest.mark.parametrize("address,size,value,code", [
-    (T.ADDR_STATUS_RETURN_LEVEL, 1, 3, T.ERR_DATA_RANGE),
-    (T.ADDR_OPERATING_MODE, 1, 2, T.ERR_DATA_RANGE),
-    (T.ADDR_PRESENT_POSITION, 4, 0, T.ERR_ACCESS),  # read-only
-    (T.ADDR_MODEL_NUMBER, 2, 7, T.ERR_ACCESS),
-    (T.ADDR_GOAL_POSITION, 1, 0, T.ERR_DATA_LENGTH),  # 1 byte of a 4-byte item
-])
-def test_range_and_access_errors(servo: XSeriesServo, address: int, size: int, value: int,
-                                 code: int) -> None:
+@pytest.mark.parametrize(
+    "address,size,value,code",
+    [
+        (T.ADDR_STATUS_RETURN_LEVEL, 1, 3, T.ERR_DATA_RANGE),
+        (T.ADDR_OPERATING_MODE, 1, 2, T.ERR_DATA_RANGE),
+        (T.ADDR_PRESENT_POSITION, 4, 0, T.ERR_ACCESS),  # read-only
+        (T.ADDR_MODEL_NUMBER, 2, 7, T.ERR_ACCESS),
+        (T.ADDR_GOAL_POSITION, 1, 0, T.ERR_DATA_LENGTH),  # 1 byte of a 4-byte item
+    ],
+)
+def test_range_and_access_errors(
+    servo: XSeriesServo, address: int, size: int, value: int, code: int
+) -> None:
     with pytest.raises(ServoStatusError) as err:
         servo.bus.write_int(servo.id, address, size, value)
     assert err.value.code == code
@@ -163,8 +168,7 @@ def test_velocity_mode_runs_at_the_goal_speed(servo: XSeriesServo) -> None:
     speed = sum(s.velocity_rad_s for s in cruise) / len(cruise)
     assert speed == pytest.approx(math.radians(120.0), rel=0.05)
     travelled = log[-1].position_rad - log[0].position_rad
-    assert travelled == pytest.approx(math.radians(120.0) * (log[-1].time - log[0].time),
-                                      rel=0.15)
+    assert travelled == pytest.approx(math.radians(120.0) * (log[-1].time - log[0].time), rel=0.15)
 
 
 def test_state_is_plausible(servo: XSeriesServo) -> None:
@@ -199,8 +203,10 @@ def test_sync_and_bulk_read_write_two_ids(bus: ServoBus, target: Target) -> None
     sr.addParam(a)
     sr.addParam(b)
     assert sr.txRxPacket() == COMM_SUCCESS
-    assert (sr.getData(a, T.ADDR_PROFILE_VELOCITY, 4),
-            sr.getData(b, T.ADDR_PROFILE_VELOCITY, 4)) == (111, 222)
+    assert (
+        sr.getData(a, T.ADDR_PROFILE_VELOCITY, 4),
+        sr.getData(b, T.ADDR_PROFILE_VELOCITY, 4),
+    ) == (111, 222)
     # BULK_WRITE different items, BULK_READ different items.
     bw = GroupBulkWrite(port, ph)
     bw.addParam(a, T.ADDR_PROFILE_ACCELERATION, 4, list(T.pack(33, 4)))
@@ -215,7 +221,8 @@ def test_sync_and_bulk_read_write_two_ids(bus: ServoBus, target: Target) -> None
     # The driver's own wrappers and the state read of both in one sync read.
     bus.bulk_write([(a, T.ADDR_LED, 1, 0), (b, T.ADDR_LED, 1, 0)])
     assert bus.bulk_read([(a, T.ADDR_LED, 1), (b, T.ADDR_MODEL_NUMBER, 2)])[b] == T.pack(
-        bus.ping(b) or 0, 2)
+        bus.ping(b) or 0, 2
+    )
     states = bus.read_states([bus.servo(a), bus.servo(b)])
     assert set(states) == {a, b}
     assert states[a].time == states[b].time  # one transaction
@@ -285,8 +292,7 @@ def test_jam_detector_trips_and_turns_torque_off(servo: XSeriesServo) -> None:
     # test_servo_sim.py, where a load can be applied).
     servo.set_operating_mode("velocity")
     servo.set_profile(None, math.radians(500.0))
-    jam = JamDetector(current_a=0.0, load_fraction=0.0, following_error_rad=None,
-                      window_s=0.05)
+    jam = JamDetector(current_a=0.0, load_fraction=0.0, following_error_rad=None, window_s=0.05)
     servo.torque_on()
     with pytest.raises(JamDetected) as err:
         servo.run_velocity(math.radians(60.0), duration_s=3.0, jam=jam)

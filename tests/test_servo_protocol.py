@@ -42,7 +42,10 @@ def test_parser_resyncs_after_garbage_and_split_reads() -> None:
     parser = PacketParser()
     got = []
     for i in range(0, len(stream), 3):
-        got += parser.feed(stream[i:i + 3])
+        got += parser.feed(stream[i : i + 3])
     assert [(p.id, p.instruction, p.crc_ok) for p in got] == [
-        (1, T.INST_PING, True), (2, T.INST_READ, True), (3, T.INST_PING, False)]
+        (1, T.INST_PING, True),
+        (2, T.INST_READ, True),
+        (3, T.INST_PING, False),
+    ]
     assert got[1].params == bytes((132, 0, 4, 0))

@@ -51,16 +51,20 @@ def bus(vbus: VirtualBus):  # type: ignore[no-untyped-def]
 
 def _velocity_servo(bus: ServoBus, dxl_id: int = 1, current_limit_a: float = 1.2):
     s = bus.servo(dxl_id)
-    s.configure(mode="velocity", profile_acceleration_rad_s2=math.radians(2000),
-                current_limit_a=current_limit_a)
+    s.configure(
+        mode="velocity",
+        profile_acceleration_rad_s2=math.radians(2000),
+        current_limit_a=current_limit_a,
+    )
     return s
 
 
 # --- protocol ------------------------------------------------------------------------------
 
 
-def test_bad_crc_is_answered_with_crc_error_and_ignored_on_broadcast(bus: ServoBus,
-                                                                     vbus: VirtualBus) -> None:
+def test_bad_crc_is_answered_with_crc_error_and_ignored_on_broadcast(
+    bus: ServoBus, vbus: VirtualBus
+) -> None:
     port, ph = bus.port, PacketHandler(2.0)
     good = build_packet(1, T.INST_WRITE, bytes((T.ADDR_LED, 0, 1)))
     bad = good[:-1] + bytes([good[-1] ^ 0x55])
@@ -84,8 +88,10 @@ def test_bad_crc_is_answered_with_crc_error_and_ignored_on_broadcast(bus: ServoB
 
 def test_wrong_length_and_unknown_instruction(bus: ServoBus) -> None:
     port, ph = bus.port, PacketHandler(2.0)
-    for raw, code in ((build_packet(1, T.INST_READ, bytes((132, 0, 4))), T.ERR_DATA_LENGTH),
-                      (build_packet(1, 0x42, b""), T.ERR_INSTRUCTION)):
+    for raw, code in (
+        (build_packet(1, T.INST_READ, bytes((132, 0, 4))), T.ERR_DATA_LENGTH),
+        (build_packet(1, 0x42, b""), T.ERR_INSTRUCTION),
+    ):
         port.clearPort()
         port.writePort(raw)
         port.setPacketTimeout(11)
@@ -127,8 +133,10 @@ def test_factory_reset_keeps_id_and_restores_mode(bus: ServoBus) -> None:
 
 
 def test_xl430_reports_load_not_current(tmp_path: Path) -> None:
-    with VirtualBus(ids=[3], model="XL430-W250", link=tmp_path / "xl") as vb, \
-            ServoBus(vb.port) as bus:
+    with (
+        VirtualBus(ids=[3], model="XL430-W250", link=tmp_path / "xl") as vb,
+        ServoBus(vb.port) as bus,
+    ):
         s = bus.servo(3)
         assert s.model.name == "XL430-W250" and not s.has_current_sensing
         with pytest.raises(ServoError):
@@ -149,8 +157,9 @@ def test_xl430_reports_load_not_current(tmp_path: Path) -> None:
 # --- loads and the motor model ------------------------------------------------------------
 
 
-def test_load_torque_shows_as_current_and_current_limit_holds(bus: ServoBus,
-                                                              vbus: VirtualBus) -> None:
+def test_load_torque_shows_as_current_and_current_limit_holds(
+    bus: ServoBus, vbus: VirtualBus
+) -> None:
     s = bus.servo(1)
     s.configure(mode="extended", current_limit_a=0.8)
     s.torque_on()
@@ -174,21 +183,24 @@ def test_load_torque_shows_as_current_and_current_limit_holds(bus: ServoBus,
 def test_load_function_follows_the_shaft(bus: ServoBus, vbus: VirtualBus) -> None:
     # A spring of 2 Nm/rad about 0: the servo holding 30 degrees feels about 1.05 Nm.
     s = bus.servo(1)
-    s.configure(mode="extended", profile_velocity_rad_s=math.radians(180),
-                profile_acceleration_rad_s2=math.radians(1000))
+    s.configure(
+        mode="extended",
+        profile_velocity_rad_s=math.radians(180),
+        profile_acceleration_rad_s2=math.radians(1000),
+    )
     vbus.set_load_function(1, lambda theta, omega: -2.0 * theta)
     s.torque_on()
     s.move_to(math.radians(30))
     time.sleep(0.1)
     st = s.read_state()
-    assert st.current_a * s.model.torque_constant == pytest.approx(2.0 * math.radians(30),
-                                                                   rel=0.1)
+    assert st.current_a * s.model.torque_constant == pytest.approx(2.0 * math.radians(30), rel=0.1)
     vbus.set_load_function(1, None)
     s.torque_off()
 
 
-def test_velocity_run_stalls_when_load_exceeds_torque_limit(bus: ServoBus,
-                                                            vbus: VirtualBus) -> None:
+def test_velocity_run_stalls_when_load_exceeds_torque_limit(
+    bus: ServoBus, vbus: VirtualBus
+) -> None:
     s = _velocity_servo(bus, current_limit_a=0.5)
     s.torque_on()
     vbus.set_brake_torque(1, 3.0)  # 0.5 A gives ~0.9 Nm: cannot turn against 3 Nm
@@ -258,8 +270,12 @@ def test_overload_shutdown_then_reboot(bus: ServoBus, vbus: VirtualBus) -> None:
 
 
 def test_real_overload_from_a_stall(tmp_path: Path) -> None:
-    servo = VirtualServo(1, motor=MotorParams(stall_torque_nm=4.1, stall_current_a=2.3,
-                                              no_load_speed_rad_s=4.8, overload_time_s=0.3))
+    servo = VirtualServo(
+        1,
+        motor=MotorParams(
+            stall_torque_nm=4.1, stall_current_a=2.3, no_load_speed_rad_s=4.8, overload_time_s=0.3
+        ),
+    )
     with VirtualBus(servos=[servo], link=tmp_path / "ov") as vb, ServoBus(vb.port) as bus:
         s = bus.servo(1)
         s.configure(mode="extended", current_limit_a=2.3 * 1.2)  # at the maximum
@@ -282,8 +298,17 @@ def test_voltage_error_is_reported_as_hardware_fault(bus: ServoBus, vbus: Virtua
 
 
 def test_fault_specs_parse() -> None:
-    cfg = FaultConfig.parse(["drop=0.1", "corrupt=5%", "latency=5ms", "overload=2s",
-                             "voltage=1.5", "disconnect=3s", "seed=7"])
+    cfg = FaultConfig.parse(
+        [
+            "drop=0.1",
+            "corrupt=5%",
+            "latency=5ms",
+            "overload=2s",
+            "voltage=1.5",
+            "disconnect=3s",
+            "seed=7",
+        ]
+    )
     assert (cfg.drop_rate, cfg.corrupt_rate, cfg.latency_s) == (0.1, 0.05, 0.005)
     assert (cfg.overload_after_s, cfg.voltage_after_s, cfg.disconnect_after_s) == (2, 1.5, 3)
     for bad in ("drop=2", "latency=fast", "nonsense=1", "drop"):
@@ -293,8 +318,7 @@ def test_fault_specs_parse() -> None:
 
 def test_timed_overload_fault(tmp_path: Path) -> None:
     faults = FaultConfig(overload_after_s=0.2)
-    with VirtualBus(ids=[1], link=tmp_path / "t", faults=faults) as vb, \
-            ServoBus(vb.port) as bus:
+    with VirtualBus(ids=[1], link=tmp_path / "t", faults=faults) as vb, ServoBus(vb.port) as bus:
         s = _velocity_servo(bus)
         s.torque_on()
         with pytest.raises(HardwareFault):
@@ -305,8 +329,9 @@ def test_timed_overload_fault(tmp_path: Path) -> None:
 # --- safety --------------------------------------------------------------------------------
 
 
-def test_jam_detector_stops_a_stalled_motion_with_torque_off(bus: ServoBus,
-                                                             vbus: VirtualBus) -> None:
+def test_jam_detector_stops_a_stalled_motion_with_torque_off(
+    bus: ServoBus, vbus: VirtualBus
+) -> None:
     s = _velocity_servo(bus, current_limit_a=1.2)
     jam = JamDetector(current_a=1.0, following_error_rad=math.radians(20), window_s=0.1)
     jammed_at: list[float] = []
@@ -334,8 +359,12 @@ def test_jam_detector_stops_a_stalled_motion_with_torque_off(bus: ServoBus,
 
 def test_jam_by_following_error_in_position_mode(bus: ServoBus, vbus: VirtualBus) -> None:
     s = bus.servo(1)
-    s.configure(mode="extended", profile_velocity_rad_s=math.radians(180),
-                profile_acceleration_rad_s2=math.radians(1000), current_limit_a=3.0)
+    s.configure(
+        mode="extended",
+        profile_velocity_rad_s=math.radians(180),
+        profile_acceleration_rad_s2=math.radians(1000),
+        current_limit_a=3.0,
+    )
     s.torque_on()
     vbus.set_brake_torque(1, 50.0)
     jam = JamDetector(current_a=None, following_error_rad=math.radians(10), window_s=0.05)
@@ -371,8 +400,9 @@ def test_sigterm_turns_torque_off(bus: ServoBus, vbus: VirtualBus) -> None:
     assert signal.getsignal(signal.SIGTERM) is not None  # handler restored
 
 
-def test_host_watchdog_turns_torque_off_when_the_loop_stalls(bus: ServoBus,
-                                                             vbus: VirtualBus) -> None:
+def test_host_watchdog_turns_torque_off_when_the_loop_stalls(
+    bus: ServoBus, vbus: VirtualBus
+) -> None:
     s = _velocity_servo(bus)
     with pytest.raises(AbortedSafely) as err:
         with bus.guard(host_watchdog_s=0.2, servo_watchdog_s=None):
@@ -386,7 +416,8 @@ def test_host_watchdog_turns_torque_off_when_the_loop_stalls(bus: ServoBus,
 
 
 def test_lost_bus_is_one_line_and_the_servo_watchdog_stops_the_motor(
-        bus: ServoBus, vbus: VirtualBus) -> None:
+    bus: ServoBus, vbus: VirtualBus
+) -> None:
     s = _velocity_servo(bus)
     with pytest.raises(AbortedSafely) as err:
         with bus.guard(servo_watchdog_s=0.1):
@@ -405,9 +436,10 @@ def test_lost_bus_is_one_line_and_the_servo_watchdog_stops_the_motor(
 
 
 def test_timed_disconnect_fault(tmp_path: Path) -> None:
-    with VirtualBus(ids=[1], link=tmp_path / "d",
-                    faults=FaultConfig(disconnect_after_s=0.2)) as vb, \
-            ServoBus(vb.port) as bus:
+    with (
+        VirtualBus(ids=[1], link=tmp_path / "d", faults=FaultConfig(disconnect_after_s=0.2)) as vb,
+        ServoBus(vb.port) as bus,
+    ):
         s = bus.servo(1)
         with pytest.raises(BusLost):
             for _ in range(10000):
@@ -429,8 +461,9 @@ def servo_sim(tmp_path: Path):  # type: ignore[no-untyped-def]
 
     def start(*args: str) -> Path:
         link = tmp_path / f"sim{len(procs)}"
-        p = subprocess.Popen([*CLI, "servo-sim", "--link", str(link), *args],
-                             stderr=subprocess.PIPE, text=True)
+        p = subprocess.Popen(
+            [*CLI, "servo-sim", "--link", str(link), *args], stderr=subprocess.PIPE, text=True
+        )
         procs.append(p)
         for _ in range(200):
             if link.is_symlink():
@@ -484,8 +517,9 @@ def test_cli_errors_are_one_line(tmp_path: Path) -> None:
 
 def test_servo_sim_removes_its_link_on_sigterm(tmp_path: Path) -> None:
     link = tmp_path / "l"
-    p = subprocess.Popen([*CLI, "servo-sim", "--link", str(link)], stderr=subprocess.PIPE,
-                         text=True)
+    p = subprocess.Popen(
+        [*CLI, "servo-sim", "--link", str(link)], stderr=subprocess.PIPE, text=True
+    )
     try:
         for _ in range(200):
             if link.is_symlink():

@@ -28,16 +28,28 @@ OPTS = dict(noise_sigma=3.0, blur_sigma_px=0.8, exposure_jitter=0.05)
 
 def motion_3r(t: np.ndarray | float) -> np.ndarray:
     """The brief's 3R motion: rotation vector (12 sin 4πt, 25 sin 2πt, 0) degrees."""
-    return make_pose(np.deg2rad([12 * np.sin(4 * np.pi * t), 25 * np.sin(2 * np.pi * t), 0]),
-                     np.zeros(3))
+    return make_pose(
+        np.deg2rad([12 * np.sin(4 * np.pi * t), 25 * np.sin(2 * np.pi * t), 0]), np.zeros(3)
+    )
 
 
-def run_sweep(n: int, joint: JointConstraint | None, azimuth: float = -45.0, seed: int = 1,
-              motion=motion_3r, **opts):
+def run_sweep(
+    n: int,
+    joint: JointConstraint | None,
+    azimuth: float = -45.0,
+    seed: int = 1,
+    motion=motion_3r,
+    **opts,
+):
     intr = example_intrinsics()
     tags, meshes = example_layout()
-    cam = VirtualCamera(intr, example_camera_pose(azimuth_deg=azimuth), tags, meshes,
-                        RenderOptions(seed=seed, **{**OPTS, **opts}))
+    cam = VirtualCamera(
+        intr,
+        example_camera_pose(azimuth_deg=azimuth),
+        tags,
+        meshes,
+        RenderOptions(seed=seed, **{**OPTS, **opts}),
+    )
     tracker = Tracker(intr, tags, joint)
     truth = np.stack([motion(k / n) for k in range(n)])
     results = [tracker.track(cam.render(m)) for m in truth]
@@ -79,8 +91,13 @@ def test_pose_is_relative_to_the_base_when_the_camera_moves():
     tags, meshes = example_layout()
     found = []
     for az in (-60.0, -20.0):
-        cam = VirtualCamera(intr, example_camera_pose(azimuth_deg=az, distance_mm=330), tags,
-                            meshes, RenderOptions(seed=3, **OPTS))
+        cam = VirtualCamera(
+            intr,
+            example_camera_pose(azimuth_deg=az, distance_mm=330),
+            tags,
+            meshes,
+            RenderOptions(seed=3, **OPTS),
+        )
         r = Tracker(intr, tags).track(cam.render(pose))
         assert r.found
         assert np.allclose(r.camera_pose_W[:3, 3], cam.camera_pose_W[:3, 3], atol=3.0)
@@ -95,14 +112,20 @@ def _single_tag_run(distance_mm: float, elevation_deg: float, trackers: dict) ->
     intr = example_intrinsics()
     tags, meshes = example_layout()
     one = [t for t in tags if t.body == "support" or t.id == 0]
-    cam = VirtualCamera(intr, example_camera_pose(distance_mm=distance_mm,
-                                                  elevation_deg=elevation_deg),
-                        one, meshes, RenderOptions(seed=5, **OPTS))
+    cam = VirtualCamera(
+        intr,
+        example_camera_pose(distance_mm=distance_mm, elevation_deg=elevation_deg),
+        one,
+        meshes,
+        RenderOptions(seed=5, **OPTS),
+    )
     made = {name: make(intr, one) for name, make in trackers.items()}
     out = {name: [0.0, 0] for name in trackers}
     for k in range(16):
-        m = make_pose(np.deg2rad([6 * np.sin(2 * np.pi * k / 16), 4 * np.cos(2 * np.pi * k / 16),
-                                  0]), np.zeros(3))
+        m = make_pose(
+            np.deg2rad([6 * np.sin(2 * np.pi * k / 16), 4 * np.cos(2 * np.pi * k / 16), 0]),
+            np.zeros(3),
+        )
         img = cam.render(m)
         for name, tr in made.items():
             if name == "fresh":
@@ -124,9 +147,11 @@ def test_single_tag_ambiguity_resolved_by_previous_frame():
 def test_single_tag_ambiguity_resolved_by_joint():
     """Starting on the wrong branch, the previous frame keeps it; the ball joint (the follower
     origin must stay at the pivot) picks the right one."""
-    res = _single_tag_run(700.0, 85.0, {
-        "prev": Tracker,
-        "joint": lambda intr, tags: Tracker(intr, tags, JointConstraint("ball"))})
+    res = _single_tag_run(
+        700.0,
+        85.0,
+        {"prev": Tracker, "joint": lambda intr, tags: Tracker(intr, tags, JointConstraint("ball"))},
+    )
     assert res["prev"][0] > 10.0
     assert res["joint"][0] < 5.0 and res["joint"][1] >= 5
 
@@ -140,15 +165,24 @@ def test_not_found_reasons():
     r = tracker.track(blank)
     assert not r.found and r.reason == "no known tags visible"
     # support only (follower tags removed from the scene)
-    cam = VirtualCamera(intr, example_camera_pose(), [t for t in tags if t.body == "support"],
-                        options=RenderOptions(seed=2, **OPTS))
+    cam = VirtualCamera(
+        intr,
+        example_camera_pose(),
+        [t for t in tags if t.body == "support"],
+        options=RenderOptions(seed=2, **OPTS),
+    )
     r = tracker.track(cam.render(np.eye(4)))
     assert not r.found and r.reason == "no follower tags visible" and r.n_base_tags == 4
 
 
 def test_parse_tags_rejects_bad_layouts():
-    good = {"id": 0, "family": "tag36h11", "size_mm": 20, "body": "follower",
-            "pose": np.eye(4).tolist()}
+    good = {
+        "id": 0,
+        "family": "tag36h11",
+        "size_mm": 20,
+        "body": "follower",
+        "pose": np.eye(4).tolist(),
+    }
     assert parse_tags([good])[0].size_mm == 20
     bad_cases = [
         ({**good, "body": "driver"}, "body"),
@@ -175,30 +209,58 @@ def _write_setup(tmp_path, tags, intr, n_frames=5):
     (frames / "frame002.png").write_bytes(b"not a png")  # unreadable in the middle
     cv2.imwrite(str(frames / f"frame{n_frames:03d}.png"), np.full((720, 1280), 90, np.uint8))
     save_camera_yaml(tmp_path / "camera.yaml", intr)
-    mech = {"class": "3R", "follower_joint": {"type": "ball", "center": [0, 0, 0],
-                                              "axis": [0, 0, 1]},
-            "tags": [t.to_dict() for t in tags]}
+    mech = {
+        "class": "3R",
+        "follower_joint": {"type": "ball", "center": [0, 0, 0], "axis": [0, 0, 1]},
+        "tags": [t.to_dict() for t in tags],
+    }
     (tmp_path / "mechanism.json").write_text(json.dumps(mech))
     return truth
 
 
 def _mpcmech(*args, cwd):
-    return subprocess.run([sys.executable, "-c", "from mpcmech.cli import main; main()", *args],
-                          cwd=cwd, capture_output=True, text=True)
+    return subprocess.run(
+        [sys.executable, "-c", "from mpcmech.cli import main; main()", *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+    )
 
 
 def test_track_cli_writes_rows_for_every_frame(tmp_path):
     intr = example_intrinsics()
     tags, _ = example_layout()
     truth = _write_setup(tmp_path, tags, intr)
-    p = _mpcmech("track", "frames", "--camera", "camera.yaml", "--mechanism", "mechanism.json",
-                 "-o", "poses.csv", "--joint-output", "joint.csv", cwd=tmp_path)
+    p = _mpcmech(
+        "track",
+        "frames",
+        "--camera",
+        "camera.yaml",
+        "--mechanism",
+        "mechanism.json",
+        "-o",
+        "poses.csv",
+        "--joint-output",
+        "joint.csv",
+        cwd=tmp_path,
+    )
     assert p.returncode == 0, p.stderr
     assert "frame 2 (frame002.png): unreadable image" in p.stderr
     for name in ("poses.csv", "joint.csv"):
         rows = list(csv.DictReader(open(tmp_path / name)))
-        assert list(rows[0]) == ["frame", "found", "qw", "qx", "qy", "qz", "x", "y", "z",
-                                 "n_tags", "reproj_px"]
+        assert list(rows[0]) == [
+            "frame",
+            "found",
+            "qw",
+            "qx",
+            "qy",
+            "qz",
+            "x",
+            "y",
+            "z",
+            "n_tags",
+            "reproj_px",
+        ]
         assert [r["found"] for r in rows] == ["1", "1", "0", "1", "1", "0"]
         for r in rows:
             if r["found"] == "1":
@@ -220,13 +282,16 @@ def test_track_cli_bad_input_is_one_line_exit_2(tmp_path):
     _write_setup(tmp_path, tags, intr, n_frames=1)
     (tmp_path / "bad.yaml").write_text(
         "image_size: [1280, 720]\ncamera_matrix: [[1000, 0, 640], [0, 1000, 360]]\n"
-        "dist_coeffs: [0, 0, 0, 0, 0]\n")
+        "dist_coeffs: [0, 0, 0, 0, 0]\n"
+    )
     (tmp_path / "dist.yaml").write_text(
         "image_size: [1280, 720]\ncamera_matrix: [[1000, 0, 640], [0, 1000, 360], [0, 0, 1]]\n"
-        "dist_coeffs: [0, 0, 0]\n")
+        "dist_coeffs: [0, 0, 0]\n"
+    )
     (tmp_path / "small.yaml").write_text(
         "image_size: [640, 480]\ncamera_matrix: [[1000, 0, 320], [0, 1000, 240], [0, 0, 1]]\n"
-        "dist_coeffs: [0, 0, 0, 0, 0]\n")
+        "dist_coeffs: [0, 0, 0, 0, 0]\n"
+    )
     cases = [
         (("--camera", "bad.yaml"), "camera_matrix: must have shape [3, 3], got [2, 3]"),
         (("--camera", "dist.yaml"), "dist_coeffs: must have one of"),
@@ -234,18 +299,37 @@ def test_track_cli_bad_input_is_one_line_exit_2(tmp_path):
         (("--camera", "small.yaml"), "is not camera.yaml's 640x480"),
     ]
     for args, msg in cases:
-        p = _mpcmech("track", "frames", *args, "--mechanism", "mechanism.json", "-o", "p.csv",
-                     cwd=tmp_path)
+        p = _mpcmech(
+            "track", "frames", *args, "--mechanism", "mechanism.json", "-o", "p.csv", cwd=tmp_path
+        )
         assert p.returncode == 2, (args, p.stderr)
         lines = p.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("mpcmech: ") and msg in lines[0], lines
         assert "Traceback" not in p.stderr
     (tmp_path / "nomech.json").write_text(json.dumps({"class": "3R"}))
-    p = _mpcmech("track", "frames", "--camera", "camera.yaml", "--mechanism", "nomech.json",
-                 "-o", "p.csv", cwd=tmp_path)
+    p = _mpcmech(
+        "track",
+        "frames",
+        "--camera",
+        "camera.yaml",
+        "--mechanism",
+        "nomech.json",
+        "-o",
+        "p.csv",
+        cwd=tmp_path,
+    )
     assert p.returncode == 2 and "tags: missing" in p.stderr
-    p = _mpcmech("track", "nowhere", "--camera", "camera.yaml", "--mechanism",
-                 "mechanism.json", "-o", "p.csv", cwd=tmp_path)
+    p = _mpcmech(
+        "track",
+        "nowhere",
+        "--camera",
+        "camera.yaml",
+        "--mechanism",
+        "mechanism.json",
+        "-o",
+        "p.csv",
+        cwd=tmp_path,
+    )
     assert p.returncode == 2 and "no such file or folder" in p.stderr
 
 
@@ -262,8 +346,18 @@ def test_track_cli_reads_video(tmp_path):
     writer.release()
     save_camera_yaml(tmp_path / "camera.yaml", intr)
     (tmp_path / "m.json").write_text(json.dumps({"tags": [t.to_dict() for t in tags]}))
-    p = _mpcmech("track", "run.avi", "--camera", "camera.yaml", "--mechanism", "m.json",
-                 "-o", "poses.csv", "--json", cwd=tmp_path)
+    p = _mpcmech(
+        "track",
+        "run.avi",
+        "--camera",
+        "camera.yaml",
+        "--mechanism",
+        "m.json",
+        "-o",
+        "poses.csv",
+        "--json",
+        cwd=tmp_path,
+    )
     assert p.returncode == 0, p.stderr
     summary = json.loads(p.stdout)
     assert summary["frames"] == 4 and summary["found"] == 4

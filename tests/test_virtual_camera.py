@@ -28,16 +28,27 @@ def projected_corners(cam: VirtualCamera, tag: TagSpec, follower_pose: np.ndarra
 def test_rendered_corners_match_the_camera_model(dist):
     intr = CameraIntrinsics.from_fov((1280, 720), 65.0, dist, principal_offset_px=(6, -4))
     tags, meshes = example_layout()
-    cam = VirtualCamera(intr, example_camera_pose(), tags, meshes,
-                        RenderOptions(noise_sigma=3.0, blur_sigma_px=0.8, seed=0))
+    cam = VirtualCamera(
+        intr,
+        example_camera_pose(),
+        tags,
+        meshes,
+        RenderOptions(noise_sigma=3.0, blur_sigma_px=0.8, seed=0),
+    )
     pose = make_pose(np.deg2rad([5.0, -8.0, 3.0]), np.zeros(3))
     img = cam.render(pose)
     assert img.shape == (720, 1280) and img.dtype == np.uint8
     det = Tracker(intr, tags).detect(img)
     assert set(det) <= set(cam.last_info.visible_ids)
     assert len(det) >= 5
-    errs = np.concatenate([det[i] - projected_corners(cam, cam_tag, pose)
-                           for i in det for cam_tag in tags if cam_tag.id == i])
+    errs = np.concatenate(
+        [
+            det[i] - projected_corners(cam, cam_tag, pose)
+            for i in det
+            for cam_tag in tags
+            if cam_tag.id == i
+        ]
+    )
     # unbiased and sub-0.1 px: the renderer and the edge refinement agree with the model
     assert np.sqrt(np.mean(np.sum(errs**2, 1))) < 0.1
     assert np.all(np.abs(errs.mean(0)) < 0.03)
@@ -46,8 +57,9 @@ def test_rendered_corners_match_the_camera_model(dist):
 def test_backfacing_tags_are_culled_and_not_detected():
     intr = example_intrinsics()
     tags, meshes = example_layout()
-    cam = VirtualCamera(intr, example_camera_pose(azimuth_deg=-45.0), tags, meshes,
-                        RenderOptions(seed=0))
+    cam = VirtualCamera(
+        intr, example_camera_pose(azimuth_deg=-45.0), tags, meshes, RenderOptions(seed=0)
+    )
     img = cam.render(np.eye(4))
     # azimuth -45° puts the camera at +x, -y: the -x and +y faces (tags 3 and 4) face away
     assert 3 not in cam.last_info.visible_ids and 4 not in cam.last_info.visible_ids
@@ -58,22 +70,29 @@ def test_backfacing_tags_are_culled_and_not_detected():
 def test_noise_blur_occlusion_and_drops():
     intr = example_intrinsics()
     tags, meshes = example_layout()
-    clean = VirtualCamera(intr, example_camera_pose(), tags, meshes,
-                          RenderOptions(noise_sigma=0.0, seed=0)).render(np.eye(4))
-    noisy_cam = VirtualCamera(intr, example_camera_pose(), tags, meshes,
-                              RenderOptions(noise_sigma=3.0, seed=0))
+    clean = VirtualCamera(
+        intr, example_camera_pose(), tags, meshes, RenderOptions(noise_sigma=0.0, seed=0)
+    ).render(np.eye(4))
+    noisy_cam = VirtualCamera(
+        intr, example_camera_pose(), tags, meshes, RenderOptions(noise_sigma=3.0, seed=0)
+    )
     noisy = noisy_cam.render(np.eye(4))
     diff = noisy.astype(float) - clean
     flat = (clean > 20) & (clean < 235)
     assert 2.7 < diff[flat].std() < 3.3
-    blurred = VirtualCamera(intr, example_camera_pose(), tags, meshes,
-                            RenderOptions(noise_sigma=0.0, blur_sigma_px=1.5,
-                                          motion_blur_px=4, seed=0)).render(np.eye(4))
+    blurred = VirtualCamera(
+        intr,
+        example_camera_pose(),
+        tags,
+        meshes,
+        RenderOptions(noise_sigma=0.0, blur_sigma_px=1.5, motion_blur_px=4, seed=0),
+    ).render(np.eye(4))
     grad = lambda im: np.abs(np.diff(im.astype(float), axis=1)).max()  # noqa: E731
     assert grad(blurred) < 0.6 * grad(clean)
 
-    occ = VirtualCamera(intr, example_camera_pose(), tags, meshes,
-                        RenderOptions(occlusion_prob=1.0, seed=3))
+    occ = VirtualCamera(
+        intr, example_camera_pose(), tags, meshes, RenderOptions(occlusion_prob=1.0, seed=3)
+    )
     tracker = Tracker(intr, tags)
     hidden_any = False
     for k in range(6):
@@ -86,8 +105,9 @@ def test_noise_blur_occlusion_and_drops():
         assert np.rad2deg(pose_errors(r.pose_W, pose)[0]) < 1.0
     assert hidden_any
 
-    drop = VirtualCamera(intr, example_camera_pose(), tags, meshes,
-                         RenderOptions(drop_prob=0.3, seed=5))
+    drop = VirtualCamera(
+        intr, example_camera_pose(), tags, meshes, RenderOptions(drop_prob=0.3, seed=5)
+    )
     frames = [drop.capture(np.eye(4)) for _ in range(40)]
     n_drop = sum(f is None for f in frames)
     assert 5 <= n_drop <= 20
@@ -141,12 +161,19 @@ def test_mujoco_backend_renders_trackable_tags():
 
     gl = render_mujoco.gl_backend()
     if gl is None:
-        pytest.skip("no MuJoCo offscreen GL backend (EGL/OSMesa) works on this machine; "
-                    "the pinhole backend is used instead")
+        pytest.skip(
+            "no MuJoCo offscreen GL backend (EGL/OSMesa) works on this machine; "
+            "the pinhole backend is used instead"
+        )
     import os
 
-    p = subprocess.run([sys.executable, "-c", _MUJOCO_SCRIPT], capture_output=True, text=True,
-                       env=dict(os.environ, MUJOCO_GL=gl), timeout=300)
+    p = subprocess.run(
+        [sys.executable, "-c", _MUJOCO_SCRIPT],
+        capture_output=True,
+        text=True,
+        env=dict(os.environ, MUJOCO_GL=gl),
+        timeout=300,
+    )
     assert p.returncode == 0, p.stderr[-2000:]
     frames = json.loads(p.stdout.strip().splitlines()[-1])
     for f in frames:

@@ -63,8 +63,9 @@ class RenderInfo:
     occluded_ids: list[int] = field(default_factory=list)
 
 
-def look_at(eye: Sequence[float], target: Sequence[float],
-            up: Sequence[float] = (0.0, 0.0, 1.0)) -> np.ndarray:
+def look_at(
+    eye: Sequence[float], target: Sequence[float], up: Sequence[float] = (0.0, 0.0, 1.0)
+) -> np.ndarray:
     """Camera pose (camera frame → W) of a camera at `eye` looking at `target`, image-up ≈ `up`."""
     eye = np.asarray(eye, float)
     z = np.asarray(target, float) - eye
@@ -93,8 +94,9 @@ def tag_quad(tag: TagSpec) -> Quad:
     half = 0.5 * tag.size_mm * (d.markerSize + 4) / (d.markerSize + 2)
     local = np.array([[-half, half, 0], [half, half, 0], [half, -half, 0], [-half, -half, 0]])
     corners = local @ tag.pose[:3, :3].T + tag.pose[:3, 3]
-    return Quad(corners, tag_texture(tag.id, tag.family), tag.body, True,
-                0 if tag.body == "support" else 2)
+    return Quad(
+        corners, tag_texture(tag.id, tag.family), tag.body, True, 0 if tag.body == "support" else 2
+    )
 
 
 def hull_quads(faces: Sequence[np.ndarray], grey: float = 150.0) -> list[Quad]:
@@ -196,17 +198,29 @@ class VirtualCamera:
             return False
         s = self.options.supersample
         th, tw = texture.shape
-        src = np.array([[-0.5, -0.5], [tw - 0.5, -0.5], [tw - 0.5, th - 0.5], [-0.5, th - 0.5]],
-                       np.float64)
+        src = np.array(
+            [[-0.5, -0.5], [tw - 0.5, -0.5], [tw - 0.5, th - 0.5], [-0.5, th - 0.5]], np.float64
+        )
         # supersampled ROI pixel centre (i) ↔ canvas coordinate x0 + (i + 0.5)/s - 0.5
         dst = (uv - [x0, y0] + 0.5) * s - 0.5
         hmat = cv2.getPerspectiveTransform(src.astype(np.float32), dst.astype(np.float32))
         size = ((x1 - x0) * s, (y1 - y0) * s)
-        tex = cv2.warpPerspective(texture.astype(np.float32), hmat, size, flags=cv2.INTER_LINEAR,
-                                  borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        alpha = cv2.warpPerspective(np.ones_like(texture, np.float32), hmat, size,
-                                    flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                                    borderValue=0)
+        tex = cv2.warpPerspective(
+            texture.astype(np.float32),
+            hmat,
+            size,
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0,
+        )
+        alpha = cv2.warpPerspective(
+            np.ones_like(texture, np.float32),
+            hmat,
+            size,
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0,
+        )
         tex = cv2.resize(tex, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
         alpha = cv2.resize(alpha, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
         roi = canvas[y0:y1, x0:x1]
@@ -215,9 +229,11 @@ class VirtualCamera:
         roi += tex
         return True
 
-    def render_quads(self, quads: Sequence[tuple[np.ndarray, np.ndarray, bool]],
-                     occluders: Sequence[tuple[np.ndarray, float, float, float]] = (),
-                     ) -> np.ndarray:
+    def render_quads(
+        self,
+        quads: Sequence[tuple[np.ndarray, np.ndarray, bool]],
+        occluders: Sequence[tuple[np.ndarray, float, float, float]] = (),
+    ) -> np.ndarray:
         """Render (camera-frame corners 4×3, texture, cull) quads in the given order, then
         occluding ellipses (centre uv in image px, semi-axes a, b px, grey), then degradations."""
         opts = self.options
@@ -230,8 +246,18 @@ class VirtualCamera:
         img = canvas if self._maps is None else cv2.remap(canvas, *self._maps, cv2.INTER_LINEAR)
         for (cu, cv_), a, b, grey in occluders:
             ang = float(self.rng.uniform(0, 180))
-            cv2.ellipse(img, (round(cu * 16), round(cv_ * 16)), (round(a * 16), round(b * 16)),
-                        ang, 0, 360, float(grey), -1, cv2.LINE_AA, 4)
+            cv2.ellipse(
+                img,
+                (round(cu * 16), round(cv_ * 16)),
+                (round(a * 16), round(b * 16)),
+                ang,
+                0,
+                360,
+                float(grey),
+                -1,
+                cv2.LINE_AA,
+                4,
+            )
         return self._degrade(img)
 
     def _degrade(self, img: np.ndarray) -> np.ndarray:
@@ -274,8 +300,14 @@ class VirtualCamera:
             uv = self.intrinsics.project(it[2])
             span = float(np.linalg.norm(uv[0] - uv[2])) / np.sqrt(2)
             c = uv.mean(0) + self.rng.uniform(-0.3, 0.3, 2) * span
-            occluders.append((c, span * self.rng.uniform(0.25, 0.45),
-                              span * self.rng.uniform(0.15, 0.3), self.rng.uniform(20, 70)))
+            occluders.append(
+                (
+                    c,
+                    span * self.rng.uniform(0.25, 0.45),
+                    span * self.rng.uniform(0.15, 0.3),
+                    self.rng.uniform(20, 70),
+                )
+            )
             info.occluded_ids.append(it[5])
         self.last_info = info
         return self.render_quads([(it[2], it[3], it[4]) for it in items], occluders)
@@ -286,8 +318,13 @@ class VirtualCamera:
             return None
         return self.render(follower_pose)
 
-    def render_board(self, board_texture: np.ndarray, board_size_mm: tuple[float, float],
-                     board_pose_cam: np.ndarray, margin_mm: float = 10.0) -> np.ndarray:
+    def render_board(
+        self,
+        board_texture: np.ndarray,
+        board_size_mm: tuple[float, float],
+        board_pose_cam: np.ndarray,
+        margin_mm: float = 10.0,
+    ) -> np.ndarray:
         """A planar board image (texture spanning board_size_mm, board frame x right, y down as
         OpenCV's CharucoBoard) at `board_pose_cam` (board → camera), on white paper with a
         `margin_mm` border."""
@@ -296,8 +333,10 @@ class VirtualCamera:
         paper = np.array([[-m, -m, 0], [bw + m, -m, 0], [bw + m, bh + m, 0], [-m, bh + m, 0]])
         local = np.array([[0, 0, 0], [bw, 0, 0], [bw, bh, 0], [0, bh, 0]], float)
         to_cam = board_pose_cam[:3, :3].T
-        quads = [(paper @ to_cam + board_pose_cam[:3, 3], np.full((8, 8), 245, np.uint8), False),
-                 (local @ to_cam + board_pose_cam[:3, 3], board_texture, False)]
+        quads = [
+            (paper @ to_cam + board_pose_cam[:3, 3], np.full((8, 8), 245, np.uint8), False),
+            (local @ to_cam + board_pose_cam[:3, 3], board_texture, False),
+        ]
         self.last_info = RenderInfo()
         return self.render_quads(quads)
 
@@ -324,20 +363,31 @@ def _face_pose(normal: Sequence[float], center: Sequence[float], spin_deg: float
     return t
 
 
-def example_layout(block_mm: float = 40.0, block_height_mm: float = 30.0,
-                   follower_tag_mm: float = 20.0, base_tag_mm: float = 30.0,
-                   base_radius_mm: float = 75.0, base_z_mm: float = -15.0,
-                   ) -> tuple[list[TagSpec], dict[str, list[np.ndarray]]]:
+def example_layout(
+    block_mm: float = 40.0,
+    block_height_mm: float = 30.0,
+    follower_tag_mm: float = 20.0,
+    base_tag_mm: float = 30.0,
+    base_radius_mm: float = 75.0,
+    base_z_mm: float = -15.0,
+) -> tuple[list[TagSpec], dict[str, list[np.ndarray]]]:
     """A stand-in for the geometry stage's tag pads: a follower block `block_mm` across
     centred `block_height_mm` above the joint with 20 mm tags on its top and four sides
     (turned differently so no two look alike), and four support tags on the plane
     z = `base_z_mm` around the joint. Returns (tags, meshes for VirtualCamera)."""
     c = np.array([0.0, 0.0, block_height_mm])
     h = block_mm / 2
-    faces = [((0, 0, 1), 0.0), ((1, 0, 0), 15.0), ((0, -1, 0), -20.0), ((-1, 0, 0), 30.0),
-             ((0, 1, 0), 10.0)]
-    tags = [TagSpec(i, follower_tag_mm, "follower", _face_pose(n, c + h * np.asarray(n), s))
-            for i, (n, s) in enumerate(faces)]
+    faces = [
+        ((0, 0, 1), 0.0),
+        ((1, 0, 0), 15.0),
+        ((0, -1, 0), -20.0),
+        ((-1, 0, 0), 30.0),
+        ((0, 1, 0), 10.0),
+    ]
+    tags = [
+        TagSpec(i, follower_tag_mm, "follower", _face_pose(n, c + h * np.asarray(n), s))
+        for i, (n, s) in enumerate(faces)
+    ]
     for j, ang in enumerate((45.0, 135.0, 225.0, 315.0)):
         a = np.deg2rad(ang)
         p = (base_radius_mm * np.cos(a), base_radius_mm * np.sin(a), base_z_mm)
@@ -346,9 +396,14 @@ def example_layout(block_mm: float = 40.0, block_height_mm: float = 30.0,
     return tags, meshes
 
 
-def charuco_view_poses(intrinsics: CameraIntrinsics, board_size_mm: tuple[float, float],
-                       n: int, rng: np.random.Generator, distance_mm: tuple[float, float] = (
-                           380.0, 650.0), max_tilt_deg: float = 40.0) -> list[np.ndarray]:
+def charuco_view_poses(
+    intrinsics: CameraIntrinsics,
+    board_size_mm: tuple[float, float],
+    n: int,
+    rng: np.random.Generator,
+    distance_mm: tuple[float, float] = (380.0, 650.0),
+    max_tilt_deg: float = 40.0,
+) -> list[np.ndarray]:
     """Board → camera poses for a calibration session: board centres spread over a grid of
     image positions (so the corners cover the image), tilted up to `max_tilt_deg`, turned
     a little in plane, at varied distances."""
@@ -373,7 +428,8 @@ def charuco_view_poses(intrinsics: CameraIntrinsics, board_size_mm: tuple[float,
         from rig.camera_model import rotvec_to_matrix
 
         rot = rotvec_to_matrix(np.array([tilt[0], tilt[1], 0.0])) @ rotvec_to_matrix(
-            np.array([0.0, 0.0, np.deg2rad(rng.uniform(-15, 15))]))
+            np.array([0.0, 0.0, np.deg2rad(rng.uniform(-15, 15))])
+        )
         t = np.eye(4)
         t[:3, :3] = rot
         t[:3, 3] = centre - rot @ centre_local
@@ -383,17 +439,22 @@ def charuco_view_poses(intrinsics: CameraIntrinsics, board_size_mm: tuple[float,
 
 def example_intrinsics() -> CameraIntrinsics:
     """A 1280×720 webcam-like camera (65° horizontal field, mild barrel distortion)."""
-    return CameraIntrinsics.from_fov((1280, 720), 65.0, [-0.12, 0.08, 5e-4, -3e-4, 0.0],
-                                     principal_offset_px=(6.0, -4.0))
+    return CameraIntrinsics.from_fov(
+        (1280, 720), 65.0, [-0.12, 0.08, 5e-4, -3e-4, 0.0], principal_offset_px=(6.0, -4.0)
+    )
 
 
-def example_camera_pose(distance_mm: float = 350.0, azimuth_deg: float = -45.0,
-                        elevation_deg: float = 40.0,
-                        target: Sequence[float] = (0.0, 0.0, 30.0)) -> np.ndarray:
+def example_camera_pose(
+    distance_mm: float = 350.0,
+    azimuth_deg: float = -45.0,
+    elevation_deg: float = 40.0,
+    target: Sequence[float] = (0.0, 0.0, 30.0),
+) -> np.ndarray:
     """Camera → W for a camera `distance_mm` from `target` (the follower block centre of
     `example_layout`), looking at it from the given azimuth/elevation."""
     az, el = np.deg2rad(azimuth_deg), np.deg2rad(elevation_deg)
     tgt = np.asarray(target, float)
-    eye = tgt + distance_mm * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az),
-                                        np.sin(el)])
+    eye = tgt + distance_mm * np.array(
+        [np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)]
+    )
     return look_at(eye, tgt)

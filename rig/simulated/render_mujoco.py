@@ -27,8 +27,8 @@ from rig.tracking import TagSpec
 
 _PROBE = (
     "import mujoco\n"
-    "m = mujoco.MjModel.from_xml_string('<mujoco><visual><global offwidth=\"16\" "
-    "offheight=\"16\"/></visual><worldbody><geom size=\"1\"/></worldbody></mujoco>')\n"
+    'm = mujoco.MjModel.from_xml_string(\'<mujoco><visual><global offwidth="16" '
+    'offheight="16"/></visual><worldbody><geom size="1"/></worldbody></mujoco>\')\n'
     "r = mujoco.Renderer(m, 16, 16); d = mujoco.MjData(m); mujoco.mj_forward(m, d)\n"
     "r.update_scene(d); r.render(); print('ok')\n"
 )
@@ -41,8 +41,9 @@ def gl_backend() -> str | None:
     for gl in [*wanted, "egl", "osmesa"]:
         env = dict(os.environ, MUJOCO_GL=gl, PYOPENGL_PLATFORM=gl)
         try:
-            p = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True,
-                               text=True, timeout=60)
+            p = subprocess.run(
+                [sys.executable, "-c", _PROBE], env=env, capture_output=True, text=True, timeout=60
+            )
         except (OSError, subprocess.TimeoutExpired):
             continue
         if p.returncode == 0 and p.stdout.strip().endswith("ok"):
@@ -53,8 +54,10 @@ def gl_backend() -> str | None:
 def _mujoco():
     gl = gl_backend()
     if gl is None:
-        raise RuntimeError("no MuJoCo offscreen GL backend works here (tried EGL and OSMesa; "
-                           "install libegl1 or libosmesa6)")
+        raise RuntimeError(
+            "no MuJoCo offscreen GL backend works here (tried EGL and OSMesa; "
+            "install libegl1 or libosmesa6)"
+        )
     if "mujoco" not in sys.modules:
         os.environ["MUJOCO_GL"] = gl
         os.environ.setdefault("PYOPENGL_PLATFORM", gl)
@@ -77,8 +80,11 @@ def _plate_mesh(corners_mm: np.ndarray, normal: np.ndarray) -> tuple[str, str, s
     faces = [0, 3, 2, 0, 2, 1, 4, 5, 6, 4, 6, 7]
     for a, b in ((0, 1), (1, 2), (2, 3), (3, 0)):
         faces += [a, b, b + 4, a, b + 4, a + 4]
-    return (" ".join(f"{x:.7f}" for x in v.ravel()), " ".join(map(str, faces)),
-            " ".join(f"{x:g}" for x in uv.ravel()))
+    return (
+        " ".join(f"{x:.7f}" for x in v.ravel()),
+        " ".join(map(str, faces)),
+        " ".join(f"{x:g}" for x in uv.ravel()),
+    )
 
 
 class MujocoCamera(VirtualCamera):
@@ -98,8 +104,10 @@ class MujocoCamera(VirtualCamera):
     ) -> None:
         super().__init__(intrinsics, camera_pose_W, tags, None, options)
         self.mujoco = _mujoco()
-        if abs(intrinsics.fx / intrinsics.fy - 1) > 1e-3 or abs(intrinsics.camera_matrix[0, 1]) \
-                > 1e-9:
+        if (
+            abs(intrinsics.fx / intrinsics.fy - 1) > 1e-3
+            or abs(intrinsics.camera_matrix[0, 1]) > 1e-9
+        ):
             raise ValueError("the MuJoCo backend needs square pixels without skew (fx = fy)")
         self.ss = int(supersample)
         self._tmp = tempfile.TemporaryDirectory(prefix="mpcmech-mjcam-")
@@ -107,9 +115,10 @@ class MujocoCamera(VirtualCamera):
             self._build(meshes or {}, follower_box)
         except Exception as exc:  # GL context errors come as several exception types
             if "mujoco" in sys.modules and os.environ.get("MUJOCO_GL") is None:
-                raise RuntimeError("MuJoCo was imported before MUJOCO_GL was set, so it has no "
-                                   f"offscreen context; set MUJOCO_GL={gl_backend()} ({exc})"
-                                   ) from exc
+                raise RuntimeError(
+                    "MuJoCo was imported before MUJOCO_GL was set, so it has no "
+                    f"offscreen context; set MUJOCO_GL={gl_backend()} ({exc})"
+                ) from exc
             raise
 
     # -------------------------------------------------------- scene
@@ -140,8 +149,11 @@ class MujocoCamera(VirtualCamera):
             self._ideal = pts.reshape(h, w, 2)
         self._mj_size = None  # computed in _build
 
-    def _build(self, meshes: dict[str, str | Path],
-               follower_box: tuple[Sequence[float], Sequence[float]] | None) -> None:
+    def _build(
+        self,
+        meshes: dict[str, str | Path],
+        follower_box: tuple[Sequence[float], Sequence[float]] | None,
+    ) -> None:
         mujoco = self.mujoco
         cw, ch, pcx, pcy = self._canvas_geometry()
         self._mj_size = (cw, ch)
@@ -158,29 +170,38 @@ class MujocoCamera(VirtualCamera):
             png = tmp / f"tag{i}.png"
             cv2.imwrite(str(png), q.texture)
             verts, faces, uv = _plate_mesh(q.corners, t.pose[:3, 2])
-            assets.append(f'<texture name="tex{i}" type="2d" file="{png}"/>'
-                          f'<material name="mat{i}" texture="tex{i}" specular="0" '
-                          f'shininess="0" reflectance="0"/>'
-                          f'<mesh name="tag{i}" vertex="{verts}" face="{faces}" '
-                          f'texcoord="{uv}"/>')
-            bodies[t.body].append(f'<geom type="mesh" mesh="tag{i}" material="mat{i}" '
-                                  f'contype="0" conaffinity="0"/>')
+            assets.append(
+                f'<texture name="tex{i}" type="2d" file="{png}"/>'
+                f'<material name="mat{i}" texture="tex{i}" specular="0" '
+                f'shininess="0" reflectance="0"/>'
+                f'<mesh name="tag{i}" vertex="{verts}" face="{faces}" '
+                f'texcoord="{uv}"/>'
+            )
+            bodies[t.body].append(
+                f'<geom type="mesh" mesh="tag{i}" material="mat{i}" contype="0" conaffinity="0"/>'
+            )
         for body, path in meshes.items():
-            assets.append(f'<mesh name="part_{body}" file="{Path(path).resolve()}" '
-                          f'scale="0.001 0.001 0.001"/>')
-            bodies[body].append(f'<geom type="mesh" mesh="part_{body}" {grey} contype="0" '
-                                f'conaffinity="0"/>')
+            assets.append(
+                f'<mesh name="part_{body}" file="{Path(path).resolve()}" '
+                f'scale="0.001 0.001 0.001"/>'
+            )
+            bodies[body].append(
+                f'<geom type="mesh" mesh="part_{body}" {grey} contype="0" conaffinity="0"/>'
+            )
         if "follower" not in meshes and follower_box is not None:
             ctr, size = (np.asarray(v, float) / 1000.0 for v in follower_box)
             bodies["follower"].append(
                 f'<geom type="box" pos="{ctr[0]} {ctr[1]} {ctr[2]}" size="{size[0] / 2} '
-                f'{size[1] / 2} {size[2] / 2}" {grey} contype="0" conaffinity="0"/>')
+                f'{size[1] / 2} {size[2] / 2}" {grey} contype="0" conaffinity="0"/>'
+            )
         sup = [t for t in self.tags if t.body == "support"]
         if "support" not in meshes and sup:
             z = min(t.pose[2, 3] for t in sup) / 1000.0 - 0.0005
-            bodies["support"].append(f'<geom type="box" pos="0 0 {z - 0.002}" '
-                                     f'size="0.3 0.3 0.002" rgba="0.45 0.45 0.45 1" '
-                                     f'contype="0" conaffinity="0"/>')
+            bodies["support"].append(
+                f'<geom type="box" pos="0 0 {z - 0.002}" '
+                f'size="0.3 0.3 0.002" rgba="0.45 0.45 0.45 1" '
+                f'contype="0" conaffinity="0"/>'
+            )
         cam = self.camera_pose_W.copy()
         cam[:3, :3] = cam[:3, :3] @ np.diag([1.0, -1.0, -1.0])  # OpenCV → OpenGL camera axes
         p = cam[:3, 3] / 1000.0
@@ -192,11 +213,11 @@ class MujocoCamera(VirtualCamera):
     <map znear="0.01" zfar="50"/>
     <quality shadowsize="0"/>
   </visual>
-  <asset>{''.join(assets)}</asset>
+  <asset>{"".join(assets)}</asset>
   <worldbody>
     <camera name="cam" pos="{p[0]} {p[1]} {p[2]}" quat="{_quat(cam[:3, :3])}" fovy="{fovy}"/>
-    <body name="support">{''.join(bodies['support'])}</body>
-    <body name="follower" mocap="true">{''.join(bodies['follower'])}</body>
+    <body name="support">{"".join(bodies["support"])}</body>
+    <body name="follower" mocap="true">{"".join(bodies["follower"])}</body>
   </worldbody>
 </mujoco>"""
         self.model = mujoco.MjModel.from_xml_string(xml)
