@@ -30,11 +30,17 @@ def run(src: Path) -> dict:
             rep = json.loads((out / "check.json").read_text())
             status = f"FAIL: {exc}"
         t2 = time.perf_counter()
-    return {"mechanism": str(src), "geometry_s": round(t1 - t0, 1), "check_s": round(t2 - t1, 1),
-            "total_s": round(t2 - t0, 1), "triangles": geo["triangles"],
-            "geometry_stages_s": {k: round(v, 2) for k, v in geo["timings_s"].items()},
-            "check_stages_s": {k: round(v, 2) for k, v in rep["timings_s"].items()},
-            "status": status, "results": rep["results"]}
+    return {
+        "mechanism": str(src),
+        "geometry_s": round(t1 - t0, 1),
+        "check_s": round(t2 - t1, 1),
+        "total_s": round(t2 - t0, 1),
+        "triangles": geo["triangles"],
+        "geometry_stages_s": {k: round(v, 2) for k, v in geo["timings_s"].items()},
+        "check_stages_s": {k: round(v, 2) for k, v in rep["timings_s"].items()},
+        "status": status,
+        "results": rep["results"],
+    }
 
 
 if __name__ == "__main__":

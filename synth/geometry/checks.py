@@ -78,7 +78,9 @@ def _transform(man: m3.Manifold, mat: np.ndarray) -> m3.Manifold:
 
 def integrity(name: str, mesh: trimesh.Trimesh, rep: Report) -> None:
     """Watertight, consistently wound, positive volume, one connected body."""
-    bodies = len(mesh.split(only_watertight=False))
+    with np.errstate(all="ignore"):  # zero-volume fragments: trimesh divides by 0
+        split = mesh.split(only_watertight=False)
+    bodies = len(split)
     r = {
         "watertight": bool(mesh.is_watertight),
         "winding_consistent": bool(mesh.is_winding_consistent),
@@ -95,13 +97,14 @@ def integrity(name: str, mesh: trimesh.Trimesh, rep: Report) -> None:
     if r["volume_mm3"] <= 0:
         rep.fail("integrity", name, None, c, f"volume {r['volume_mm3']:.3f} mm³ is not positive")
     if bodies != 1:
-        parts = mesh.split(only_watertight=False)
-        small = min(parts, key=lambda p: abs(p.volume))
+        with np.errstate(all="ignore"):
+            small = min(split, key=lambda p: abs(p.volume))
+            where = small.bounds.mean(axis=0)
         rep.fail(
             "integrity",
             name,
             None,
-            small.centroid,
+            where,
             f"{bodies} separate bodies (smallest {abs(small.volume):.3g} mm³ here)",
         )
 

@@ -296,7 +296,9 @@ def plan_follower(
         )
         slabg = np.stack([proj + (hh + c * pn), proj - (hh + c * pn)], axis=1)
         for i in range(0, n, s):
-            idx = np.arange(i, i + s + 1) % n
+            # the span's end and middle sections (the chord sag between them is < 0.01 mm
+            # where the curve's radius exceeds ~3 mm; fewer points, cheaper booleans)
+            idx = np.array([i, i + s // 2, i + s]) % n
             spans.append((len(carve.points), k, i, i + s, n))
             carve.add(
                 np.concatenate([secg[idx].reshape(-1, 3), slabg[idx].reshape(-1, 3)]),
@@ -534,7 +536,7 @@ def carve_cutter(
     driver_fill: np.ndarray,
     prm: GeometryParams,
     contact_piece: np.ndarray | None = None,
-) -> tuple[m3.Manifold, dict[str, Any]]:
+) -> tuple[list[m3.Manifold], dict[str, Any]]:
     """The follower grown by the clearance, *swept* over the whole period, in the driver
     frame, as a union of convex hulls: for each grown convex piece and each window of
     carve poses t_j0..t_j1 (P = `carve_poses` per turn) in which the piece comes near the
@@ -581,7 +583,7 @@ def carve_cutter(
         "fine_mm": prm.carve_fine_mm,
         "coarse_mm": prm.carve_coarse_mm,
     }
-    return union(hulls), info
+    return hulls, info
 
 
 def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
@@ -644,10 +646,14 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
         span = i1 - i0
         ij = (tj * n) % n
         fine[ip] = ((ij - (i0 - span)) % n) <= 3 * span
-    cutter, carve_info = carve_cutter(mech, plan.carve, dfill, prm, fine)
+    cutters, carve_info = carve_cutter(mech, plan.carve, dfill, prm, fine)
     timings["carve_hulls_s"] = time.perf_counter() - t2
-    driver = m3.Manifold.batch_boolean([driver, cutter, *horn_cut], m3.OpType.Subtract)
-    driver.num_tri()  # evaluate (manifold is lazy) so the timing is the carve's
+    # subtracted in batches of 1000 hulls (in piece order, so each batch is a few pieces'
+    # whole sweeps): 1.5× faster than one union of all of them, same result
+    driver = m3.Manifold.batch_boolean([driver, *horn_cut], m3.OpType.Subtract)
+    for c in range(0, len(cutters), 1000):
+        driver = m3.Manifold.batch_boolean([driver, *cutters[c : c + 1000]], m3.OpType.Subtract)
+        driver.num_tri()  # evaluate (manifold is lazy) batch by batch
     timings["carve_s"] = time.perf_counter() - t2
     timings["carve_pieces"] = carve_info["pieces"]
 
