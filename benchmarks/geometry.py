@@ -39,7 +39,25 @@ def run(src: Path) -> dict:
         "geometry_stages_s": {k: round(v, 2) for k, v in geo["timings_s"].items()},
         "check_stages_s": {k: round(v, 2) for k, v in rep["timings_s"].items()},
         "status": status,
+        "summary": summary(rep["results"]),
         "results": rep["results"],
+    }
+
+
+def summary(r: dict) -> dict:
+    """One number per check (the full report is under `results`)."""
+    g, c, i = r["contact_gap"], r["curves"], r["interference"]
+    return {
+        "watertight": {k: v["watertight"] for k, v in r["integrity"].items()},
+        "bodies": {k: v["bodies"] for k, v in r["integrity"].items()},
+        "min_wall_mm": {k: round(v["min_mm"], 3) for k, v in r["wall"].items()},
+        "interference_max_mm3": {k: round(v, 3) for k, v in i.items() if k.endswith("_max_mm3")},
+        "c2_fraction_within_0.05mm": round(c["c2_fraction_within_mm"], 3),
+        "c2_fraction_normal_within_5deg": round(c["c2_fraction_normal_within"], 3),
+        "c1_fraction_within": round(c["c1_fraction_within"], 3),
+        "contact_gap_min_mm": round(g["min_mm"], 3),
+        "contact_gap_fraction_ok": round(g["fraction_ok"], 3),
+        "contact_gap_per_pair_ok": [round(x, 3) for x in g["per_pair_fraction_ok"]],
     }
 
 

@@ -19,16 +19,24 @@ def _out_dir(out: str) -> Path:
     return p
 
 
-def build_geometry(out: Path, clearance: float = 0.2, wall: float = 1.2, horn: str = "x-series",
-                   carve_poses: int = 360, samples: int = 360, preview: bool = True,
-                   quiet: bool = True) -> dict:
+def build_geometry(
+    out: Path,
+    clearance: float = 0.2,
+    wall: float = 1.2,
+    horn: str = "x-series",
+    carve_poses: int = 360,
+    samples: int = 360,
+    preview: bool = True,
+    quiet: bool = True,
+) -> dict:
     """Build and write the parts of OUT/mechanism.json; returns timings and triangle counts."""
     from synth.geometry import export
     from synth.geometry.parts import GeometryParams, build_parts
 
     mech = load_mechanism(out)
-    prm = GeometryParams(clearance_mm=clearance, wall_mm=wall, horn=horn,
-                         carve_poses=carve_poses, samples=samples)
+    prm = GeometryParams(
+        clearance_mm=clearance, wall_mm=wall, horn=horn, carve_poses=carve_poses, samples=samples
+    )
     t0 = time.perf_counter()
     parts = build_parts(mech, prm)
     meshes, dropped = {}, {}
@@ -44,16 +52,22 @@ def build_geometry(out: Path, clearance: float = 0.2, wall: float = 1.2, horn: s
     geometry["triangles"] = {k: len(m.faces) for k, m in meshes.items()}
     geometry["dropped_zero_volume_shells"] = dropped
     geometry["timings_s"] = {**parts.timings, "build_s": t1 - t0, "export_s": t2 - t1}
-    geometry["assembly"] = {"3mf": "parts/assembly.3mf" if (out / "parts" / "assembly.3mf").exists()
-                            else None, "glb": "parts/assembly.glb",
-                            "preview": "parts/preview.png" if preview else None}
+    geometry["assembly"] = {
+        "3mf": "parts/assembly.3mf" if (out / "parts" / "assembly.3mf").exists() else None,
+        "glb": "parts/assembly.glb",
+        "preview": "parts/preview.png" if preview else None,
+    }
     tags = [{k: v for k, v in t.items() if k != "pad_mm"} for t in parts.tags]
-    export.update_mechanism(out / "mechanism.json", {"parts": rel, "tags": tags,
-                                                     "geometry": geometry})
+    export.update_mechanism(
+        out / "mechanism.json", {"parts": rel, "tags": tags, "geometry": geometry}
+    )
     if not quiet:
-        click.echo(f"wrote {out / 'parts'}: " + ", ".join(
-            f"{k} {n} triangles" for k, n in geometry["triangles"].items())
-            + f" in {t2 - t0:.1f} s", err=True)
+        click.echo(
+            f"wrote {out / 'parts'}: "
+            + ", ".join(f"{k} {n} triangles" for k, n in geometry["triangles"].items())
+            + f" in {t2 - t0:.1f} s",
+            err=True,
+        )
     return geometry
 
 
@@ -70,10 +84,13 @@ def check_parts(out: Path, min_wall: float = 1.2, angles: int = 360) -> dict:
     st = CheckSettings(min_wall_mm=min_wall, angles=angles)
     t0 = time.perf_counter()
     rep = run_checks(out, mech, st)
-    report = {"pass": not rep.failures, "results": rep.results,
-              "failures": [f.__dict__ for f in rep.failures],
-              "timings_s": {**rep.timings, "total_s": time.perf_counter() - t0},
-              "settings": st.__dict__}
+    report = {
+        "pass": not rep.failures,
+        "results": rep.results,
+        "failures": [f.__dict__ for f in rep.failures],
+        "timings_s": {**rep.timings, "total_s": time.perf_counter() - t0},
+        "settings": st.__dict__,
+    }
     tmp = out / "check.json.tmp"
     tmp.write_text(json.dumps(report, indent=1, default=float))
     tmp.replace(out / "check.json")
@@ -84,18 +101,44 @@ def check_parts(out: Path, min_wall: float = 1.2, angles: int = 360) -> dict:
 
 @click.command("geometry")
 @click.argument("out", type=click.Path(file_okay=False))
-@click.option("--clearance", default=0.2, show_default=True, type=click.FloatRange(min=0.0),
-              help="Gap carved between driver and follower (mm).")
-@click.option("--wall", default=1.2, show_default=True, type=click.FloatRange(min=0.1),
-              help="Minimum wall thickness (mm).")
-@click.option("--horn", default="x-series", show_default=True,
-              type=click.Choice(["x-series", "none"]), help="Servo horn interface preset.")
+@click.option(
+    "--clearance",
+    default=0.2,
+    show_default=True,
+    type=click.FloatRange(min=0.0),
+    help="Gap carved between driver and follower (mm).",
+)
+@click.option(
+    "--wall",
+    default=1.2,
+    show_default=True,
+    type=click.FloatRange(min=0.1),
+    help="Minimum wall thickness (mm).",
+)
+@click.option(
+    "--horn",
+    default="x-series",
+    show_default=True,
+    type=click.Choice(["x-series", "none"]),
+    help="Servo horn interface preset.",
+)
 @click.option("--carve-poses", default=360, show_default=True, type=click.IntRange(min=36))
-@click.option("--check/--no-check", "do_check", default=False,
-              help="Run `mpcmech check` afterwards (exit 3 if it fails).")
+@click.option(
+    "--check/--no-check",
+    "do_check",
+    default=False,
+    help="Run `mpcmech check` afterwards (exit 3 if it fails).",
+)
 @click.option("--quiet", is_flag=True)
-def geometry_command(out: str, clearance: float, wall: float, horn: str, carve_poses: int,
-                     do_check: bool, quiet: bool) -> None:
+def geometry_command(
+    out: str,
+    clearance: float,
+    wall: float,
+    horn: str,
+    carve_poses: int,
+    do_check: bool,
+    quiet: bool,
+) -> None:
     """Build printable parts for OUT/mechanism.json into OUT/parts/."""
     p = _out_dir(out)
     build_geometry(p, clearance, wall, horn, carve_poses, quiet=quiet)

@@ -375,16 +375,22 @@ def plan_follower(
     return FollowerPlan(pieces, plates, carve, pns, cores, info, spans)
 
 
-def follower_joint_cut(plan: FollowerPlan, cls: str, prm: GeometryParams) -> m3.Manifold:
-    """What is removed from the follower for its joint: the bore, or the socket + opening."""
+def follower_joint_cut(
+    plan: FollowerPlan, cls: str, prm: GeometryParams, tilt_deg: float = 25.0
+) -> m3.Manifold:
+    """What is removed from the follower for its joint: the bore, or the socket + opening.
+    3R: the opening below the socket is a cone around −z whose half angle is the post's
+    largest tilt in the follower frame (`tilt_deg`) + 5°, and whose radius at the ball
+    centre already clears the post (radius + clearance + 0.5 mm)."""
     if cls in ("1R", "1R1T"):
         z0, z1 = plan.info["boss_z_mm"]
         return cylinder_z(plan.info["bore_d_mm"] / 2, z0 - 1, z1 + 0.01)
     rsock = plan.info["socket_d_mm"] / 2
-    # opening below the socket so the post can tilt ±25° (cone, apex at the ball centre)
-    cone = m3.Manifold.cylinder(
-        40.0, 0.0, 40.0 * np.tan(np.deg2rad(25)) + prm.joint_pin_d_mm, 48
-    ).mirror((0, 0, 1))
+    half = np.deg2rad(min(tilt_deg + 5.0, 80.0))
+    r0 = (0.5 * prm.joint_pin_d_mm + prm.clearance_mm) / np.cos(half) + 0.5
+    length = 60.0
+    cone = m3.Manifold.cylinder(length, r0, r0 + length * np.tan(half), 64).mirror((0, 0, 1))
+    plan.info["opening_half_angle_deg"] = float(np.degrees(half))
     return union([m3.Manifold.sphere(rsock, 48), cone])
 
 
@@ -614,7 +620,10 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
         cylinder_z(1.7, pad_z - 10, pad_z + 1, pad_c[:2] + np.array(s) * (side_f / 2 - 3.5))
         for s in ((1, 1), (1, -1), (-1, 1), (-1, -1))
     ]
-    follower = follower - union([follower_joint_cut(plan, cls, prm)] + holes)
+    # the post's largest tilt seen from the follower: angle between M2(t)ᵀ(−z) and −z
+    m2 = follower_poses(mech, np.arange(360) / 360)
+    tilt = float(np.degrees(np.arccos(np.clip(m2[:, 2, 2], -1.0, 1.0))).max())
+    follower = follower - union([follower_joint_cut(plan, cls, prm, tilt)] + holes)
     timings["follower_s"] = time.perf_counter() - t0
 
     # driver: bands along c1, spokes to the hub, hub + horn flange; then carved
