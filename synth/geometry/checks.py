@@ -145,8 +145,8 @@ def wall_thickness(name: str, mesh: trimesh.Trimesh, st: CheckSettings, rep: Rep
 
 
 def _tiles(man: m3.Manifold, size: float) -> list[tuple[m3.Manifold, np.ndarray]]:
-    """The solid cut into axis-aligned boxes of `size` mm: (piece, (2,3) bounds) per
-    non-empty box. Intersections over the motion then touch only overlapping boxes."""
+    """The solid cut into axis-aligned boxes of `size` mm: (piece, its hull's vertices)
+    per non-empty box. Intersections over the motion then touch only overlapping boxes."""
     bb = np.array(man.bounding_box()).reshape(2, 3)
     n = np.maximum(1, np.ceil((bb[1] - bb[0]) / size)).astype(int)
     edges = [np.linspace(bb[0][a] - 1e-3, bb[1][a] + 1e-3, n[a] + 1) for a in range(3)]
@@ -159,14 +159,18 @@ def _tiles(man: m3.Manifold, size: float) -> list[tuple[m3.Manifold, np.ndarray]
                 piece = man ^ m3.Manifold.cube(tuple(hi - lo)).translate(tuple(lo))
                 if piece.is_empty() or piece.volume() <= 0:
                     continue
-                out.append((piece, np.array(piece.bounding_box()).reshape(2, 3)))
+                out.append((piece, _hull_vertices(piece)))
     return out
 
 
-def _posed_bounds(b: np.ndarray, mats: np.ndarray) -> np.ndarray:
-    """Axis-aligned bounds (P,2,3) of the box b (2,3) under each of the poses (P,4,4)."""
-    corners = np.array(np.meshgrid(*b.T)).reshape(3, -1).T  # (8,3)
-    x = np.einsum("pij,cj->pci", mats[:, :3, :3], corners) + mats[:, None, :3, 3]
+def _hull_vertices(man: m3.Manifold) -> np.ndarray:
+    """Vertices of the convex hull of a solid: its posed bounding box is exact."""
+    return np.asarray(man.hull().to_mesh().vert_properties, dtype=float)[:, :3]
+
+
+def _posed_bounds(verts: np.ndarray, mats: np.ndarray) -> np.ndarray:
+    """Axis-aligned bounds (P,2,3) of the points `verts` under each of the poses (P,4,4)."""
+    x = np.einsum("pij,cj->pci", mats[:, :3, :3], verts) + mats[:, None, :3, 3]
     return np.stack([x.min(axis=1), x.max(axis=1)], axis=1)
 
 
@@ -179,7 +183,11 @@ def interference(
     (P,) volumes and (P,3) the centre of the largest overlapping piece at each pose."""
     vol = np.zeros(len(poses))
     loc = np.full((len(poses), 3), np.nan)
-    a_bounds = np.array([b for _, b in a_tiles]) if a_tiles else np.zeros((0, 2, 3))
+    a_bounds = (
+        np.array([[v.min(axis=0), v.max(axis=0)] for _, v in a_tiles])
+        if a_tiles
+        else np.zeros((0, 2, 3))
+    )
     posed = [_posed_bounds(b, poses) for _, b in b_tiles]
     for j, mat in enumerate(poses):
         best = 0.0
