@@ -20,6 +20,7 @@ from synth.geometry_cli import build_geometry, check_parts
 
 CARVE = 90
 ANGLES = 90
+BROKEN = 60  # carve poses and check angles for the deliberately broken build
 
 UNDERCUT = (
     "synthesis undercut (being fixed in synth/): the follower's ridges sweep through the "
@@ -130,9 +131,9 @@ def test_wall_thickness_is_measured_with_places(built):
 
 def test_clearance_zero_fails(copy_of_synth_1r1t):
     out = copy_of_synth_1r1t
-    build_geometry(out, clearance=0.0, carve_poses=CARVE, preview=False)
+    build_geometry(out, clearance=0.0, carve_poses=BROKEN, preview=False)
     with pytest.raises(CheckFailed):
-        check_parts(out, angles=ANGLES)
+        check_parts(out, angles=BROKEN)
     rep = json.loads((out / "check.json").read_text())
     assert rep["pass"] is False
     gap = [f for f in rep["failures"] if f["check"] == "gap" and "< 0.05 mm" in f["message"]]
