@@ -93,7 +93,12 @@ def sim_command(
     sim_dir = out / "sim"
     sim_dir.mkdir(parents=True, exist_ok=True)
     (sim_dir / "mechanism.xml").write_text(built.xml)
-    say(f"model: {built.model.ngeom} geoms, built in {built.build_seconds:.1f} s")
+    source = (
+        "pieces of the printed driver (parts/driver.stl)"
+        if built.geometry.driver_patches is not None
+        else "tiles on the designed contact curves"
+    )
+    say(f"model: {built.model.ngeom} geoms ({source}), built in {built.build_seconds:.1f} s")
     settings = RunSettings(periods=periods, rpm=rpm)
     runs = []
     for g in gravities:
@@ -118,6 +123,12 @@ def sim_command(
     geo_info = summary_dict(built.geometry)
     geo_fail = []
     err = built.geometry.errors
+    patches = err.get("driver_patches")
+    if patches and patches["bridge_p95_mm"] > GEOMETRY_TOL_MM:
+        geo_fail.append(
+            "collision geometry: driver pieces bridge over the printed groove by p95"
+            f" {patches['bridge_p95_mm']:.3f} mm (limit {GEOMETRY_TOL_MM} mm)"
+        )
     tiles = err.get("tiles_centerline", {})
     if tiles.get("p95_abs_mm", 0.0) > GEOMETRY_TOL_MM or tiles.get("max_phantom_mm", 0) > (
         GEOMETRY_TOL_MM
@@ -150,7 +161,13 @@ def sim_command(
         {
             "geometry_failures": geo_fail,
             "mechanism": str((out / "mechanism.json").resolve()),
-            "contact_model": "designed" if designed else "carved",
+            "contact_model": (
+                "designed"
+                if designed
+                else "printed part"
+                if built.geometry.driver_patches is not None
+                else "carved"
+            ),
             "synthesis_carved_closure": (
                 {k: synth_carved[k] for k in ("E_valiTime", "E_maxDist", "lost_fraction_any")}
                 if synth_carved

@@ -95,6 +95,8 @@ class CollisionGeometry:
     pairs: list[PairSamples] = field(repr=False)
     errors: dict[str, Any] = field(default_factory=dict)
     carve_mm: np.ndarray | None = None  # per tile: how far carve_tiles moved it (mm)
+    # Driver pieces from the printed part (sim.driver_patches), used instead of tiles.
+    driver_patches: Any = None
 
 
 def ridge_params(mech: dict[str, Any], clearance_mm: float | None = None) -> RidgeParams:
@@ -366,7 +368,7 @@ def measure_errors(
     ridge = _Ridge(mech, geo.params)
     pts = [tile_points(t, 5, 5) for t in geo.tiles]
     centre_mask = np.tile((np.arange(25) % 5) == 2, len(pts))
-    d = envelope_gap(mech, geo.params, np.concatenate(pts), poses, ridge)
+    d = envelope_gap(mech, geo.params, np.concatenate(pts), poses, ridge) if pts else np.zeros(0)
     finite = np.isfinite(d)
     cap_pts = []
     for c in geo.capsules:
@@ -399,6 +401,11 @@ def measure_errors(
         "tiles_unmatched_points": int((~finite).sum()),
         "capsules": stats(cap_sd),
     }
+    if geo.driver_patches is not None:
+        out["driver_patches"] = geo.driver_patches.stats | {
+            "reference": "the printed driver, parts/driver.stl: depth by which a piece's"
+            " hull bridges over the part's own surface"
+        }
     if carve is not None and carve.size:
         out["carve"] = {
             "tiles_lowered_over_0.05mm": int((carve < -0.05).sum()),
@@ -430,6 +437,9 @@ def summary_dict(geo: CollisionGeometry) -> dict[str, Any]:
         "settings": asdict(geo.settings),
         "follower_capsules": len(geo.capsules),
         "driver_tiles": len(geo.tiles),
+        "driver_pieces_from_part": (
+            len(geo.driver_patches.patches) if geo.driver_patches is not None else 0
+        ),
         "errors": geo.errors,
     }
 

@@ -36,6 +36,7 @@ from sim.collision import (
     measure_errors,
     ridge_params,
 )
+from sim.driver_patches import build_driver_patches, load_driver_mesh
 from synth.mechanism_io import follower_poses
 
 MM = 1e-3  # m per mm
@@ -113,6 +114,37 @@ def _follower_inertia(geo: CollisionGeometry, mass: float) -> tuple[np.ndarray, 
     return com, inertia
 
 
+# MuJoCo's STL reader takes at most 200000 faces.
+MAX_STL_FACES = 199_999
+
+
+def _visual_mesh(path: Path, name: str) -> Path:
+    """The part's STL, or a simplified copy (manifold3d, 0.05 mm) beside OUT/sim when it
+    has more faces than MuJoCo reads; visual only, the contact pieces come from the full
+    part."""
+    import manifold3d as m3
+    import trimesh
+
+    mesh = trimesh.load(path, force="mesh")
+    if len(mesh.faces) <= MAX_STL_FACES:
+        return path
+    mm = m3.Mesh(
+        vert_properties=np.asarray(mesh.vertices, np.float32),
+        tri_verts=np.asarray(mesh.faces, np.uint32),
+    )
+    mm.merge()
+    tol = 0.05
+    while True:
+        s = m3.Manifold(mm).simplify(tol).to_mesh()
+        if len(s.tri_verts) <= MAX_STL_FACES:
+            break
+        tol *= 2
+    out = path.parent.parent / "sim" / f"{name}_visual.stl"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    trimesh.Trimesh(np.asarray(s.vert_properties)[:, :3], np.asarray(s.tri_verts)).export(out)
+    return out
+
+
 def mjcf_xml(
     mech: dict[str, Any],
     geo: CollisionGeometry,
@@ -149,11 +181,16 @@ def mjcf_xml(
             rel = parts.get(name)
             if rel and (parts_dir.parent / rel).is_file():
                 meshes.append(name)
-    if meshes:
+    patches = geo.driver_patches.patches if geo.driver_patches is not None else []
+    if meshes or patches:
         lines.append("  <asset>")
         for name in meshes:
-            path = (parts_dir.parent / parts[name]).resolve()
+            path = _visual_mesh((parts_dir.parent / parts[name]).resolve(), name)
             lines.append(f'    <mesh name="{name}_part" file="{path}" scale="{MM} {MM} {MM}"/>')
+        for i, pt in enumerate(patches):
+            lines.append(
+                f'    <mesh name="dp{i}" inertia="shell" vertex="{_f(pt.vertices.ravel() * MM)}"/>'
+            )
         lines.append("  </asset>")
     lines += [
         "  <worldbody>",
@@ -176,6 +213,10 @@ def mjcf_xml(
         lines.append(
             f'        <geom name="tile{t.pair}_{i}" class="tile" pos="{_f(t.center * MM)}"'
             f' quat="{_f(_quat(t.rot))}" size="{_f(t.half * MM)}"/>'
+        )
+    for i, pt in enumerate(patches):
+        lines.append(
+            f'        <geom name="patch{pt.pair}_{i}" class="tile" type="mesh" mesh="dp{i}"/>'
         )
     lines.append("      </body>")
     com, inertia = _follower_inertia(geo, physics.follower_mass_kg)
@@ -241,16 +282,28 @@ def build_model(
     physics: PhysicsParams | None = None,
     measure: bool = True,
     carve: bool = True,
+    from_part: bool = True,
 ) -> BuiltModel:
     """Collision geometry + MJCF + compiled model. `out_dir` = the mechanism directory
-    (OUT): its parts/*.stl become visual meshes when present."""
+    (OUT): its parts/*.stl become visual meshes when present. With `carve` and
+    `from_part`, and OUT/parts/driver.stl written by the geometry stage, the driver's
+    contact pieces are cut from the printed part (sim.driver_patches) instead of tiles
+    on the designed contact curves."""
     t0 = time.perf_counter()
     params = params or ridge_params(mech)
     servo = servo or ServoParams()
     physics = physics or PhysicsParams()
     geo = build_collision(mech, params, collision)
     timings = {"collision_s": time.perf_counter() - t0}
-    if carve:
+    mesh = load_driver_mesh(out_dir, mech) if (carve and from_part and out_dir) else None
+    if mesh is not None:
+        t1 = time.perf_counter()
+        geo.driver_patches = build_driver_patches(
+            mesh, mech, params.height_mm, params.half_width_mm, params.clearance_mm
+        )
+        geo.tiles = []
+        timings["driver_pieces_s"] = time.perf_counter() - t1
+    elif carve:
         t1 = time.perf_counter()
         carve_tiles(mech, geo)
         timings["carve_s"] = time.perf_counter() - t1
@@ -267,9 +320,10 @@ def build_model(
     geom_side = np.full(model.ngeom, -1, dtype=int)
     for g in range(model.ngeom):
         name = model.geom(g).name
-        if name.startswith("tile") or name.startswith("ridge"):
-            geom_pair[g] = int(name[4 if name[0] == "t" else 5 :].split("_")[0])
-            geom_side[g] = 0 if name[0] == "t" else 1
+        for prefix, side in (("tile", 0), ("patch", 0), ("ridge", 1)):
+            if name.startswith(prefix):
+                geom_pair[g] = int(name[len(prefix) :].split("_")[0])
+                geom_side[g] = side
     return BuiltModel(
         model=model,
         xml=xml,
