@@ -43,10 +43,10 @@ keyframes:
 """
 
 
-# The geometry stage runs end to end but its parts do not pass `mpcmech check` yet and a
-# 360-pose carve takes tens of minutes (docs/geometry.md): the demo skips it, says so, and
-# uses stand-in tags, until the stage is done.
-GEOMETRY_READY = False
+# The geometry stage makes the parts and places the tag pads (mechanism.json `tags`); on
+# today's mechanisms `mpcmech check` exits 3 (designed contacts carved away, see README),
+# which the demo reports and goes on.
+GEOMETRY_READY = True
 
 
 def _available(module: str) -> bool:
@@ -136,9 +136,11 @@ def run_demo(
 
     stage(2, "printable geometry: mpcmech geometry")
     if _available("synth.geometry_cli") and GEOMETRY_READY:
-        code = _cli(["geometry", str(out)])
+        code = _cli(["geometry", str(out), "--no-check", *q])
         echo(f"  geometry exit code {code}")
-        if code not in (0, 3):
+        if code == 3:
+            notes.append("mpcmech geometry: the parts fail some checks (see OUT/check.json)")
+        elif code != 0:
             notes.append(f"mpcmech geometry exited {code}")
     else:
         notes.append(
@@ -154,6 +156,8 @@ def run_demo(
     if _available("synth.geometry_cli") and GEOMETRY_READY:
         code = _cli(["check", str(out)])
         echo(f"  check exit code {code}")
+        if code == 3:
+            notes.append("mpcmech check failed (OUT/check.json says where)")
     else:
         notes.append("check stage skipped with the geometry stage")
         echo("  " + notes[-1])
