@@ -12,12 +12,15 @@ geometry stage has written the part, the driver's collision geometry is built fr
   direction (six bins), so a group never holds the two faces of a thin wall;
 * each group becomes a convex piece: the hull of its triangles' vertices and of the same
   vertices moved `back_mm` into the part (MuJoCo collides convex hulls);
+* a group is split into its edge-connected parts, so two walls that share a cell (across
+  a slot or a thin fin) never become one hull spanning the gap;
 * a piece whose hull bridges over a concave surface by more than `tol_mm` (the depth of
   its own surface points below the hull) is split again with half the cell, down to
   `min_cell_mm`.
 
 Whole triangles are kept in one group (by centroid), so neighbouring pieces share their
-edges: no seams. The bridging depth of every piece is measured and reported. Lengths mm.
+edges: no seams. The bridging depth of every piece is measured and reported (`bridge_*`).
+Lengths mm.
 """
 
 from __future__ import annotations
@@ -28,6 +31,8 @@ from typing import Any
 
 import numpy as np
 import trimesh
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from synth.geometry.sweeps import ridge_section_points
@@ -51,7 +56,8 @@ class PatchSettings:
 
 @dataclass
 class Patch:
-    """One convex driver piece: hull vertices (driver frame, mm) and its nearest pair."""
+    """One convex driver piece: hull vertices (driver frame, mm), its nearest pair and
+    how deep its hull bridges over the printed surface (mm)."""
 
     pair: int
     vertices: np.ndarray
@@ -121,19 +127,41 @@ def local_signed_distance(
     return np.where(side > 0, -d[rows, best], d[rows, best])
 
 
-def _bridge_depth(
-    points: np.ndarray, normals: np.ndarray, back: np.ndarray
-) -> tuple[float, np.ndarray]:
-    """Hull of the points and their back-offset copies; how deep the surface points lie
-    below the hull's boundary (0 when the surface is convex or flat), and the hull."""
+def _hull(points: np.ndarray, normals: np.ndarray, back: np.ndarray) -> ConvexHull:
+    """Hull of surface points and their copies moved `back` into the part."""
     q = np.vstack([points, points - back[:, None] * normals])
     try:
-        h = ConvexHull(q)
+        return ConvexHull(q)
     except QhullError:
-        q = q + np.random.default_rng(0).normal(scale=1e-6, size=q.shape)
-        h = ConvexHull(q)
-    d = points @ h.equations[:, :3].T + h.equations[:, 3]  # ≤ 0 inside
-    return float(max(0.0, -np.max(d, axis=1).min())), q[h.vertices]
+        return ConvexHull(q + np.random.default_rng(0).normal(scale=1e-6, size=q.shape))
+
+
+def _bridge(h: ConvexHull, n_front: int) -> float:
+    """How deep the piece's own surface points (the first `n_front` hull input points)
+    lie below its hull boundary: the hull bridging a concave surface (0 when flat or
+    convex)."""
+    d = h.points[:n_front] @ h.equations[:, :3].T + h.equations[:, 3]  # ≤ 0 inside
+    return float(max(0.0, -np.max(d, axis=1).min()))
+
+
+def _components(groups: list[np.ndarray], adjacency: np.ndarray, n_faces: int) -> list:
+    """Split each face group into its edge-connected parts: two walls that share a cell
+    (across a slot or a thin fin) must not become one hull spanning the gap between."""
+    gid = np.full(n_faces, -1)
+    for i, g in enumerate(groups):
+        gid[g] = i
+    a, b = adjacency[:, 0], adjacency[:, 1]
+    keep = (gid[a] >= 0) & (gid[a] == gid[b])
+    graph = coo_matrix((np.ones(int(keep.sum())), (a[keep], b[keep])), shape=(n_faces, n_faces))
+    _, label = connected_components(graph, directed=False)
+    out = []
+    for g in groups:
+        lab = label[g]
+        if np.all(lab == lab[0]):
+            out.append(g)
+        else:
+            out += [g[lab == v] for v in np.unique(lab)]
+    return out
 
 
 def build_driver_patches(
@@ -154,62 +182,67 @@ def build_driver_patches(
     dist, _ = tree.query(cen, distance_upper_bound=s.near_mm + rad.max() + 1.0)
     faces = np.nonzero(dist - rad <= s.near_mm)[0]
     fn = mesh.face_normals
+    adjacency = mesh.face_adjacency
+    cen_tree = cKDTree(cen)
     probes = np.linspace(s.back_mm / 10, s.back_mm, 10)
     back = np.zeros(len(mesh.faces))
     # 0.8 of the measured wall, so the probe step cannot carry a piece through it
     back[faces] = np.maximum(0.8 * (wall_depth(mesh, faces, probes) - probes[0]), 0.01)
+    # The probe test is approximate near edges: check every face's back vertices
+    # against the part and halve the offset where one is outside, until none is.
+    todo_f = faces
+    for _ in range(6):
+        q = (tri[todo_f] - back[todo_f][:, None, None] * fn[todo_f][:, None, :]).reshape(-1, 3)
+        bad = local_signed_distance(mesh, cen_tree, q).reshape(-1, 3).min(axis=1) < -0.002
+        if not bad.any():
+            break
+        todo_f = todo_f[bad]
+        back[todo_f] = np.maximum(back[todo_f] * 0.5, 0.002)
     c1 = np.concatenate([p.c1 for p in pair_samples(mech, 360)])
     c1_pair = np.repeat(np.arange(len(mech["pairs"])), 360)
     c1_tree = cKDTree(c1)
-    groups: list[np.ndarray] = []
-    todo = [(faces, s.cell_mm)]
-    while todo:
-        fids, cell = todo.pop()
-        key = np.floor(cen[fids] / cell).astype(np.int64)
-        key -= key.min(axis=0)
-        span = key.max(axis=0) + 1
-        b = np.argmax(fn[fids] @ _DIRS.T, axis=1)
-        k = ((key[:, 0] * span[1] + key[:, 1]) * span[2] + key[:, 2]) * 6 + b
-        uk, inv = np.unique(k, return_inverse=True)
-        order = np.argsort(inv, kind="stable")
-        bounds = np.searchsorted(inv[order], np.arange(len(uk) + 1))
-        for i in range(len(uk)):
-            group = fids[order[bounds[i] : bounds[i + 1]]]
-            pts = tri[group].reshape(-1, 3)
-            nrm = np.repeat(fn[group], 3, axis=0)
-            depth, _ = _bridge_depth(pts, nrm, np.repeat(back[group], 3))
-            if depth > s.tol_mm and cell / 2 >= s.min_cell_mm and len(group) > 1:
-                todo.append((group, cell / 2))
+    done: list[tuple[np.ndarray, ConvexHull, float]] = []
+    level = [faces]
+    cell = s.cell_mm
+    while level:
+        groups = []
+        for fids in level:
+            key = np.floor(cen[fids] / cell).astype(np.int64)
+            key -= key.min(axis=0)
+            span = key.max(axis=0) + 1
+            b = np.argmax(fn[fids] @ _DIRS.T, axis=1)
+            k = ((key[:, 0] * span[1] + key[:, 1]) * span[2] + key[:, 2]) * 6 + b
+            uk, inv = np.unique(k, return_inverse=True)
+            order = np.argsort(inv, kind="stable")
+            bounds = np.searchsorted(inv[order], np.arange(len(uk) + 1))
+            groups += [fids[order[bounds[i] : bounds[i + 1]]] for i in range(len(uk))]
+        groups = _components(groups, adjacency, len(mesh.faces))
+        hulls = [
+            _hull(tri[g].reshape(-1, 3), np.repeat(fn[g], 3, axis=0), np.repeat(back[g], 3))
+            for g in groups
+        ]
+        reach = np.array([_bridge(h, 3 * len(g)) for h, g in zip(hulls, groups, strict=True)])
+        split = (reach > s.tol_mm) & (np.array([len(g) for g in groups]) > 1)
+        last = cell / 2 < s.min_cell_mm
+        level = []
+        for g, h, r, sp in zip(groups, hulls, reach, split, strict=True):
+            if sp and not last:
+                level.append(g)
             else:
-                groups.append(group)
-    # The probe test above is approximate near edges: check every piece's back
-    # vertices against the part (exact signed distance) and halve the offset of faces
-    # whose back copy is outside, until none is.
-    cen_tree = cKDTree(cen)
-    for _ in range(5):
-        fl = np.concatenate(groups)
-        q = (tri[fl] - back[fl][:, None, None] * fn[fl][:, None, :]).reshape(-1, 3)
-        sd = local_signed_distance(mesh, cen_tree, q)
-        outside = sd.reshape(-1, 3).min(axis=1) < -0.002
-        if not outside.any():
-            break
-        bad = np.unique(fl[outside])
-        back[bad] = np.maximum(back[bad] * 0.5, 0.002)
+                done.append((g, h, float(r)))
+        cell /= 2
     patches: list[Patch] = []
-    for group in groups:
-        pts = tri[group].reshape(-1, 3)
-        nrm = np.repeat(fn[group], 3, axis=0)
-        depth, verts = _bridge_depth(pts, nrm, np.repeat(back[group], 3))
-        _, j = c1_tree.query(pts.mean(axis=0))
-        patches.append(Patch(pair=int(c1_pair[j]), vertices=verts, bridge_mm=depth))
-    depth = np.array([p.bridge_mm for p in patches]) if patches else np.zeros(1)
+    for g, h, r in done:
+        _, j = c1_tree.query(tri[g].reshape(-1, 3).mean(axis=0))
+        patches.append(Patch(pair=int(c1_pair[j]), vertices=h.points[h.vertices], bridge_mm=r))
+    reach = np.array([p.bridge_mm for p in patches]) if patches else np.zeros(1)
     stats = {
         "pieces": len(patches),
         "faces_covered": int(len(faces)),
         "faces_total": int(len(mesh.faces)),
-        "bridge_p95_mm": float(np.percentile(depth, 95)),
-        "bridge_max_mm": float(depth.max()),
-        "pieces_over_tol": int((depth > s.tol_mm).sum()),
+        "bridge_p95_mm": float(np.percentile(reach, 95)),
+        "bridge_max_mm": float(reach.max()),
+        "pieces_over_tol": int((reach > s.tol_mm).sum()),
         "settings": s.__dict__,
     }
     return DriverPatches(patches=patches, settings=s, stats=stats)

@@ -69,3 +69,29 @@ def copy_of_synth_1r1t(synth_1r1t_dir, tmp_path):
     dst = tmp_path / "1r1t"
     shutil.copytree(synth_1r1t_dir, dst)
     return dst
+
+
+# The geometry stage on that mechanism, once per session (test_geometry, test_sim). Coarse
+# sampling keeps it short; the full 360-pose runs are in benchmarks/geometry.py. The same
+# angles are used to carve and to check, and the check looks half a step off them (the
+# worst case between carve poses).
+GEOMETRY_CARVE_POSES = 90
+GEOMETRY_CHECK_ANGLES = 90
+
+
+@pytest.fixture(scope="session")
+def geometry_1r1t(synth_1r1t_dir, tmp_path_factory):
+    import json
+    import shutil
+
+    from mpcmech.errors import CheckFailed
+    from synth.geometry_cli import build_geometry, check_parts
+
+    out = tmp_path_factory.mktemp("geom") / "1r1t"
+    shutil.copytree(synth_1r1t_dir, out)
+    build_geometry(out, carve_poses=GEOMETRY_CARVE_POSES, preview=True)
+    try:
+        rep = check_parts(out, angles=GEOMETRY_CHECK_ANGLES)
+    except CheckFailed:
+        rep = json.loads((out / "check.json").read_text())
+    return out, rep

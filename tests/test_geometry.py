@@ -1,8 +1,8 @@
 """Printable geometry and its checks, on a real synthesized 1R1T mechanism.
 
-Coarse sampling keeps the run short (`CARVE`, `ANGLES`); the full 360-pose runs are in
-`benchmarks/geometry.py`. The same angles are used to carve and to check here, and the
-check looks half a step off them (the worst case between carve poses).
+The geometry run is the session fixture `geometry_1r1t` (tests/conftest.py), with coarse
+sampling (`CARVE` poses, `ANGLES` check angles); the full 360-pose runs are in
+`benchmarks/geometry.py`.
 """
 
 from __future__ import annotations
@@ -13,19 +13,19 @@ import shutil
 import numpy as np
 import pytest
 import trimesh
+from conftest import GEOMETRY_CARVE_POSES as CARVE
+from conftest import GEOMETRY_CHECK_ANGLES as ANGLES
 
 from mpcmech.cli import main
 from mpcmech.errors import CheckFailed
 from synth.geometry_cli import build_geometry, check_parts
 
-CARVE = 90
-ANGLES = 90
 BROKEN = 60  # carve poses and check angles for the deliberately broken build
 
 UNDERCUT = (
-    "synthesis undercut (being fixed in synth/): the follower's ridges sweep through the "
-    "designed driver contacts at neighbouring poses, so the carve removes the driver there "
-    "(and shreds thin fragments off it); the check reports it"
+    "synthesis undercut (open; measured by synthesis as mechanism.json metrics.carved): the "
+    "follower's ridges sweep through the designed driver contacts at other poses, so the "
+    "carve removes the driver there (and shreds thin fragments off it); the check reports it"
 )
 FOLD = (
     "the synthesized c2 curves fold tighter (curvature radius ~0.4 mm) than the ridge "
@@ -34,15 +34,8 @@ FOLD = (
 
 
 @pytest.fixture(scope="session")
-def built(synth_1r1t_dir, tmp_path_factory):
-    out = tmp_path_factory.mktemp("geom") / "1r1t"
-    shutil.copytree(synth_1r1t_dir, out)
-    build_geometry(out, carve_poses=CARVE, preview=True)
-    try:
-        rep = check_parts(out, angles=ANGLES)
-    except CheckFailed:
-        rep = json.loads((out / "check.json").read_text())
-    return out, rep
+def built(geometry_1r1t):
+    return geometry_1r1t
 
 
 def test_geometry_writes_parts_and_keys(built):
