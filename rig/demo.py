@@ -43,12 +43,6 @@ keyframes:
 """
 
 
-# The geometry stage makes the parts and places the tag pads (mechanism.json `tags`); on
-# today's mechanisms `mpcmech check` exits 3 (designed contacts carved away, see README),
-# which the demo reports and goes on.
-GEOMETRY_READY = True
-
-
 def _available(module: str) -> bool:
     try:
         return importlib.util.find_spec(module) is not None
@@ -135,7 +129,11 @@ def run_demo(
             raise MpcmechError(f"demo: synthesis failed (exit {code})")
 
     stage(2, "printable geometry: mpcmech geometry")
-    if _available("synth.geometry_cli") and GEOMETRY_READY:
+    # The geometry stage makes the parts and places the tag pads (mechanism.json `tags`); on
+    # today's mechanisms `mpcmech check` exits 3 (designed contacts carved away, see
+    # README), which the demo reports and goes on.
+    has_geometry = _available("synth.geometry_cli")
+    if has_geometry:
         code = _cli(["geometry", str(out), "--no-check", *q])
         echo(f"  geometry exit code {code}")
         if code == 3:
@@ -144,8 +142,7 @@ def run_demo(
             notes.append(f"mpcmech geometry exited {code}")
     else:
         notes.append(
-            "geometry stage is work in progress (its parts fail mpcmech check and "
-            "a full carve takes many minutes), skipped: the rig uses the vision "
+            "geometry stage not installed, skipped: the rig uses the vision "
             "module's example tag layout as a labelled stand-in"
         )
         echo("  " + notes[-1])
@@ -153,7 +150,7 @@ def run_demo(
         _add_standin_tags(mech_path)
 
     stage(3, "checks: mpcmech check")
-    if _available("synth.geometry_cli") and GEOMETRY_READY:
+    if has_geometry:
         code = _cli(["check", str(out)])
         echo(f"  check exit code {code}")
         if code == 3:

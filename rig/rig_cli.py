@@ -90,6 +90,27 @@ def print_summary(s: dict[str, Any]) -> None:
         click.echo(line, err=True)
 
 
+def _overrides(
+    orientation: float | None, translation: float | None, hysteresis: float | None
+) -> dict[str, float | None]:
+    """Threshold overrides from the command line (None: not given)."""
+    return {
+        "max_orientation_error_deg": orientation,
+        "max_translation_error_mm": translation,
+        "max_hysteresis_deg": hysteresis,
+    }
+
+
+def _show(summary: dict[str, Any], as_json: bool, quiet: bool, out: str | None = None) -> None:
+    """Print a run's summary: one JSON line, or the table (and where the report is)."""
+    if as_json:
+        click.echo(json.dumps(summary))
+    elif not quiet:
+        print_summary(summary)
+        if out is not None:
+            click.echo(f"report: {Path(out) / 'rig' / 'report.html'}", err=True)
+
+
 def _exit_for(summary: dict[str, Any]) -> None:
     if summary["status"] == "fail":
         raise CheckFailed(f"rig run failed: {summary['reason']}")
@@ -228,11 +249,7 @@ def rig_run_command(
 
     th = load_thresholds(
         thresholds_file,
-        {
-            "max_orientation_error_deg": max_orientation_error,
-            "max_translation_error_mm": max_translation_error,
-            "max_hysteresis_deg": max_hysteresis,
-        },
+        _overrides(max_orientation_error, max_translation_error, max_hysteresis),
     )
     opts = RunOptions(
         out=Path(out),
@@ -265,17 +282,9 @@ def rig_run_command(
     except AbortedSafely:
         path = Path(out) / "rig" / "summary.json"
         if path.exists():
-            s = json.loads(path.read_text())
-            if as_json:
-                click.echo(json.dumps(s))
-            elif not quiet:
-                print_summary(s)
+            _show(json.loads(path.read_text()), as_json, quiet)
         raise
-    if as_json:
-        click.echo(json.dumps(summary))
-    elif not quiet:
-        print_summary(summary)
-        click.echo(f"report: {Path(out) / 'rig' / 'report.html'}", err=True)
+    _show(summary, as_json, quiet, out)
     _exit_for(summary)
 
 
@@ -303,22 +312,14 @@ def rig_report_command(
     """Rebuild OUT/rig/ (summary.json, plots, report.html) from the log, complete or not."""
     from rig.run import report_from_log
 
-    overrides = {
-        "max_orientation_error_deg": max_orientation_error,
-        "max_translation_error_mm": max_translation_error,
-        "max_hysteresis_deg": max_hysteresis,
-    }
+    overrides = _overrides(max_orientation_error, max_translation_error, max_hysteresis)
     th = None
     if thresholds_file or any(v is not None for v in overrides.values()):
         th = load_thresholds(thresholds_file, overrides)
     summary = report_from_log(
         Path(out), thresholds=th, camera_calib=Path(camera_calib) if camera_calib else None
     )
-    if as_json:
-        click.echo(json.dumps(summary))
-    elif not quiet:
-        print_summary(summary)
-        click.echo(f"report: {Path(out) / 'rig' / 'report.html'}", err=True)
+    _show(summary, as_json, quiet, out)
     _exit_for(summary)
 
 

@@ -36,7 +36,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from synth.geometry.sweeps import ridge_section_points
-from synth.mechanism_io import driver_poses, follower_poses, pair_samples
+from synth.mechanism_io import pair_samples, relative_poses
 
 _DIRS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=float)
 
@@ -80,8 +80,7 @@ def swept_ridge_points(
     samples: int = 180,
 ) -> np.ndarray:
     """Points of every grown follower ridge posed at `poses` driver angles, driver frame."""
-    t = np.arange(poses) / poses
-    g = np.linalg.inv(driver_poses(mech, t)) @ follower_poses(mech, t)
+    g = relative_poses(mech, np.arange(poses) / poses)
     out = []
     for ps in pair_samples(mech, samples):
         sec = ridge_section_points(ps, slice(None), along_mm, across_mm, grow_mm).reshape(-1, 3)

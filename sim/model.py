@@ -122,26 +122,21 @@ def _visual_mesh(path: Path, name: str) -> Path:
     """The part's STL, or a simplified copy (manifold3d, 0.05 mm) beside OUT/sim when it
     has more faces than MuJoCo reads; visual only, the contact pieces come from the full
     part."""
-    import manifold3d as m3
     import trimesh
+
+    from synth.geometry.export import simplified
 
     mesh = trimesh.load(path, force="mesh")
     if len(mesh.faces) <= MAX_STL_FACES:
         return path
-    mm = m3.Mesh(
-        vert_properties=np.asarray(mesh.vertices, np.float32),
-        tri_verts=np.asarray(mesh.faces, np.uint32),
-    )
-    mm.merge()
     tol = 0.05
-    while True:
-        s = m3.Manifold(mm).simplify(tol).to_mesh()
-        if len(s.tri_verts) <= MAX_STL_FACES:
-            break
+    v, f = simplified(mesh, tol)
+    while len(f) > MAX_STL_FACES:
         tol *= 2
+        v, f = simplified(mesh, tol)
     out = path.parent.parent / "sim" / f"{name}_visual.stl"
     out.parent.mkdir(parents=True, exist_ok=True)
-    trimesh.Trimesh(np.asarray(s.vert_properties)[:, :3], np.asarray(s.tri_verts)).export(out)
+    trimesh.Trimesh(v, f).export(out)
     return out
 
 

@@ -148,3 +148,8 @@ def driver_poses(mech: dict[str, Any], t: np.ndarray) -> np.ndarray:
     m[:, 3, 3] = 1.0
     m[:, :3, 3] = np.asarray(mech["driver"]["axis_point"], dtype=float)
     return m
+
+
+def relative_poses(mech: dict[str, Any], t: np.ndarray) -> np.ndarray:
+    """Follower frame → driver frame at t: D(t)⁻¹ M2(t), (N,4,4)."""
+    return np.linalg.inv(driver_poses(mech, t)) @ follower_poses(mech, t)

@@ -26,23 +26,12 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from synth.closure import hull_signed_distance, projected_normals
-from synth.mechanism_io import (
-    PairSamples,
-    driver_poses,
-    follower_poses,
-    mechanism_motion,
-    pair_samples,
-)
+from synth.mechanism_io import PairSamples, pair_samples, relative_poses
 
 # The follower ridge section geometry builds (synth.geometry.parts.PartParams).
 RIDGE_ALONG_MM = 2.4
 RIDGE_ACROSS_MM = 1.4
 TOLERANCE_MM = 0.05  # deeper than this inside a ridge counts as carved away
-
-
-def driver_to_follower(mech: dict[str, Any], t: np.ndarray) -> np.ndarray:
-    """(N,4,4): driver frame → follower frame at the times t."""
-    return np.linalg.inv(follower_poses(mech, t)) @ driver_poses(mech, t)
 
 
 def depth_in_ridge(
@@ -72,13 +61,14 @@ def carve_depth(
     n_samples: int = 360,
     along_mm: float = RIDGE_ALONG_MM,
     across_mm: float = RIDGE_ACROSS_MM,
+    ps: list[PairSamples] | None = None,
 ) -> np.ndarray:
     """(K_driver, K_ridge, N): deepest, over the period, that driver contact j of pair k
-    lies inside the ridge of pair k' (mm; the designed touch τ = t_j itself excluded)."""
-    motion = mechanism_motion(mech)
-    ps = pair_samples(mech, n_samples, motion)
+    lies inside the ridge of pair k' (mm; the designed touch τ = t_j itself excluded).
+    `ps`: the pairs already sampled at n_samples, if the caller has them."""
+    ps = ps if ps is not None else pair_samples(mech, n_samples)
     t = np.arange(n_samples) / n_samples
-    g = driver_to_follower(mech, t)  # [τ]
+    g = np.linalg.inv(relative_poses(mech, t))  # driver frame → follower frame, [τ]
     out = np.full((len(ps), len(ps), n_samples), -np.inf)
     for k, drv in enumerate(ps):
         # z[τ, j] = G(τ) c1_j
@@ -106,12 +96,11 @@ def carved_closure(
     lost; E_valiTime / E_maxDist of the surviving contacts (DESIGN.md's dist, with a lost
     contact left out of the hull).
     """
-    depth = carve_depth(mech, n_samples, along_mm, across_mm)
+    ps = pair_samples(mech, n_samples)
+    depth = carve_depth(mech, n_samples, along_mm, across_mm, ps)
     k = depth.shape[0]
     worst = depth.max(axis=1)  # (K, N) over all ridges
     alive = worst <= tol_mm
-    motion = mechanism_motion(mech)
-    ps = pair_samples(mech, n_samples, motion)
     g = np.stack([projected_normals(mech["class"], p.p, p.n) for p in ps], axis=1)  # (N,K,D)
     al = alive.T  # (N, K)
     # A lost contact is replaced by a copy of a live one: the hull of the live ones.

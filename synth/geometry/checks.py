@@ -15,8 +15,7 @@ import manifold3d as m3
 import numpy as np
 import trimesh
 
-from synth.geometry.parts import relative_poses
-from synth.mechanism_io import follower_poses, pair_samples
+from synth.mechanism_io import follower_poses, pair_samples, relative_poses
 
 
 @dataclass

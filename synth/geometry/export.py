@@ -99,6 +99,17 @@ def write_parts(
     return rel
 
 
+def simplified(mesh: trimesh.Trimesh, tol_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices, faces) of the mesh simplified by manifold3d within `tol_mm`."""
+    mm = m3.Mesh(
+        vert_properties=np.asarray(mesh.vertices, np.float32),
+        tri_verts=np.asarray(mesh.faces, np.uint32),
+    )
+    mm.merge()
+    s = m3.Manifold(mm).simplify(tol_mm).to_mesh()
+    return np.asarray(s.vert_properties)[:, :3], np.asarray(s.tri_verts)
+
+
 def preview(
     out_png: Path,
     meshes: dict[str, trimesh.Trimesh],
@@ -121,15 +132,7 @@ def preview(
     fig = plt.figure(figsize=(4 * len(fractions), 4.4))
     rng = np.random.default_rng(0)
     # fewer, larger triangles for drawing (manifold's simplify, 0.15 mm)
-    simple = {}
-    for name, m in meshes.items():
-        mm = m3.Mesh(
-            vert_properties=np.asarray(m.vertices, np.float32),
-            tri_verts=np.asarray(m.faces, np.uint32),
-        )
-        mm.merge()
-        s = m3.Manifold(mm).simplify(0.15).to_mesh()
-        simple[name] = (np.asarray(s.vert_properties)[:, :3], np.asarray(s.tri_verts))
+    simple = {name: simplified(m, 0.15) for name, m in meshes.items()}
     for a, t in enumerate(fractions):
         ax = fig.add_subplot(1, len(fractions), a + 1, projection="3d")
         scene = assembly_scene(meshes, mech, t)

@@ -16,7 +16,12 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from synth.geometry import sweeps
-from synth.mechanism_io import PairSamples, driver_poses, follower_poses, pair_samples
+from synth.mechanism_io import (
+    PairSamples,
+    follower_poses,
+    pair_samples,
+    relative_poses,
+)
 
 HORN_PRESETS: dict[str, dict[str, float]] = {
     # Dynamixel X-series horn (HN11/HN12-I101 family): 8 × M2.5 on a Ø16 mm circle around a
@@ -721,11 +726,6 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
         },
     }
     return Parts(follower, driver, support, tags, geometry, timings)
-
-
-def relative_poses(mech: dict[str, Any], t: np.ndarray) -> np.ndarray:
-    """Follower frame → driver frame at t: D(t)⁻¹ M2(t)."""
-    return np.linalg.inv(driver_poses(mech, t)) @ follower_poses(mech, t)
 
 
 def build_support(

@@ -27,12 +27,15 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
+def _frames(normal: np.ndarray, tangent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n = _unit(normal)
+    return n, _unit(np.cross(tangent, n))
+
+
 def ridge_frames(ps: PairSamples) -> tuple[np.ndarray, np.ndarray]:
     """(n, b) per sample in the follower frame: n = n2 (into the follower), b = t2 × n2
     (across the ridge), both unit, (N,3) each."""
-    n = _unit(ps.n2)
-    b = _unit(np.cross(ps.t2, n))
-    return n, b
+    return _frames(ps.n2, ps.t2)
 
 
 def ridge_section_points(
@@ -72,9 +75,7 @@ def ridge_base_points(ps: PairSamples, along_mm: float, across_mm: float) -> np.
 
 def driver_frames(ps: PairSamples) -> tuple[np.ndarray, np.ndarray]:
     """(n, b) per sample in the driver frame: n = n1 (into the follower), b = t1 × n1."""
-    n = _unit(ps.n1)
-    b = _unit(np.cross(ps.t1, n))
-    return n, b
+    return _frames(ps.n1, ps.t1)
 
 
 def driver_section_points(
