@@ -124,7 +124,12 @@ def mechanism_dict(
     if result.pairs:
         # Which designed contacts the follower's own motion carves away, and form
         # closure with the rest (synth.undercut): what the printed pair can really do.
-        data["metrics"]["carved"] = carved_closure(data, epsilon=settings.epsilon)
+        carved = carved_closure(data, n_samples=settings.samples, epsilon=settings.epsilon)
+        data["metrics"]["carved"] = carved
+        # [K][N]: whether contact k at t_i is on the printed (carved) driver — the
+        # contacts the form closure of metrics.carved relies on. Added to DESIGN.md's
+        # table; consumers that ignore it see the designed contacts as before.
+        data["samples"]["engaged"] = carved["alive"]
     return data
 
 

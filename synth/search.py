@@ -12,12 +12,20 @@ For d_x from small to large and, at each d_x, K = N+1, N+2, …:
    selection, uniform crossover, per-band mutation, elitism) polished by coordinate
    descent, with score E_maxDist + ½(1 − E_valiTime) on a subsample of t and a final
    check at all N samples.
+3. *Carve awareness*: the printed driver is carved by the follower's motion, and a
+   designed contact that a ridge sweeps through at another time is carved away
+   (`synth.undercut`). The combination score counts only the contacts a candidate's
+   own ridge leaves; if the chosen combination's carved closure misses the targets, an
+   iterated local search re-chooses band by band with the other bands' ridges too.
+   A result meets the targets only if the contacts the carve leaves keep the follower
+   in form closure.
 
 The first (d_x, K) that meets the targets is the result: the most compact driver
 distance first, then the fewest pairs at that distance.
 
-Determinism: every solve's random stream is derived from (seed, K, d_x, band, index),
-and results are ordered by index, so a run is reproducible for any worker count.
+Determinism: every solve's random stream is derived from (seed, d_x, band, index) and
+each combination step's from (seed, d_x, K), and results are ordered by index, so a run
+is reproducible for any worker count.
 """
 
 from __future__ import annotations
@@ -34,7 +42,17 @@ import numpy as np
 from synth.candidates import Candidate, CandidateSettings, assess, solve_candidate
 from synth.closure import EPSILON, closure_metrics, hull_signed_distance, projected_normals
 from synth.conjugate import PairKinematics
+from synth.mechanism_io import PairSamples
 from synth.motion import Motion
+from synth.undercut import (
+    RIDGE_ACROSS_MM,
+    RIDGE_ALONG_MM,
+    TOLERANCE_MM,
+    carved_closure_of,
+    closure_of_alive,
+    depth_in_ridge,
+    own_ridge_alive,
+)
 
 Progress = Callable[[str], None]
 
@@ -50,7 +68,7 @@ class SearchSettings:
     band_height: float | None = None  # default per class
     band_gap: float | None = None  # default per class
     pool_size: int | None = None  # accepted candidates wanted per band (default per class)
-    max_attempts: int = 24  # solves per band at most
+    max_attempts: int = 40  # solves per band at most
     probe_attempts: int = 12  # after this many solves, < 2 candidates ends the band
     ga_population: int = 64
     ga_generations: int = 40
@@ -59,6 +77,11 @@ class SearchSettings:
     workers: int = 0  # 0: all cores
     unit_mm: float = 5.0
     candidate: CandidateSettings = field(default_factory=CandidateSettings)
+    # Carve-aware search: a designed driver contact that a follower ridge sweeps through
+    # at another time is carved away (synth/undercut.py), so the combination search
+    # scores closure with the contacts the carve leaves, and a mechanism meets the
+    # targets only if those alone keep it in form closure.
+    carve_aware: bool = True
 
 
 @dataclass
@@ -85,6 +108,8 @@ class SearchResult:
     seconds: float
     reason: str = ""
     log: list[dict] = field(default_factory=list)
+    # metrics.carved of the chosen pairs (synth/undercut.py), when the search measured it.
+    carved: dict | None = None
 
 
 def default_band_height(cls: str) -> float:
@@ -100,7 +125,9 @@ def default_pool_size(cls: str) -> int:
     # A 1R follower is in form closure (dist = −1) as soon as bands of both torque signs
     # are present, so its pool only needs a few of each to choose the smoothest; 1R1T and
     # 3R closure depends on the combination and needs diverse pools.
-    return {"1R": 4, "1R1T": 8, "3R": 10}[cls]
+    # The carve-aware search needs more: it picks, per band, candidates whose contacts
+    # the carve leaves where the other bands' contacts are lost.
+    return {"1R": 16, "1R1T": 20, "3R": 20}[cls]
 
 
 def default_band_gap(cls: str) -> float:
@@ -252,17 +279,63 @@ def _projected(motion: Motion, kin: PairKinematics, c: Candidate, unit_mm: float
     return projected_normals(motion.cls, geo.p[0] * unit_mm, geo.n[0])
 
 
+def _samples(kin: PairKinematics, c: Candidate, unit_mm: float) -> PairSamples:
+    """One candidate sampled like `mechanism_io.pair_samples` (mm)."""
+    geo = kin.geometry(c.x, c.spec)
+    n1 = np.einsum("nij,nj->ni", kin.R1T, geo.n[0])
+    t1 = geo.t1_local[0] / np.linalg.norm(geo.t1_local[0], axis=1, keepdims=True)
+    t2 = geo.c2d[0] / np.linalg.norm(geo.c2d[0], axis=1, keepdims=True)
+    return PairSamples(
+        t=kin.t,
+        c2=geo.c2[0] * unit_mm,
+        n2=geo.n2[0],
+        t2=t2,
+        c1=geo.c1[0] * unit_mm,
+        n1=n1,
+        t1=t1,
+        p=geo.p[0] * unit_mm,
+        n=geo.n[0],
+        z_band=(c.spec.band[0] * unit_mm, c.spec.band[1] * unit_mm),
+    )
+
+
+def driver_to_follower(kin: PairKinematics, unit_mm: float) -> np.ndarray:
+    """(N,4,4) driver frame → follower frame at the samples: M2⁻¹ D, mm."""
+    t = kin.t
+    d = np.zeros((len(t), 4, 4))
+    c, s = np.cos(2 * math.pi * t), np.sin(2 * math.pi * t)
+    d[:, 0, 0], d[:, 0, 1], d[:, 1, 0], d[:, 1, 1] = c, -s, s, c
+    d[:, 2, 2] = d[:, 3, 3] = 1.0
+    d[:, 0, 3] = kin.d_x * unit_mm
+    return np.linalg.inv(kin.motion.poses()) @ d
+
+
+def _alive(kin: PairKinematics, c: Candidate, unit_mm: float, g: np.ndarray) -> np.ndarray:
+    """(N,) which of the candidate's designed driver contacts its own ridge leaves."""
+    ps = _samples(kin, c, unit_mm)
+    return own_ridge_alive(ps.c1, ps.c2, ps.n2, ps.t2, g)
+
+
 def _combo_dist(
-    g_pools: list[np.ndarray], combos: np.ndarray, idx: np.ndarray | None
+    g_pools: list[np.ndarray],
+    combos: np.ndarray,
+    idx: np.ndarray | None,
+    a_pools: list[np.ndarray] | None = None,
 ) -> np.ndarray:
-    """dist(t) for combos (C, K) of pool indices; g_pools[k]: (M_k, N, D)."""
-    parts = []
+    """dist(t) for combos (C, K) of pool indices; g_pools[k]: (M_k, N, D); a_pools[k]:
+    (M_k, N) bool, the contacts the carve leaves (None: all designed contacts)."""
+    parts, alive = [], []
     for k, gp in enumerate(g_pools):
         sel = gp[combos[:, k]]
         if idx is not None:
             sel = sel[:, idx]
         parts.append(sel)
+        if a_pools is not None:
+            a = a_pools[k][combos[:, k]]
+            alive.append(a[:, idx] if idx is not None else a)
     g = np.stack(parts, axis=2)  # (C, N, K, D)
+    if a_pools is not None:
+        return closure_of_alive(g, np.stack(alive, axis=2))
     return hull_signed_distance(g, exact_outside=False)
 
 
@@ -275,8 +348,10 @@ def combination_search(
     energies: list[np.ndarray],
     settings: SearchSettings,
     rng: np.random.Generator,
+    a_pools: list[np.ndarray] | None = None,
 ) -> tuple[np.ndarray, float]:
-    """Best combination (K,) of pool indices and its subsampled score."""
+    """Best combination (K,) of pool indices and its subsampled score (with a_pools: the
+    closure of the contacts the carve leaves)."""
     sizes = np.array([len(g) for g in g_pools])
     n = g_pools[0].shape[1]
     idx = (
@@ -297,7 +372,7 @@ def combination_search(
         best_s, best_c = np.inf, combos[0]
         for i in range(0, len(combos), 512):
             c = combos[i : i + 512]
-            sc = _score(_combo_dist(g_pools, c, idx), eps) + tiebreak(c)
+            sc = _score(_combo_dist(g_pools, c, idx, a_pools), eps) + tiebreak(c)
             j = int(np.argmin(sc))
             if sc[j] < best_s:
                 best_s, best_c = float(sc[j]), c[j]
@@ -319,7 +394,7 @@ def combination_search(
             else:
                 todo.append(i)
         if todo:
-            sc = _score(_combo_dist(g_pools, c[todo], idx), eps) + tiebreak(c[todo])
+            sc = _score(_combo_dist(g_pools, c[todo], idx, a_pools), eps) + tiebreak(c[todo])
             for i, v in zip(todo, sc, strict=True):
                 out[i] = v
                 seen[c[i].tobytes()] = float(v)
@@ -364,6 +439,131 @@ def combination_search(
     return cur, cur_s
 
 
+class _CrossCarve:
+    """Which contacts of one candidate another candidate's ridge sweeps through.
+
+    mask(a, b): (n_j,) bool over the scoring samples j, True where no pose of the period
+    puts contact c1_j of candidate a inside the ridge of candidate b (a ≠ b: other bands;
+    a's own ridge is in the search's own-ridge masks). Computed on demand and cached, as
+    a combination search touches few of the M² band-pair products.
+    """
+
+    def __init__(
+        self,
+        samples: list[list[PairSamples]],
+        g_df: np.ndarray,
+        idx: np.ndarray,
+        tol_mm: float = TOLERANCE_MM,
+    ) -> None:
+        self.samples, self.idx, self.tol = samples, idx, tol_mm
+        self.rot, self.trans = g_df[:, :3, :3], g_df[:, :3, 3]
+        self.cache: dict[tuple[int, int, int, int], np.ndarray] = {}
+        reach = RIDGE_ALONG_MM * 2.0 + 1e-3
+        # cheap rejection: a ridge lies within its crest's bounding sphere + 2a
+        self.sphere = [
+            [
+                (
+                    ps.c2.mean(axis=0),
+                    float(np.linalg.norm(ps.c2 - ps.c2.mean(axis=0), axis=1).max()) + reach,
+                )
+                for ps in band
+            ]
+            for band in samples
+        ]
+        self.z: dict[tuple[int, int], np.ndarray] = {}
+
+    def _z(self, k: int, m: int) -> np.ndarray:
+        # (N_τ, n_j, 3): the scoring contacts of (k, m) in the follower frame at every τ
+        key = (k, m)
+        if key not in self.z:
+            c1 = self.samples[k][m].c1[self.idx]
+            self.z[key] = np.einsum("tab,jb->tja", self.rot, c1) + self.trans[:, None]
+        return self.z[key]
+
+    def mask(self, k: int, m: int, k2: int, m2: int) -> np.ndarray:
+        key = (k, m, k2, m2)
+        out = self.cache.get(key)
+        if out is None:
+            z = self._z(k, m)
+            centre, radius = self.sphere[k2][m2]
+            near = np.linalg.norm(z - centre, axis=-1) <= radius  # (N_τ, n_j)
+            out = np.ones(len(self.idx), dtype=bool)
+            if near.any():
+                depth = np.full(near.shape, -np.inf)
+                depth[near] = depth_in_ridge(
+                    z[near], self.samples[k2][m2], RIDGE_ALONG_MM, RIDGE_ACROSS_MM
+                )
+                out = depth.max(axis=0) <= self.tol
+            self.cache[key] = out
+        return out
+
+
+def carve_refine(
+    combo: np.ndarray,
+    g_pools: list[np.ndarray],
+    a_pools: list[np.ndarray],
+    cross: _CrossCarve,
+    eps: float,
+    rng: np.random.Generator,
+    max_sweeps: int = 6,
+    kicks: int = 24,
+) -> tuple[np.ndarray, float]:
+    """Coordinate descent on the closure of the contacts that survive every ridge.
+
+    The combination search scores each candidate's own-ridge losses only (its masks are
+    per candidate). Ridges of other bands also sweep through contacts where the bands
+    are close (3R: bands 0.75 mm apart), so this pass re-chooses one band at a time
+    with the cross-band losses of the current choice of the others."""
+    idx = cross.idx
+    k = len(g_pools)
+    sizes = [len(g) for g in g_pools]
+
+    def alive_of(c: np.ndarray) -> np.ndarray:  # (n_j, K)
+        cols = []
+        for kk in range(k):
+            a = a_pools[kk][c[kk]][idx].copy()
+            for k2 in range(k):
+                if k2 != kk:
+                    a &= cross.mask(kk, int(c[kk]), k2, int(c[k2]))
+            cols.append(a)
+        return np.stack(cols, axis=1)
+
+    def scores(cs: np.ndarray) -> np.ndarray:  # combos (C, K) → (C,)
+        g = np.stack([g_pools[kk][cs[:, kk]][:, idx] for kk in range(k)], axis=2)
+        alive = np.stack([alive_of(c) for c in cs])  # (C, n_j, K)
+        return _score(closure_of_alive(g, alive), eps)
+
+    def descend(cur: np.ndarray) -> tuple[np.ndarray, float]:
+        cur_s = float(scores(cur[None])[0])
+        for _ in range(max_sweeps):
+            improved = False
+            for kk in range(k):
+                # every candidate of band kk with the others fixed, in one batch
+                trial = np.repeat(cur[None], sizes[kk], axis=0)
+                trial[:, kk] = np.arange(sizes[kk])
+                sc = scores(trial)
+                j = int(np.argmin(sc))
+                if sc[j] < cur_s - 1e-9:
+                    cur, cur_s, improved = trial[j].copy(), float(sc[j]), True
+            if not improved:
+                break
+        return cur, cur_s
+
+    # Iterated local search: the descent stops in local optima (one band's best choice
+    # depends on its neighbours'), so kick two bands at random and descend again.
+    cur, cur_s = descend(combo.copy())
+    for _ in range(kicks):
+        if cur_s <= -eps - 1e-3:
+            break
+        trial = cur.copy()
+        for kk in rng.choice(k, size=min(2, k), replace=False):
+            trial[kk] = rng.integers(sizes[kk])
+        t, t_s = descend(trial)
+        if t_s < cur_s - 1e-9:
+            cur, cur_s = t, t_s
+    return cur, cur_s
+
+
 def synthesize(
     motion: Motion, settings: SearchSettings, progress: Progress | None = None
 ) -> SearchResult:
@@ -378,8 +578,8 @@ def synthesize(
     gap = settings.band_gap if settings.band_gap is not None else default_band_gap(cls)
     shift_invariant = cls in ("1R", "1R1T")
     workers = settings.workers or os.cpu_count() or 1
-    rng = np.random.default_rng(settings.seed)
     best: SearchResult | None = None
+    best_rank: tuple[float, float] = (-1.0, -math.inf)
     log: list[dict] = []
     executor = ProcessPoolExecutor(max_workers=workers) if workers > 1 else None
     try:
@@ -387,8 +587,23 @@ def synthesize(
         # d_x from small to large; at each d_x, K from N+1 upward. Pools depend on d_x
         # only (and are reused as K grows), so this order builds one set of pools per
         # d_x tried, where K-outer would build them for every d_x at every K that fails.
+        alive_cache: dict[bytes, np.ndarray] = {}
         for d_x in settings.dx_values:
             kin = _kinematics(motion, d_x, settings.samples, settings.unit_mm)
+            g_df = driver_to_follower(kin, settings.unit_mm)
+
+            def alive_of(
+                c: Candidate, kin: PairKinematics = kin, g_df: np.ndarray = g_df, d_x: float = d_x
+            ):
+                # For 1R/1R1T a z-shifted copy has the same undercut: key on x − shift.
+                x = c.x.copy()
+                if shift_invariant:
+                    x[2:24:3] -= 0.5 * (c.spec.band[0] + c.spec.band[1])
+                key = np.round(x, 9).tobytes() + repr(d_x).encode()
+                if key not in alive_cache:
+                    alive_cache[key] = _alive(kin, c, settings.unit_mm, g_df)
+                return alive_cache[key]
+
             for k in range(n_dof + 1, k_max + 1):
                 cand_pools: list[list[Candidate]] = []
                 if shift_invariant:
@@ -423,25 +638,76 @@ def synthesize(
                     for p in cand_pools
                 ]
                 e_pools = [np.array([c.energy for c in p]) for p in cand_pools]
-                combo, _score_v = combination_search(g_pools, e_pools, settings, rng)
-                chosen = [cand_pools[kk][combo[kk]] for kk in range(k)]
-                g = np.stack([g_pools[kk][combo[kk]] for kk in range(k)], axis=1)  # (N, K, D)
-                dist = hull_signed_distance(g)
-                vt, md = closure_metrics(dist, settings.epsilon)
+                a_pools = (
+                    [np.stack([alive_of(c) for c in p]) for p in cand_pools]
+                    if settings.carve_aware
+                    else None
+                )
+                # a stream per (d_x, K): a step's choice does not depend on earlier steps
+                rng = np.random.default_rng([settings.seed, int(round(d_x * 1000)), k])
+                combo, _score_v = combination_search(g_pools, e_pools, settings, rng, a_pools)
+
+                def measure(
+                    combo: np.ndarray,
+                    kin: PairKinematics = kin,
+                    g_df: np.ndarray = g_df,
+                    cand_pools: list[list[Candidate]] = cand_pools,
+                    g_pools: list[np.ndarray] = g_pools,
+                ):
+                    chosen = [cand_pools[kk][combo[kk]] for kk in range(len(combo))]
+                    g = np.stack([g_pools[kk][combo[kk]] for kk in range(len(combo))], axis=1)
+                    dist = hull_signed_distance(g)  # (N,) over the designed contacts
+                    vt, md = closure_metrics(dist, settings.epsilon)
+                    carved = None
+                    rank = (vt, -md)
+                    if settings.carve_aware:
+                        ps = [_samples(kin, c, settings.unit_mm) for c in chosen]
+                        carved = carved_closure_of(cls, ps, g_df, epsilon=settings.epsilon)
+                        rank = (carved["E_valiTime"], -carved["E_maxDist"])
+                    return chosen, dist, vt, md, carved, rank
+
+                chosen, dist, vt, md, carved, rank = measure(combo)
+                refined = False
+                if carved is not None and k > 1 and rank < (1.0, settings.epsilon):
+                    # other bands' ridges: re-choose band by band with cross-band losses
+                    cross = _CrossCarve(
+                        [[_samples(kin, c, settings.unit_mm) for c in p] for p in cand_pools],
+                        g_df,
+                        np.linspace(
+                            0, settings.samples, settings.ga_samples, endpoint=False
+                        ).astype(int),
+                    )
+                    combo2, _ = carve_refine(combo, g_pools, a_pools, cross, settings.epsilon, rng)
+                    if not np.array_equal(combo2, combo):
+                        m2 = measure(combo2)
+                        if m2[5] > rank:
+                            chosen, dist, vt, md, carved, rank = m2
+                            combo, refined = combo2, True
                 ndt = max(c.max_abs_n_dot_t1 for c in chosen)
                 ok = vt == 1.0 and md <= -settings.epsilon
-                log.append(
-                    {
-                        "K": k,
-                        "d_x_mm": d_x * settings.unit_mm,
-                        "E_valiTime": vt,
-                        "E_maxDist": md,
-                        "pool_sizes": [len(p) for p in cand_pools],
-                    }
-                )
+                entry = {
+                    "K": k,
+                    "d_x_mm": d_x * settings.unit_mm,
+                    "E_valiTime": vt,
+                    "E_maxDist": md,
+                    "pool_sizes": [len(p) for p in cand_pools],
+                }
+                if carved is not None:
+                    cvt, cmd = carved["E_valiTime"], carved["E_maxDist"]
+                    ok = ok and cvt == 1.0 and cmd <= -settings.epsilon
+                    entry.update(
+                        {"carved_E_valiTime": cvt, "carved_E_maxDist": cmd, "refined": refined}
+                    )
+                log.append(entry)
                 progress(
                     f"K={k} d_x={d_x * settings.unit_mm:.1f} mm: "
                     f"E_valiTime={vt:.3f} E_maxDist={md:.3f}"
+                    + (
+                        f", with the contacts the carve leaves {carved['E_valiTime']:.3f} / "
+                        f"{carved['E_maxDist']:.3f}"
+                        if carved
+                        else ""
+                    )
                 )
                 res = SearchResult(
                     ok=ok,
@@ -455,11 +721,12 @@ def synthesize(
                     max_abs_n_dot_t1=ndt,
                     seconds=time.monotonic() - t0,
                     log=log,
+                    carved=carved,
                 )
                 if ok:
                     return res
-                if best is None or (vt, -md) > (best.e_vali_time, -best.e_max_dist):
-                    best = res
+                if best is None or rank > best_rank:
+                    best, best_rank = res, rank
     finally:
         if executor is not None:
             executor.shutdown(cancel_futures=True)
@@ -483,6 +750,12 @@ def synthesize(
         reasons.append(f"E_valiTime = {best.e_vali_time:.3f} < 1")
     if best.e_max_dist > -settings.epsilon:
         reasons.append(f"E_maxDist = {best.e_max_dist:.3f} > -{settings.epsilon}")
+    if best.carved is not None:
+        cvt, cmd = best.carved["E_valiTime"], best.carved["E_maxDist"]
+        if cvt < 1.0 or cmd > -settings.epsilon:
+            reasons.append(
+                f"with the contacts the carve leaves E_valiTime = {cvt:.3f}, E_maxDist = {cmd:.3f}"
+            )
     best.reason = (
         "; ".join(reasons)
         + f" (best of K ≤ {k_max}, d_x ≤ {max(settings.dx_values) * settings.unit_mm:g} mm)"

@@ -56,6 +56,33 @@ def depth_in_ridge(
     return depth.reshape(shape)
 
 
+def own_ridge_alive(
+    c1: np.ndarray,
+    c2: np.ndarray,
+    n2: np.ndarray,
+    t2: np.ndarray,
+    driver_to_follower: np.ndarray,
+    along_mm: float = RIDGE_ALONG_MM,
+    across_mm: float = RIDGE_ACROSS_MM,
+    tol_mm: float = TOLERANCE_MM,
+) -> np.ndarray:
+    """(N,) bool: which designed driver contacts c1_j of one pair its own ridge leaves.
+
+    c1 (N,3) driver frame, c2/n2/t2 (N,3) follower frame, mm, at t_j = j/N;
+    driver_to_follower (N,4,4) = (D⁻¹ M2)⁻¹ at the same t. The search uses this per
+    candidate (for 1R/1R1T the other pairs' ridges lie in other z-bands)."""
+    n = len(c1)
+    crest = PairSamples(
+        t=np.arange(n) / n, c2=c2, n2=n2, t2=t2, c1=c1, n1=n2, t1=t2, p=c2, n=n2,
+        z_band=(0.0, 0.0),
+    )
+    g = driver_to_follower
+    z = np.einsum("tab,jb->tja", g[:, :3, :3], c1) + g[:, None, :3, 3]
+    depth = depth_in_ridge(z, crest, along_mm, across_mm)
+    depth[np.arange(n), np.arange(n)] = -np.inf
+    return depth.max(axis=0) <= tol_mm
+
+
 def carve_depth(
     mech: dict[str, Any],
     n_samples: int = 360,
@@ -69,6 +96,14 @@ def carve_depth(
     ps = ps if ps is not None else pair_samples(mech, n_samples)
     t = np.arange(n_samples) / n_samples
     g = np.linalg.inv(relative_poses(mech, t))  # driver frame → follower frame, [τ]
+    return carve_depth_of(ps, g, along_mm, across_mm)
+
+
+def carve_depth_of(
+    ps: list[PairSamples], g: np.ndarray, along_mm: float, across_mm: float
+) -> np.ndarray:
+    """`carve_depth` on sampled pairs; g (N,4,4): driver frame → follower frame at t_i."""
+    n_samples = len(g)
     out = np.full((len(ps), len(ps), n_samples), -np.inf)
     for k, drv in enumerate(ps):
         # z[τ, j] = G(τ) c1_j
@@ -97,16 +132,40 @@ def carved_closure(
     contact left out of the hull).
     """
     ps = pair_samples(mech, n_samples)
-    depth = carve_depth(mech, n_samples, along_mm, across_mm, ps)
+    t = np.arange(n_samples) / n_samples
+    g = np.linalg.inv(relative_poses(mech, t))
+    return carved_closure_of(
+        mech["class"], ps, g, along_mm, across_mm, tol_mm, epsilon
+    )
+
+
+def closure_of_alive(g: np.ndarray, alive: np.ndarray) -> np.ndarray:
+    """dist(t) with only the alive contacts: g (..., N, K, D), alive (..., N, K) bool.
+
+    A lost contact is replaced by a copy of a live one (the hull of the live ones); with
+    none alive the hull is a single projected normal, which never contains the origin."""
+    first = np.argmax(alive, axis=-1)[..., None, None]  # (..., N, 1, 1)
+    sub = np.take_along_axis(g, np.broadcast_to(first, g.shape[:-2] + (1, g.shape[-1])), -2)
+    return hull_signed_distance(np.where(alive[..., None], g, sub))
+
+
+def carved_closure_of(
+    cls: str,
+    ps: list[PairSamples],
+    g: np.ndarray,
+    along_mm: float = RIDGE_ALONG_MM,
+    across_mm: float = RIDGE_ACROSS_MM,
+    tol_mm: float = TOLERANCE_MM,
+    epsilon: float = 0.02,
+) -> dict[str, Any]:
+    """`carved_closure` on sampled pairs; g (N,4,4): driver frame → follower frame."""
+    n_samples = len(g)
+    depth = carve_depth_of(ps, g, along_mm, across_mm)
     k = depth.shape[0]
     worst = depth.max(axis=1)  # (K, N) over all ridges
     alive = worst <= tol_mm
-    g = np.stack([projected_normals(mech["class"], p.p, p.n) for p in ps], axis=1)  # (N,K,D)
-    al = alive.T  # (N, K)
-    # A lost contact is replaced by a copy of a live one: the hull of the live ones.
-    first = np.argmax(al, axis=1)
-    sub = g[np.arange(n_samples), first][:, None, :]
-    dist = hull_signed_distance(np.where(al[..., None], g, sub))
+    gn = np.stack([projected_normals(cls, p.p, p.n) for p in ps], axis=1)  # (N,K,D)
+    dist = closure_of_alive(gn, alive.T)
     own = np.array([depth[i, i] for i in range(k)])
     other = (
         np.array([np.delete(depth[i], i, axis=0).max(axis=0) for i in range(k)])

@@ -42,7 +42,17 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 # One real synthesis of the 1R1T example at a reduced budget, shared by every test
 # module that needs a synthesized mechanism (synthesis takes most of a CI run). Each
 # consumer copies the folder so the stages it runs do not see each other's outputs.
-CI_SYNTH_BUDGET = {"pool_size": 8, "max_attempts": 16, "dx_values": (5.0,), "workers": 2, "seed": 0}
+# d_x = 30 mm only: the full search (benchmarks/bench_synth.py) tries 25 mm first, where
+# the carve-aware closure is not reached; the pool at 30 mm is the same one it then uses.
+# Each (d_x, K) step draws its own random stream, so this is the mechanism the full search
+# returns (K = 6, d_x = 30 mm, measured 2026-12-15).
+CI_SYNTH_BUDGET = {
+    "pool_size": 20,
+    "max_attempts": 40,
+    "dx_values": (6.0,),
+    "workers": 2,
+    "seed": 0,
+}
 
 
 @pytest.fixture(scope="session")

@@ -16,6 +16,7 @@ import numpy as np
 import trimesh
 
 from synth.mechanism_io import follower_poses, pair_samples, relative_poses
+from synth.undercut import carved_closure
 
 
 @dataclass
@@ -263,14 +264,37 @@ def run_checks(out: Path, mech: dict[str, Any], st: CheckSettings) -> Report:
     d2 = np.maximum(d2, dclose)
     c1 = np.concatenate([p.c1 for p in pairs])
     n1 = np.concatenate([p.n1 for p in pairs])
+    # The contacts the design relies on: those no follower ridge sweeps through at
+    # another time (synth.undercut; mechanism.json samples.engaged at the synthesis N).
+    # Elsewhere the carve leaves the driver deeper by design, and closure comes from the
+    # engaged ones (metrics.carved).
+    carved = carved_closure(mech, n)
+    engaged = np.asarray(carved["alive"], dtype=bool).reshape(-1)
+    rep.results["engaged_closure"] = {
+        "E_valiTime": carved["E_valiTime"],
+        "E_maxDist": carved["E_maxDist"],
+        "engaged_fraction_per_pair": [1.0 - p["lost_fraction"] for p in carved["pairs"]],
+    }
+    if carved["E_valiTime"] < 1.0:
+        rep.fail(
+            "closure",
+            "driver",
+            None,
+            None,
+            f"the contacts the carve leaves keep the follower in form closure over only "
+            f"{carved['E_valiTime']:.3f} of the period (E_maxDist {carved['E_maxDist']:.3f})",
+        )
     _, d1, _ = trimesh.proximity.closest_point(drv, c1)
     rep.results["curves"] = {
         "c2_max_distance_mm": float(d2.max()),
         "c2_fraction_within_mm": float(np.mean(d2 <= tol)),
         "c2_max_normal_error_deg": float(ang.max()),
         "c2_fraction_normal_within": float(np.mean(ang <= st.normal_tolerance_deg)),
-        "c1_max_distance_mm": float(d1.max()),
-        "c1_fraction_within": float(np.mean(d1 <= clearance + tol)),
+        "c1_max_distance_mm": float(d1[engaged].max()) if engaged.any() else None,
+        "c1_fraction_within": float(np.mean(d1[engaged] <= clearance + tol))
+        if engaged.any()
+        else None,
+        "c1_engaged_fraction": float(engaged.mean()),
         "samples": int(len(c2)),
     }
 
@@ -299,17 +323,18 @@ def run_checks(out: Path, mech: dict[str, Any], st: CheckSettings) -> Report:
             f"follower normal {ang[i]:.1f}° from −n2 on pair {k} "
             f"({int((ang > st.normal_tolerance_deg).sum())} of {len(ang)} samples)",
         )
-    i = int(np.argmax(d1))
-    if d1[i] > clearance + tol:
+    d1e = np.where(engaged, d1, -np.inf)
+    i = int(np.argmax(d1e))
+    if d1e[i] > clearance + tol:
         k, j = where(i)
         rep.fail(
             "c1",
             "driver",
             _angle(j, n),
             c1[i],
-            f"carved driver surface {d1[i]:.3f} mm from the c1 sample of pair {k} > "
-            f"{clearance + tol:.2f} mm ({int((d1 > clearance + tol).sum())} of {len(d1)} "
-            "samples: carved away where the follower sweeps through the contact)",
+            f"carved driver surface {d1[i]:.3f} mm from the engaged c1 sample of pair {k} > "
+            f"{clearance + tol:.2f} mm ({int((d1e > clearance + tol).sum())} of "
+            f"{int(engaged.sum())} engaged samples)",
         )
     rep.timings["curves_s"] = time.perf_counter() - t0
 
@@ -327,13 +352,22 @@ def run_checks(out: Path, mech: dict[str, Any], st: CheckSettings) -> Report:
             entering = float(np.dot(np.asarray(h.normal), -n1[i])) < 0
             gaps[i] = h.distance * (back + 3.0) - back if entering else -back
     gmax = clearance + tol
-    ok = (gaps >= st.min_gap_mm) & (gaps <= gmax)
-    finite = gaps[np.isfinite(gaps)]
+    # every contact must leave the parts apart; the engaged ones must also touch
+    ok = (gaps >= st.min_gap_mm) & ((gaps <= gmax) | ~engaged)
+    ge = gaps[engaged]
+    finite = ge[np.isfinite(ge)]
     rep.results["contact_gap"] = {
         "min_mm": float(gaps.min()),
         "max_finite_mm": float(finite.max()) if finite.size else None,
         "fraction_ok": float(ok.mean()),
-        "fraction_no_driver_within_3mm": float(np.mean(~np.isfinite(gaps))),
+        "engaged_fraction": float(engaged.mean()),
+        "per_pair_engaged_fraction": [
+            float(engaged[k * n : (k + 1) * n].mean()) for k in range(k_pairs)
+        ],
+        "fraction_engaged_touching": float(np.mean((ge >= st.min_gap_mm) & (ge <= gmax)))
+        if ge.size
+        else None,
+        "fraction_no_driver_within_3mm": float(np.mean(~np.isfinite(ge))) if ge.size else None,
         "per_pair_fraction_ok": [float(ok[k * n : (k + 1) * n].mean()) for k in range(k_pairs)],
         "allowed_mm": [st.min_gap_mm, gmax],
     }
@@ -349,8 +383,9 @@ def run_checks(out: Path, mech: dict[str, Any], st: CheckSettings) -> Report:
             f"({int((gaps < st.min_gap_mm).sum())} of {len(gaps)} contacts; parts would "
             "fuse or bind)",
         )
-    i = int(np.argmax(np.where(np.isfinite(gaps), gaps, 1e9)))
-    if gaps[i] > gmax:
+    far = np.where(engaged, np.where(np.isfinite(gaps), gaps, 1e9), -np.inf)
+    i = int(np.argmax(far))
+    if far[i] > gmax:
         k, j = where(i)
         g = f"{gaps[i]:.3f} mm" if np.isfinite(gaps[i]) else "no driver within 3 mm"
         rep.fail(
@@ -358,8 +393,8 @@ def run_checks(out: Path, mech: dict[str, Any], st: CheckSettings) -> Report:
             "driver",
             _angle(j, n),
             c1[i],
-            f"contact gap {g} > {gmax:.2f} mm on pair {k} ({int((gaps > gmax).sum())} of "
-            f"{len(gaps)} contacts: the driver is carved away at designed contacts)",
+            f"contact gap {g} > {gmax:.2f} mm on pair {k} ({int((far > gmax).sum())} of "
+            f"{int(engaged.sum())} engaged contacts: the driver does not touch there)",
         )
     rep.timings["gap_s"] = time.perf_counter() - t0
 
