@@ -40,14 +40,11 @@ from synth.conjugate import (
 class CandidateSettings:
     """Numbers of the per-band problem (paper values; lengths in paper units)."""
 
-    # L1, L2: c2's length bounds. The paper's 4π–6π (in its units, d_x ≈ 6) made our
-    # loops crumple into hairpins whose other branch sweeps through the designed driver
-    # contacts, so the carve removed them (synth/undercut.py). Loops a quarter as long
-    # (8–16 mm at 5 mm/unit) keep the crest compact: on the 1R1T example with K ≤ 8 the
-    # closure of the contacts the carve leaves went from 0.86 to 0.98 (pool of 8–10),
-    # and to 1.0 with pools of 20 (2026-12-13).
-    length_min: float = 0.5 * math.pi  # L1
-    length_max: float = 1.0 * math.pi  # L2
+    # L1, L2: c2's length bounds, the paper's 4π–6π (its units, d_x ≈ 6). The carve-aware
+    # search (synth.search.carve_aware_settings) uses loops a quarter as long: long loops
+    # crumple into hairpins whose other branch sweeps through the designed driver contacts.
+    length_min: float = 4.0 * math.pi  # L1
+    length_max: float = 6.0 * math.pi  # L2
     gamma0: float = math.radians(10.0)
     gamma_margin: float = math.radians(1.5)  # the solver's C_closure is this much tighter
 

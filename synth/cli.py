@@ -14,7 +14,7 @@ import click
 from mpcmech.errors import CheckFailed, InputError
 from synth.motion import load_motion
 from synth.output import mechanism_dict, write_mechanism, write_plots
-from synth.search import SearchSettings, synthesize
+from synth.search import SearchSettings, carve_aware_settings, synthesize
 
 
 def _dx_values(spec: str | None, unit_mm: float) -> tuple[float, ...] | None:
@@ -62,6 +62,12 @@ def _dx_values(spec: str | None, unit_mm: float) -> tuple[float, ...] | None:
 )
 @click.option("--pool-size", default=None, type=int, help="accepted candidates wanted per band")
 @click.option("--max-attempts", default=None, type=int, help="solves per band at most")
+@click.option(
+    "--carve-aware",
+    is_flag=True,
+    help="accept only mechanisms whose carved driver keeps form closure (short loops, "
+    "bigger pools; experimental, see README)",
+)
 @click.option("--quiet", is_flag=True, help="no progress output")
 @click.option(
     "--progress", "force_progress", is_flag=True, help="progress even when not a terminal"
@@ -78,6 +84,7 @@ def synth_command(
     workers: int,
     pool_size: int | None,
     max_attempts: int | None,
+    carve_aware: bool,
     quiet: bool,
     force_progress: bool,
     as_json: bool,
@@ -95,6 +102,8 @@ def synth_command(
         unit_mm=unit_mm,
         workers=workers or (os.cpu_count() or 1),
     )
+    if carve_aware:
+        settings = carve_aware_settings(settings)
     dx = _dx_values(dx_mm, unit_mm)
     if dx:
         settings = replace(settings, dx_values=dx)

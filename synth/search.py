@@ -12,20 +12,20 @@ For d_x from small to large and, at each d_x, K = N+1, N+2, …:
    selection, uniform crossover, per-band mutation, elitism) polished by coordinate
    descent, with score E_maxDist + ½(1 − E_valiTime) on a subsample of t and a final
    check at all N samples.
-3. *Carve awareness*: the printed driver is carved by the follower's motion, and a
-   designed contact that a ridge sweeps through at another time is carved away
-   (`synth.undercut`). The combination score counts only the contacts a candidate's
-   own ridge leaves; if the chosen combination's carved closure misses the targets, an
-   iterated local search re-chooses band by band with the other bands' ridges too.
-   A result meets the targets only if the contacts the carve leaves keep the follower
-   in form closure.
+3. *Carve awareness* (opt-in, `carve_aware_settings`): the printed driver is carved by
+   the follower's motion, and a designed contact that a ridge sweeps through at another
+   time is carved away (`synth.undercut`). The combination score counts only the
+   contacts a candidate's own ridge leaves; if the chosen combination's carved closure
+   misses the targets, an iterated local search re-chooses band by band with the other
+   bands' ridges too. A result meets the targets only if the contacts the carve leaves
+   keep the follower in form closure.
 
 The first (d_x, K) that meets the targets is the result: the most compact driver
 distance first, then the fewest pairs at that distance.
 
-Determinism: every solve's random stream is derived from (seed, d_x, band, index) and
-each combination step's from (seed, d_x, K), and results are ordered by index, so a run
-is reproducible for any worker count.
+Determinism: every solve's random stream is derived from (seed, d_x, band, index) (and,
+carve-aware, each combination step's from (seed, d_x, K)), and results are ordered by
+index, so a run is reproducible for any worker count.
 """
 
 from __future__ import annotations
@@ -68,7 +68,7 @@ class SearchSettings:
     band_height: float | None = None  # default per class
     band_gap: float | None = None  # default per class
     pool_size: int | None = None  # accepted candidates wanted per band (default per class)
-    max_attempts: int = 40  # solves per band at most
+    max_attempts: int = 24  # solves per band at most
     probe_attempts: int = 12  # after this many solves, < 2 candidates ends the band
     ga_population: int = 64
     ga_generations: int = 40
@@ -77,11 +77,30 @@ class SearchSettings:
     workers: int = 0  # 0: all cores
     unit_mm: float = 5.0
     candidate: CandidateSettings = field(default_factory=CandidateSettings)
-    # Carve-aware search: a designed driver contact that a follower ridge sweeps through
-    # at another time is carved away (synth/undercut.py), so the combination search
-    # scores closure with the contacts the carve leaves, and a mechanism meets the
-    # targets only if those alone keep it in form closure.
-    carve_aware: bool = True
+    # Carve-aware search (see carve_aware_settings): the combination search scores the
+    # closure of the contacts the carve leaves, and a mechanism meets the targets only if
+    # those alone keep it in form closure.
+    carve_aware: bool = False
+
+
+def carve_aware_settings(settings: SearchSettings) -> SearchSettings:
+    """The carve-aware profile (`mpcmech synth --carve-aware`).
+
+    A designed driver contact that a follower ridge sweeps through at another time is
+    carved away (synth/undercut.py). With the paper's loop lengths our c2 loops crumple
+    into hairpins whose other branch does that; loops a quarter as long (L in [π/2, π])
+    and pools of 16–20 candidates let the search find combinations whose carved closure
+    holds: measured 2026-12-15, 1R1T K = 6 at d_x = 30 mm, carved E_valiTime 1.000
+    (paper defaults: 0.353); 1R K = 2 with no contact lost. Not the default because the
+    short 1R1T loops come out about 1 mm wide, narrower than the printed ridge, and the
+    printed parts then fail their checks (README, "Status and known limits").
+    """
+    return replace(
+        settings,
+        carve_aware=True,
+        max_attempts=max(settings.max_attempts, 40),
+        candidate=replace(settings.candidate, length_min=0.5 * math.pi, length_max=1.0 * math.pi),
+    )
 
 
 @dataclass
@@ -121,13 +140,15 @@ def default_band_height(cls: str) -> float:
     return {"1R": 2.4, "1R1T": 2.4, "3R": 0.45}[cls]
 
 
-def default_pool_size(cls: str) -> int:
+def default_pool_size(cls: str, carve_aware: bool = False) -> int:
     # A 1R follower is in form closure (dist = −1) as soon as bands of both torque signs
     # are present, so its pool only needs a few of each to choose the smoothest; 1R1T and
     # 3R closure depends on the combination and needs diverse pools.
     # The carve-aware search needs more: it picks, per band, candidates whose contacts
     # the carve leaves where the other bands' contacts are lost.
-    return {"1R": 16, "1R1T": 20, "3R": 20}[cls]
+    if carve_aware:
+        return {"1R": 16, "1R1T": 20, "3R": 20}[cls]
+    return {"1R": 4, "1R1T": 8, "3R": 10}[cls]
 
 
 def default_band_gap(cls: str) -> float:
@@ -258,7 +279,7 @@ class _Pools:
 
     def _enough(self, accepted: list[Candidate]) -> bool:
         types = WANTED_TYPES[self.motion.cls]
-        size = self.s.pool_size or default_pool_size(self.motion.cls)
+        size = self.s.pool_size or default_pool_size(self.motion.cls, self.s.carve_aware)
         if len(accepted) < size:
             return False
         if types == [None]:
@@ -458,8 +479,9 @@ class _CrossCarve:
         self.samples, self.idx, self.tol = samples, idx, tol_mm
         self.rot, self.trans = g_df[:, :3, :3], g_df[:, :3, 3]
         self.cache: dict[tuple[int, int, int, int], np.ndarray] = {}
-        reach = RIDGE_ALONG_MM * 2.0 + 1e-3
-        # cheap rejection: a ridge lies within its crest's bounding sphere + 2a
+        # cheap rejection: a point inside the section ellipse of crest sample m is within
+        # √((2a)² + b²) of c2_m, so within that of the crest's bounding sphere
+        reach = float(np.hypot(2.0 * RIDGE_ALONG_MM, RIDGE_ACROSS_MM)) + 1e-3
         self.sphere = [
             [
                 (
@@ -580,6 +602,7 @@ def synthesize(
     workers = settings.workers or os.cpu_count() or 1
     best: SearchResult | None = None
     best_rank: tuple[float, float] = (-1.0, -math.inf)
+    rng = np.random.default_rng(settings.seed)
     log: list[dict] = []
     executor = ProcessPoolExecutor(max_workers=workers) if workers > 1 else None
     try:
@@ -643,8 +666,11 @@ def synthesize(
                     if settings.carve_aware
                     else None
                 )
-                # a stream per (d_x, K): a step's choice does not depend on earlier steps
-                rng = np.random.default_rng([settings.seed, int(round(d_x * 1000)), k])
+                if settings.carve_aware:
+                    # a stream per (d_x, K): a step's choice does not depend on earlier
+                    # steps, so a run limited to one d_x reproduces the full search there
+                    # (the default keeps one stream: its published results stay the same)
+                    rng = np.random.default_rng([settings.seed, int(round(d_x * 1000)), k])
                 combo, _score_v = combination_search(g_pools, e_pools, settings, rng, a_pools)
 
                 def measure(

@@ -73,7 +73,15 @@ def own_ridge_alive(
     candidate (for 1R/1R1T the other pairs' ridges lie in other z-bands)."""
     n = len(c1)
     crest = PairSamples(
-        t=np.arange(n) / n, c2=c2, n2=n2, t2=t2, c1=c1, n1=n2, t1=t2, p=c2, n=n2,
+        t=np.arange(n) / n,
+        c2=c2,
+        n2=n2,
+        t2=t2,
+        c1=c1,
+        n1=n2,
+        t1=t2,
+        p=c2,
+        n=n2,
         z_band=(0.0, 0.0),
     )
     g = driver_to_follower
@@ -134,9 +142,7 @@ def carved_closure(
     ps = pair_samples(mech, n_samples)
     t = np.arange(n_samples) / n_samples
     g = np.linalg.inv(relative_poses(mech, t))
-    return carved_closure_of(
-        mech["class"], ps, g, along_mm, across_mm, tol_mm, epsilon
-    )
+    return carved_closure_of(mech["class"], ps, g, along_mm, across_mm, tol_mm, epsilon)
 
 
 def closure_of_alive(g: np.ndarray, alive: np.ndarray) -> np.ndarray:

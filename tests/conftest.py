@@ -42,17 +42,28 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 # One real synthesis of the 1R1T example at a reduced budget, shared by every test
 # module that needs a synthesized mechanism (synthesis takes most of a CI run). Each
 # consumer copies the folder so the stages it runs do not see each other's outputs.
-# d_x = 30 mm only: the full search (benchmarks/bench_synth.py) tries 25 mm first, where
-# the carve-aware closure is not reached; the pool at 30 mm is the same one it then uses.
-# Each (d_x, K) step draws its own random stream, so this is the mechanism the full search
-# returns (K = 6, d_x = 30 mm, measured 2026-12-15).
-CI_SYNTH_BUDGET = {
-    "pool_size": 20,
-    "max_attempts": 40,
-    "dx_values": (6.0,),
-    "workers": 2,
-    "seed": 0,
-}
+CI_SYNTH_BUDGET = {"pool_size": 8, "max_attempts": 16, "dx_values": (5.0,), "workers": 2, "seed": 0}
+# The carve-aware profile (synth.search.carve_aware_settings) on the same example at d_x =
+# 30 mm only: each (d_x, K) step draws its own random stream there, so this is the
+# mechanism the full carve-aware search returns (K = 6, d_x = 30 mm, measured 2026-12-15).
+CARVE_AWARE_BUDGET = {"dx_values": (6.0,), "workers": 2, "seed": 0}
+
+
+@pytest.fixture(scope="session")
+def carve_aware_1r1t_dir(tmp_path_factory: pytest.TempPathFactory):
+    from pathlib import Path
+
+    from synth.motion import load_motion
+    from synth.output import mechanism_dict, write_mechanism
+    from synth.search import SearchSettings, carve_aware_settings, synthesize
+
+    root = Path(__file__).resolve().parents[1]
+    motion = load_motion(root / "examples" / "rocker_slide_1r1t.yaml")
+    settings = carve_aware_settings(SearchSettings(**CARVE_AWARE_BUDGET))
+    result = synthesize(motion, settings)
+    out = tmp_path_factory.mktemp("carve_aware") / "1r1t"
+    write_mechanism(out, mechanism_dict(motion, result, settings))
+    return out
 
 
 @pytest.fixture(scope="session")

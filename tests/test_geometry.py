@@ -114,6 +114,51 @@ def test_follower_surface_through_c2_where_it_does_not_fold(built):
     assert c["c2_fraction_normal_within"] > 0.6
 
 
+@pytest.fixture(scope="module")
+def round_loops_1r(tmp_path_factory):
+    """A real carve-aware 1R synthesis at 10 mm per unit, whose c2 loops are round (radius
+    ~5 mm, no hairpins): geometry and check at the tests' coarse sampling."""
+    from pathlib import Path
+
+    from synth.motion import load_motion
+    from synth.output import mechanism_dict, write_mechanism
+    from synth.search import SearchSettings, carve_aware_settings, synthesize
+
+    root = Path(__file__).resolve().parents[1]
+    motion = load_motion(root / "examples" / "fig11_nonuniform_1r.yaml")
+    settings = carve_aware_settings(
+        SearchSettings(dx_values=(5.0,), unit_mm=10.0, workers=2, seed=0)
+    )
+    result = synthesize(motion, settings)
+    assert result.ok, result.reason
+    out = tmp_path_factory.mktemp("round") / "1r"
+    write_mechanism(out, mechanism_dict(motion, result, settings))
+    build_geometry(out, carve_poses=CARVE, preview=False)
+    try:
+        rep = check_parts(out, angles=ANGLES)
+    except CheckFailed:
+        rep = json.loads((out / "check.json").read_text())
+    return out, rep
+
+
+def test_round_loops_follower_passes_through_c2_and_driver_touches_every_contact(
+    round_loops_1r,
+):
+    # where the synthesized curves are round, the parts are what the design says: the
+    # follower surface through every c2 sample with outward normal −n2, and the carved
+    # driver at the clearance behind every designed contact (all engaged for this 1R)
+    _, rep = round_loops_1r
+    c = rep["results"]["curves"]
+    assert c["c2_max_distance_mm"] <= 0.05
+    assert c["c2_max_normal_error_deg"] <= 5.0
+    assert c["c1_engaged_fraction"] == 1.0
+    assert c["c1_max_distance_mm"] <= 0.25
+    g = rep["results"]["contact_gap"]
+    assert g["fraction_ok"] == 1.0
+    assert 0.05 <= g["min_mm"] and g["max_finite_mm"] <= 0.25
+    assert rep["results"]["engaged_closure"]["E_valiTime"] == 1.0
+
+
 def test_wall_thickness_is_measured_with_places(built):
     _, rep = built
     for name, w in rep["results"]["wall"].items():

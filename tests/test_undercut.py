@@ -10,8 +10,16 @@ from synth.mechanism_io import (
     load_mechanism,
     mechanism_motion,
     pair_samples,
+    relative_poses,
 )
-from synth.undercut import RIDGE_ACROSS_MM, RIDGE_ALONG_MM, carve_depth
+from synth.undercut import (
+    RIDGE_ACROSS_MM,
+    RIDGE_ALONG_MM,
+    TOLERANCE_MM,
+    carve_depth,
+    carved_closure,
+    own_ridge_alive,
+)
 
 
 def _brute_depth(mech, k_drv: int, k_ridge: int, j: int, n: int) -> float:
@@ -64,3 +72,48 @@ def test_mechanism_json_reports_the_carved_closure(synth_1r1t_dir):
     assert carved["E_valiTime"] <= mech["metrics"]["E_valiTime"] + 1e-12
     if carved["lost_fraction_any"] == 0.0:
         assert carved["E_valiTime"] == mech["metrics"]["E_valiTime"]
+
+
+def test_carve_aware_result_is_in_form_closure_with_the_contacts_the_carve_leaves(
+    carve_aware_1r1t_dir,
+):
+    """The search accepts a mechanism only if the contacts no ridge sweeps through keep
+    the follower in form closure; mechanism.json says which contacts those are."""
+    mech = load_mechanism(carve_aware_1r1t_dir)
+    assert mech["status"] == "ok", mech.get("reason")
+    assert mech["metrics"]["carved"]["lost_fraction_any"] > 0.0  # the carve does cut
+    carved = mech["metrics"]["carved"]
+    assert carved["E_valiTime"] == 1.0
+    assert carved["E_maxDist"] <= -mech["metrics"]["epsilon"]
+    engaged = np.asarray(mech["samples"]["engaged"], dtype=bool)
+    assert engaged.shape == (len(mech["pairs"]), len(mech["samples"]["t"]))
+    assert np.array_equal(engaged, np.asarray(carved["alive"], dtype=bool))
+    # recomputed from the file alone, as the geometry check does
+    again = carved_closure(mech, len(mech["samples"]["t"]))
+    assert np.array_equal(np.asarray(again["alive"], dtype=bool), engaged)
+    assert again["E_valiTime"] == carved["E_valiTime"]
+
+
+def test_search_cross_band_masks_agree_with_the_reported_carve(synth_1r1t_dir):
+    """The search's on-demand masks (other bands' ridges) are the reported carve depth."""
+    from synth.search import _CrossCarve
+
+    mech = load_mechanism(synth_1r1t_dir)
+    n = 120
+    ps = pair_samples(mech, n)
+    t = np.arange(n) / n
+    g = np.linalg.inv(relative_poses(mech, t))
+    idx = np.arange(0, n, 3)
+    cross = _CrossCarve([[p] for p in ps], g, idx)
+    depth = carve_depth(mech, n)
+    k = len(ps)
+    for a in range(k):
+        for b in range(k):
+            if a == b:
+                continue
+            expect = depth[a, b, idx] <= TOLERANCE_MM
+            assert np.array_equal(cross.mask(a, 0, b, 0), expect), (a, b)
+    # the own-ridge mask of the search is the diagonal of the same measurement
+    for a in range(k):
+        own = own_ridge_alive(ps[a].c1, ps[a].c2, ps[a].n2, ps[a].t2, g)
+        assert np.array_equal(own, depth[a, a] <= TOLERANCE_MM)
