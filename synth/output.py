@@ -127,8 +127,8 @@ def mechanism_dict(
         carved = carved_closure(data, n_samples=settings.samples, epsilon=settings.epsilon)
         data["metrics"]["carved"] = carved
         # [K][N]: whether contact k at t_i is on the printed (carved) driver — the
-        # contacts the form closure of metrics.carved relies on. Added to DESIGN.md's
-        # table; consumers that ignore it see the designed contacts as before.
+        # contacts the form closure of metrics.carved relies on. A key beyond DESIGN.md's
+        # table (additive): consumers that ignore it see the designed contacts as before.
         data["samples"]["engaged"] = carved["alive"]
     return data
 
