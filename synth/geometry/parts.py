@@ -436,6 +436,21 @@ def pad_points(pose: np.ndarray, side: float, thick: float) -> np.ndarray:
     return transform_pts(pose, g.reshape(3, -1).T)
 
 
+def _spoke_fill(a: np.ndarray, b: np.ndarray, inner: np.ndarray, step: float = 0.5) -> np.ndarray:
+    """Points filling a spoke (hull of the axis quad a ∪ b and the band's two deep corners)
+    at ≤ `step` mm along it and ≤ 1 mm across: the carve's prefilter looks for follower
+    pieces within 1 mm of a fill point, so sparse fill let pieces over a long spoke go
+    uncarved (measured: 5.5 mm³ of interference on a 45 mm spoke with 64 random points)."""
+    start = np.concatenate([a, b])  # (4, 3)
+    length = float(np.linalg.norm(inner.mean(axis=0) - start.mean(axis=0)))
+    s = np.linspace(0.0, 1.0, max(2, int(np.ceil(length / step)) + 1))[:, None, None]
+    ends = np.stack([inner[0], inner[1], inner[0], inner[1]])  # corner i ↦ a band corner
+    corners = (1.0 - s) * start[None] + s * ends[None]  # (S, 4, 3)
+    mids = 0.5 * (corners + np.roll(corners, 1, axis=1))
+    centre = corners.mean(axis=1, keepdims=True)
+    return np.concatenate([corners, mids, centre], axis=1).reshape(-1, 3)
+
+
 def plan_driver(pairs: list[PairSamples], prm: GeometryParams) -> tuple[Pieces, np.ndarray, dict]:
     """Driver bands (hulls of consecutive rectangles along c1), spokes, hub and flange as
     convex pieces (driver frame), plus points filling their volume (for the carve's
@@ -489,8 +504,7 @@ def plan_driver(pairs: list[PairSamples], prm: GeometryParams) -> tuple[Pieces, 
             v = np.cross([0, 0, 1.0], u) * w
             spoke = np.concatenate([axis + v, axis - v, inner])
             pieces.add(spoke, "spoke")
-            lam = np.random.default_rng(j).dirichlet(np.ones(len(spoke)), 64)
-            fill.append(np.concatenate([spoke, lam @ spoke]))
+            fill.append(_spoke_fill(axis + v, axis - v, inner))
     zmin = float(min(z.min() for z in zs_all)) - prm.band_width_mm
     zmax = float(max(z.max() for z in zs_all)) + prm.band_width_mm / 2
     hp = prm.horn_params
