@@ -84,6 +84,32 @@ class PairSamples:
     z_band: tuple[float, float]
 
 
+def samples_of(
+    kin: PairKinematics,
+    x: np.ndarray,
+    spec: PairSpec,
+    unit_mm: float,
+    z_band_mm: tuple[float, float],
+) -> PairSamples:
+    """One pair's parameters x sampled at kin's samples, in mm (c1, n1, t1 driver frame)."""
+    geo = kin.geometry(x, spec)
+    n1 = np.einsum("nij,nj->ni", kin.R1T, geo.n[0])
+    t1 = geo.t1_local[0] / np.linalg.norm(geo.t1_local[0], axis=1, keepdims=True)
+    t2 = geo.c2d[0] / np.linalg.norm(geo.c2d[0], axis=1, keepdims=True)
+    return PairSamples(
+        t=kin.t,
+        c2=geo.c2[0] * unit_mm,
+        n2=geo.n2[0],
+        t2=t2,
+        c1=geo.c1[0] * unit_mm,
+        n1=n1,
+        t1=t1,
+        p=geo.p[0] * unit_mm,
+        n=geo.n[0],
+        z_band=z_band_mm,
+    )
+
+
 def pair_samples(
     mech: dict[str, Any], n_samples: int = 360, motion: Motion | None = None
 ) -> list[PairSamples]:
@@ -109,25 +135,7 @@ def pair_samples(
         ):
             raise InputError("mechanism.json", "pairs", "control point arrays have the wrong shape")
         x = np.concatenate([cp.reshape(-1), th])
-        geo = kin.geometry(x, spec)
-        rt1 = kin.R1T
-        n1 = np.einsum("nij,nj->ni", rt1, geo.n[0])
-        t1 = geo.t1_local[0] / np.linalg.norm(geo.t1_local[0], axis=1, keepdims=True)
-        t2 = geo.c2d[0] / np.linalg.norm(geo.c2d[0], axis=1, keepdims=True)
-        out.append(
-            PairSamples(
-                t=t,
-                c2=geo.c2[0] * unit,
-                n2=geo.n2[0],
-                t2=t2,
-                c1=geo.c1[0] * unit,
-                n1=n1,
-                t1=t1,
-                p=geo.p[0] * unit,
-                n=geo.n[0],
-                z_band=(pair["z_band"][0], pair["z_band"][1]),
-            )
-        )
+        out.append(samples_of(kin, x, spec, unit, (pair["z_band"][0], pair["z_band"][1])))
     return out
 
 
@@ -139,6 +147,11 @@ def follower_poses(mech: dict[str, Any], t: np.ndarray, motion: Motion | None = 
 
 def driver_poses(mech: dict[str, Any], t: np.ndarray) -> np.ndarray:
     """Driver poses (driver frame → W) at t: translation (d_x,0,0), rotation Rz(2πt)."""
+    return driver_poses_about(mech["driver"]["axis_point"], t)
+
+
+def driver_poses_about(axis_point: Any, t: np.ndarray) -> np.ndarray:
+    """Driver poses (driver frame → W) at t for a driver axis through axis_point (mm)."""
     t = np.asarray(t, dtype=float).reshape(-1)
     phi = 2 * np.pi * t
     m = np.zeros((t.size, 4, 4))
@@ -146,7 +159,7 @@ def driver_poses(mech: dict[str, Any], t: np.ndarray) -> np.ndarray:
     m[:, 0, 0], m[:, 0, 1], m[:, 1, 0], m[:, 1, 1] = c, -s, s, c
     m[:, 2, 2] = 1.0
     m[:, 3, 3] = 1.0
-    m[:, :3, 3] = np.asarray(mech["driver"]["axis_point"], dtype=float)
+    m[:, :3, 3] = np.asarray(axis_point, dtype=float)
     return m
 
 

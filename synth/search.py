@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
 
@@ -42,7 +42,7 @@ import numpy as np
 from synth.candidates import Candidate, CandidateSettings, assess, solve_candidate
 from synth.closure import EPSILON, closure_metrics, hull_signed_distance, projected_normals
 from synth.conjugate import PairKinematics
-from synth.mechanism_io import PairSamples
+from synth.mechanism_io import PairSamples, driver_poses_about, samples_of
 from synth.motion import Motion
 from synth.undercut import (
     RIDGE_ACROSS_MM,
@@ -302,32 +302,14 @@ def _projected(motion: Motion, kin: PairKinematics, c: Candidate, unit_mm: float
 
 def _samples(kin: PairKinematics, c: Candidate, unit_mm: float) -> PairSamples:
     """One candidate sampled like `mechanism_io.pair_samples` (mm)."""
-    geo = kin.geometry(c.x, c.spec)
-    n1 = np.einsum("nij,nj->ni", kin.R1T, geo.n[0])
-    t1 = geo.t1_local[0] / np.linalg.norm(geo.t1_local[0], axis=1, keepdims=True)
-    t2 = geo.c2d[0] / np.linalg.norm(geo.c2d[0], axis=1, keepdims=True)
-    return PairSamples(
-        t=kin.t,
-        c2=geo.c2[0] * unit_mm,
-        n2=geo.n2[0],
-        t2=t2,
-        c1=geo.c1[0] * unit_mm,
-        n1=n1,
-        t1=t1,
-        p=geo.p[0] * unit_mm,
-        n=geo.n[0],
-        z_band=(c.spec.band[0] * unit_mm, c.spec.band[1] * unit_mm),
+    return samples_of(
+        kin, c.x, c.spec, unit_mm, (c.spec.band[0] * unit_mm, c.spec.band[1] * unit_mm)
     )
 
 
 def driver_to_follower(kin: PairKinematics, unit_mm: float) -> np.ndarray:
     """(N,4,4) driver frame → follower frame at the samples: M2⁻¹ D, mm."""
-    t = kin.t
-    d = np.zeros((len(t), 4, 4))
-    c, s = np.cos(2 * math.pi * t), np.sin(2 * math.pi * t)
-    d[:, 0, 0], d[:, 0, 1], d[:, 1, 0], d[:, 1, 1] = c, -s, s, c
-    d[:, 2, 2] = d[:, 3, 3] = 1.0
-    d[:, 0, 3] = kin.d_x * unit_mm
+    d = driver_poses_about((kin.d_x * unit_mm, 0.0, 0.0), kin.t)
     return np.linalg.inv(kin.motion.poses()) @ d
 
 
@@ -445,12 +427,25 @@ def combination_search(
             if stall >= 10:
                 break
     # Coordinate descent from the best: try every candidate in each band in turn.
-    cur = pop[int(np.argmin(fit))].copy()
-    cur_s = float(fit.min())
+    i = int(np.argmin(fit))
+    return coordinate_descent(pop[i].copy(), float(fit[i]), sizes, evaluate)
+
+
+def coordinate_descent(
+    cur: np.ndarray,
+    cur_s: float,
+    sizes: Sequence[int],
+    evaluate: Callable[[np.ndarray], np.ndarray],
+    max_sweeps: int | None = None,
+) -> tuple[np.ndarray, float]:
+    """Re-choose one band at a time (all its candidates, the others fixed, in one batch)
+    while the score improves; at most max_sweeps sweeps over the bands (None: no limit)."""
+    sweeps = 0
     improved = True
-    while improved:
+    while improved and (max_sweeps is None or sweeps < max_sweeps):
         improved = False
-        for kk in range(k):
+        sweeps += 1
+        for kk in range(len(sizes)):
             trial = np.repeat(cur[None], sizes[kk], axis=0)
             trial[:, kk] = np.arange(sizes[kk])
             sc = evaluate(trial)
@@ -556,20 +551,7 @@ def carve_refine(
         return _score(closure_of_alive(g, alive), eps)
 
     def descend(cur: np.ndarray) -> tuple[np.ndarray, float]:
-        cur_s = float(scores(cur[None])[0])
-        for _ in range(max_sweeps):
-            improved = False
-            for kk in range(k):
-                # every candidate of band kk with the others fixed, in one batch
-                trial = np.repeat(cur[None], sizes[kk], axis=0)
-                trial[:, kk] = np.arange(sizes[kk])
-                sc = scores(trial)
-                j = int(np.argmin(sc))
-                if sc[j] < cur_s - 1e-9:
-                    cur, cur_s, improved = trial[j].copy(), float(sc[j]), True
-            if not improved:
-                break
-        return cur, cur_s
+        return coordinate_descent(cur, float(scores(cur[None])[0]), sizes, scores, max_sweeps)
 
     # Iterated local search: the descent stops in local optima (one band's best choice
     # depends on its neighbours'), so kick two bands at random and descend again.

@@ -49,37 +49,37 @@ CI_SYNTH_BUDGET = {"pool_size": 8, "max_attempts": 16, "dx_values": (5.0,), "wor
 CARVE_AWARE_BUDGET = {"dx_values": (6.0,), "workers": 2, "seed": 0}
 
 
-@pytest.fixture(scope="session")
-def carve_aware_1r1t_dir(tmp_path_factory: pytest.TempPathFactory):
+def synthesize_example(example: str, settings, out):
+    """A real synthesis of examples/EXAMPLE.yaml written to OUT; returns the search result."""
     from pathlib import Path
 
     from synth.motion import load_motion
     from synth.output import mechanism_dict, write_mechanism
-    from synth.search import SearchSettings, carve_aware_settings, synthesize
+    from synth.search import synthesize
 
     root = Path(__file__).resolve().parents[1]
-    motion = load_motion(root / "examples" / "rocker_slide_1r1t.yaml")
-    settings = carve_aware_settings(SearchSettings(**CARVE_AWARE_BUDGET))
+    motion = load_motion(root / "examples" / f"{example}.yaml")
     result = synthesize(motion, settings)
-    out = tmp_path_factory.mktemp("carve_aware") / "1r1t"
     write_mechanism(out, mechanism_dict(motion, result, settings))
+    return result
+
+
+@pytest.fixture(scope="session")
+def carve_aware_1r1t_dir(tmp_path_factory: pytest.TempPathFactory):
+    from synth.search import SearchSettings, carve_aware_settings
+
+    out = tmp_path_factory.mktemp("carve_aware") / "1r1t"
+    settings = carve_aware_settings(SearchSettings(**CARVE_AWARE_BUDGET))
+    synthesize_example("rocker_slide_1r1t", settings, out)
     return out
 
 
 @pytest.fixture(scope="session")
 def synth_1r1t_dir(tmp_path_factory: pytest.TempPathFactory):
-    from pathlib import Path
+    from synth.search import SearchSettings
 
-    from synth.motion import load_motion
-    from synth.output import mechanism_dict, write_mechanism
-    from synth.search import SearchSettings, synthesize
-
-    root = Path(__file__).resolve().parents[1]
-    motion = load_motion(root / "examples" / "rocker_slide_1r1t.yaml")
-    settings = SearchSettings(**CI_SYNTH_BUDGET)
-    result = synthesize(motion, settings)
     out = tmp_path_factory.mktemp("synth") / "1r1t"
-    write_mechanism(out, mechanism_dict(motion, result, settings))
+    synthesize_example("rocker_slide_1r1t", SearchSettings(**CI_SYNTH_BUDGET), out)
     return out
 
 

@@ -15,6 +15,7 @@ import pytest
 import trimesh
 from conftest import GEOMETRY_CARVE_POSES as CARVE
 from conftest import GEOMETRY_CHECK_ANGLES as ANGLES
+from conftest import synthesize_example
 
 from mpcmech.cli import main
 from mpcmech.errors import CheckFailed
@@ -118,21 +119,14 @@ def test_follower_surface_through_c2_where_it_does_not_fold(built):
 def round_loops_1r(tmp_path_factory):
     """A real carve-aware 1R synthesis at 10 mm per unit, whose c2 loops are round (radius
     ~5 mm, no hairpins): geometry and check at the tests' coarse sampling."""
-    from pathlib import Path
+    from synth.search import SearchSettings, carve_aware_settings
 
-    from synth.motion import load_motion
-    from synth.output import mechanism_dict, write_mechanism
-    from synth.search import SearchSettings, carve_aware_settings, synthesize
-
-    root = Path(__file__).resolve().parents[1]
-    motion = load_motion(root / "examples" / "fig11_nonuniform_1r.yaml")
     settings = carve_aware_settings(
         SearchSettings(dx_values=(5.0,), unit_mm=10.0, workers=2, seed=0)
     )
-    result = synthesize(motion, settings)
-    assert result.ok, result.reason
     out = tmp_path_factory.mktemp("round") / "1r"
-    write_mechanism(out, mechanism_dict(motion, result, settings))
+    result = synthesize_example("fig11_nonuniform_1r", settings, out)
+    assert result.ok, result.reason
     build_geometry(out, carve_poses=CARVE, preview=False)
     try:
         rep = check_parts(out, angles=ANGLES)
