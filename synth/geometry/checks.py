@@ -14,6 +14,7 @@ from typing import Any
 import manifold3d as m3
 import numpy as np
 import trimesh
+from scipy.spatial import cKDTree
 
 from synth.mechanism_io import follower_poses, pair_samples, relative_poses
 from synth.undercut import carved_closure
@@ -30,6 +31,7 @@ class CheckSettings:
     normal_tolerance_deg: float = 5.0
     angles: int = 360
     wall_rays: int = 4000
+    normal_radius_mm: float = 0.2  # wall rays follow the surface normal averaged this far
     tile_mm: float = 12.0  # interference: parts cut into boxes this size (bounding-box prefilter)
 
 
@@ -109,21 +111,91 @@ def integrity(name: str, mesh: trimesh.Trimesh, rep: Report) -> None:
         )
 
 
+def surface_normals(
+    mesh: trimesh.Trimesh, points: np.ndarray, fi: np.ndarray, radius_mm: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Outward normals at surface `points` on faces `fi`, averaged (by area) over the
+    faces with a vertex within `radius_mm` of the point (a face's weight capped at
+    π·radius², the most of it that can lie that near), and their coherence |Σ a·n| / Σ a (1 on a
+    smooth surface, near 0 across a thin fin, where the two sides cancel)."""
+    vtree = cKDTree(mesh.vertices)
+    vf = mesh.vertex_faces
+    area = np.minimum(mesh.area_faces, np.pi * radius_mm**2)
+    weighted = mesh.face_normals * area[:, None]
+    out = mesh.face_normals[fi].copy()
+    coherence = np.zeros(len(fi))
+    for j, nb in enumerate(vtree.query_ball_point(points, radius_mm)):
+        faces = np.unique(vf[nb].ravel())
+        faces = np.union1d(faces[faces >= 0], [fi[j]])
+        v = weighted[faces].sum(axis=0)
+        norm = float(np.linalg.norm(v))
+        coherence[j] = norm / max(float(area[faces].sum()), 1e-300)
+        if norm > 0:
+            out[j] = v / norm
+    return out, coherence
+
+
+def _first_run(
+    hits: list, direction: np.ndarray, length: float, inside: bool, merge_mm: float = 0.02
+) -> tuple[float, float] | None:
+    """(start, end) in mm of the first material run along a ray, from its hits (entering
+    where the hit normal faces the ray). Runs separated by less than `merge_mm` of air are
+    one wall: booleans leave crevices of ~0.002 mm between fused pieces (a facet pair
+    folded into the surface), which are no gap in a print."""
+    runs: list[list[float]] = [[0.0, np.inf]] if inside else []
+    for h in hits:
+        t = h.distance * length
+        if float(np.dot(h.normal, direction)) < 0:  # entering
+            if runs and runs[-1][1] is not np.inf and t - runs[-1][1] < merge_mm:
+                runs[-1][1] = np.inf  # reopen: the gap was a crevice
+            elif not runs or runs[-1][1] is not np.inf:
+                runs.append([t, np.inf])
+        elif runs and runs[-1][1] is np.inf:
+            runs[-1][1] = t
+    if not runs:
+        return None
+    # the first run, with any later run that starts within merge_mm of its end
+    start, end = runs[0]
+    return (start, end) if np.isfinite(end) else None
+
+
 def wall_thickness(name: str, mesh: trimesh.Trimesh, st: CheckSettings, rep: Report) -> None:
-    """Inward ray casting from face samples: the distance to the opposite surface."""
+    """Wall thickness at area-sampled surface points: the length of the material run along
+    the inward surface normal.
+
+    Where the surface is smooth at the printer's scale (normals within `normal_radius_mm`
+    coherent, > 0.95: facets within ~18° of each other), the line runs along the
+    *averaged* normal and starts 0.05 mm outside the surface. Booleans on the jittered
+    convex pieces leave ~0.01 mm steps and crevices whose sliver facets point up to 110°
+    off the surface, and a ray along such a facet's own normal crosses the step at once (a
+    "wall" of 0.001 mm was measured on a ridge that is 2.8 mm thick there); air gaps under
+    0.02 mm along the line do not end a wall (`_first_run`). Elsewhere (edges, thin fins,
+    where the sides' normals cancel) the ray starts 1e-4 mm under the facet along the
+    facet's normal, so a genuine knife still measures thin."""
     man = _manifold(mesh)
-    rng = np.random.default_rng(0)
-    area = mesh.area_faces
-    fi = rng.choice(
-        len(area), size=min(st.wall_rays, len(area)), replace=False, p=area / area.sum()
-    )
-    start = mesh.triangles_center[fi] - 1e-4 * mesh.face_normals[fi]
-    end = start - 50.0 * mesh.face_normals[fi]
+    # points uniformly on the surface (not face centres: a coarse facet's centre lies far
+    # from its edges, where walls are thinnest)
+    centre, fi = trimesh.sample.sample_surface(mesh, st.wall_rays, seed=0)
+    nrm, coherence = surface_normals(mesh, centre, fi, st.normal_radius_mm)
+    smooth = coherence > 0.95
+    facet = mesh.face_normals[fi]
     thick = np.full(len(fi), np.inf)
+    out_mm, length = 0.05, 50.0
     for j in range(len(fi)):
-        hits = man.ray_cast(tuple(start[j]), tuple(end[j]))
-        if hits:
-            thick[j] = hits[0].distance * 50.0
+        if smooth[j]:
+            a = centre[j] + out_mm * nrm[j]
+            d = -nrm[j]
+            run = _first_run(man.ray_cast(tuple(a), tuple(a + length * d)), d, length, False)
+            # the run must start at the surface point (~0.05 mm in), not further along
+            if run is not None and run[0] < 2 * out_mm:
+                thick[j] = run[1] - run[0]
+                continue
+        a = centre[j] - 1e-4 * facet[j]
+        d = -facet[j]
+        run = _first_run(man.ray_cast(tuple(a), tuple(a + length * d)), d, length, True)
+        if run is not None:
+            thick[j] = run[1] - run[0]
+    start = centre
     order = np.argsort(thick)
     worst = [
         {"thickness_mm": float(thick[k]), "location": start[k].round(3).tolist()} for k in order[:5]
