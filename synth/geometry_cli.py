@@ -28,6 +28,7 @@ def build_geometry(
     samples: int = 360,
     preview: bool = True,
     quiet: bool = True,
+    driver_connection: str = "auto",
 ) -> dict:
     """Build and write the parts of OUT/mechanism.json; returns timings and triangle counts."""
     from synth.geometry import export
@@ -35,7 +36,12 @@ def build_geometry(
 
     mech = load_mechanism(out)
     prm = GeometryParams(
-        clearance_mm=clearance, wall_mm=wall, horn=horn, carve_poses=carve_poses, samples=samples
+        clearance_mm=clearance,
+        wall_mm=wall,
+        horn=horn,
+        carve_poses=carve_poses,
+        samples=samples,
+        driver_connection=driver_connection,
     )
     t0 = time.perf_counter()
     parts = build_parts(mech, prm)
@@ -124,6 +130,15 @@ def check_parts(out: Path, min_wall: float = 1.2, angles: int = 360) -> dict:
 )
 @click.option("--carve-poses", default=360, show_default=True, type=click.IntRange(min=36))
 @click.option(
+    "--driver-connection",
+    default="auto",
+    show_default=True,
+    type=click.Choice(["auto", "spokes", "cup"]),
+    help="How the driver's bands hold to the hub: radial spokes, or a cup over the "
+    "follower whose wall carries the bands on arms; auto uses the cup where the swept "
+    "follower cuts every spoke.",
+)
+@click.option(
     "--check/--no-check",
     "do_check",
     default=False,
@@ -136,12 +151,15 @@ def geometry_command(
     wall: float,
     horn: str,
     carve_poses: int,
+    driver_connection: str,
     do_check: bool,
     quiet: bool,
 ) -> None:
     """Build printable parts for OUT/mechanism.json into OUT/parts/."""
     p = _out_dir(out)
-    build_geometry(p, clearance, wall, horn, carve_poses, quiet=quiet)
+    build_geometry(
+        p, clearance, wall, horn, carve_poses, quiet=quiet, driver_connection=driver_connection
+    )
     if do_check:
         check_parts(p, wall)
 

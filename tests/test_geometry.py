@@ -153,6 +153,34 @@ def test_round_loops_follower_passes_through_c2_and_driver_touches_every_contact
     assert rep["results"]["engaged_closure"]["E_valiTime"] == 1.0
 
 
+def test_round_loops_driver_is_one_body_held_by_a_cup(round_loops_1r):
+    # the bands lie outside the ring the follower's column sweeps around the driver axis
+    # (radius d_x), so radial spokes are cut there; the cup's arms come from outside
+    out, rep = round_loops_1r
+    geo = json.loads((out / "mechanism.json").read_text())["geometry"]
+    d_x = json.loads((out / "mechanism.json").read_text())["driver"]["axis_point"][0]
+    assert geo["cup"] is not None and geo["cup"]["r_in"] > d_x
+    links = [lk for band in geo["links"] for lk in band["spokes"]]
+    assert {band["band"] for band in geo["links"]} == {0, 1}
+    assert links and all(lk["kind"] == "arm" and lk["swept_hits"] == 0 for lk in links)
+    assert rep["results"]["integrity"]["driver"]["bodies"] == 1
+    assert rep["results"]["integrity"]["driver"]["watertight"]
+    assert not [f for f in rep["failures"] if f["check"] == "interference"]
+
+
+def test_spokes_only_leave_the_round_loop_bands_cut_off(round_loops_1r, tmp_path):
+    # the same mechanism with radial spokes only: the driver falls apart (the reason for
+    # the cup), and the check says so
+    out, _ = round_loops_1r
+    alt = tmp_path / "spokes"
+    shutil.copytree(out, alt)
+    build_geometry(alt, carve_poses=CARVE, preview=False, driver_connection="spokes")
+    with pytest.raises(CheckFailed):
+        check_parts(alt, angles=ANGLES)
+    rep = json.loads((alt / "check.json").read_text())
+    assert rep["results"]["integrity"]["driver"]["bodies"] > 1
+
+
 def test_wall_thickness_is_measured_with_places(built):
     _, rep = built
     for name, w in rep["results"]["wall"].items():

@@ -163,21 +163,21 @@ def wall_thickness(name: str, mesh: trimesh.Trimesh, st: CheckSettings, rep: Rep
     """Wall thickness at area-sampled surface points: the length of the material run along
     the inward surface normal.
 
-    Where the surface is smooth at the printer's scale (normals within `normal_radius_mm`
-    coherent, > 0.95: facets within ~18° of each other), the line runs along the
+    Where the surface has no acute edge within `normal_radius_mm` (coherence > 0.75:
+    facets less than ~80° apart, so any edge there is obtuse), the line runs along the
     *averaged* normal and starts 0.05 mm outside the surface. Booleans on the jittered
     convex pieces leave ~0.01 mm steps and crevices whose sliver facets point up to 110°
     off the surface, and a ray along such a facet's own normal crosses the step at once (a
     "wall" of 0.001 mm was measured on a ridge that is 2.8 mm thick there); air gaps under
-    0.02 mm along the line do not end a wall (`_first_run`). Elsewhere (edges, thin fins,
-    where the sides' normals cancel) the ray starts 1e-4 mm under the facet along the
+    0.02 mm along the line do not end a wall (`_first_run`). Elsewhere (acute edges, thin
+    fins, where the sides' normals cancel) the ray starts 1e-4 mm under the facet along the
     facet's normal, so a genuine knife still measures thin."""
     man = _manifold(mesh)
     # points uniformly on the surface (not face centres: a coarse facet's centre lies far
     # from its edges, where walls are thinnest)
     centre, fi = trimesh.sample.sample_surface(mesh, st.wall_rays, seed=0)
     nrm, coherence = surface_normals(mesh, centre, fi, st.normal_radius_mm)
-    smooth = coherence > 0.95
+    smooth = coherence > 0.75
     facet = mesh.face_normals[fi]
     thick = np.full(len(fi), np.inf)
     out_mm, length = 0.05, 50.0

@@ -57,10 +57,18 @@ class GeometryParams:
     ridge_across_mm: float = 1.4  # half-ellipse semi-axis across the ridge
     plate_thickness_mm: float = 2.4
     band_depth_mm: float = 4.0  # driver rectangle, behind the contact (−n1)
-    band_over_mm: float = 1.2  # driver rectangle, past the contact (+n1): groove depth
+    # driver rectangle past the contact (+n1). 0: the band's face passes through c1 and the
+    # carve leaves only the clearance groove of the crest. A 1.2 mm lip (a groove around
+    # the ridge) was carved, across most of its width, down to c1 by the ridge passing at
+    # other poses, leaving knife-edged rims (carve-aware 1R: 53 -> 16 thin rays of 4000)
+    band_over_mm: float = 0.0
     band_width_mm: float = 7.6  # driver rectangle across (b1)
     hub_radius_mm: float = 6.0
     spokes_per_band: int = 3
+    driver_connection: str = "auto"  # "spokes" (radial, to the hub), "cup", or "auto"
+    cup_wall_mm: float = 2.4  # the cup's cylindrical wall
+    cup_web_mm: float = 4.0  # the cup's top web (arms from the hub to the wall)
+    cup_web_width_mm: float = 8.0
     spoke_width_mm: float = 3.0
     connector_radius_mm: float = 1.8
     joint_pin_d_mm: float = 4.0  # 1R pin / 1R1T rod / 3R post diameter
@@ -451,13 +459,293 @@ def _spoke_fill(a: np.ndarray, b: np.ndarray, inner: np.ndarray, step: float = 0
     return np.concatenate([corners, mids, centre], axis=1).reshape(-1, 3)
 
 
-def plan_driver(pairs: list[PairSamples], prm: GeometryParams) -> tuple[Pieces, np.ndarray, dict]:
-    """Driver bands (hulls of consecutive rectangles along c1), spokes, hub and flange as
-    convex pieces (driver frame), plus points filling their volume (for the carve's
-    prefilter) and the hub's dimensions."""
+def hub_z_range(pairs: list[PairSamples], prm: GeometryParams) -> tuple[float, float]:
+    """The hub's z extent (driver frame): from a band width below the lowest c1 to half a
+    band width above the highest."""
+    zmin = min(float(ps.c1[:, 2].min()) for ps in pairs) - prm.band_width_mm
+    zmax = max(float(ps.c1[:, 2].max()) for ps in pairs) + prm.band_width_mm / 2
+    return zmin, zmax
+
+
+def _band_end(sec: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """Where a spoke or arm takes hold of the band: the two section corners it comes from,
+    each moved 1 mm towards the section's centre, and the centre. (Taking the corners
+    themselves joined the piece to the band along one edge only: a knife-edge joint,
+    measured as 0.02 mm walls on the band's face.)"""
+    centre = sec.mean(axis=0)
+    d = centre - corners
+    inner = corners + d / np.linalg.norm(d, axis=1, keepdims=True)
+    return np.concatenate([inner, centre[None]])
+
+
+def spoke_points(ps: PairSamples, i: int, z_axis: float, prm: GeometryParams) -> np.ndarray:
+    """One spoke (7 points, one convex piece): a `spoke_width_mm` square on the driver
+    axis at height `z_axis` (its two ends on either side of the radial plane through c1[i],
+    first the +v pair, then the −v pair) joined to the band section's two deep corners
+    (`_band_end`)."""
+    sec = sweeps.driver_section_points(
+        ps, i, prm.band_depth_mm, prm.band_over_mm, prm.band_width_mm
+    )
+    cc = ps.c1[i]
+    w = prm.spoke_width_mm / 2
+    axis = np.array([[0, 0, z_axis - w], [0, 0, z_axis + w]])
+    u = np.array([cc[0], cc[1], 0]) / max(np.linalg.norm(cc[:2]), 1e-9)
+    v = np.cross([0, 0, 1.0], u) * w
+    return np.concatenate([axis + v, axis - v, _band_end(sec, sec[:2])])
+
+
+@dataclass
+class Cup:
+    """The driver as a cup over the follower (driver frame, mm): a cylindrical wall of
+    radii r_in..r_out around the driver axis, from z_bottom to z_top + web, closed at the
+    top by web arms to the hub; bands hang from the wall on short arms. Used where the
+    follower's swept body separates the bands from the axis (see `choose_links`)."""
+
+    r_in: float
+    r_out: float
+    z_bottom: float
+    z_top: float
+    web: float
+
+
+def plan_cup(
+    mech: dict[str, Any], pairs: list[PairSamples], carve: Pieces, prm: GeometryParams
+) -> Cup:
+    """A cup clear of the swept follower: its wall 1 mm outside the farthest reach of the
+    follower's clearance-grown pieces from the driver axis, its web 1 mm above their
+    highest point (over 360 poses), its wall down to half a band width under the lowest
+    band."""
+    rel = relative_poses(mech, np.arange(360) / 360)
+    pts = np.concatenate(carve.points)
+    pts = pts[np.unique(np.round(pts, 2), axis=0, return_index=True)[1]]
+    r_max, z_max = 0.0, -np.inf
+    for c in range(0, len(rel), 30):
+        q = np.einsum("pij,nj->pni", rel[c : c + 30, :3, :3], pts) + rel[c : c + 30, None, :3, 3]
+        r_max = max(r_max, float(np.linalg.norm(q[..., :2], axis=-1).max()))
+        z_max = max(z_max, float(q[..., 2].max()))
+    r_in = r_max + 1.0
+    z_bottom = min(float(ps.c1[:, 2].min()) for ps in pairs) - prm.band_width_mm
+    return Cup(r_in, r_in + prm.cup_wall_mm, z_bottom, z_max + 1.0, prm.cup_web_mm)
+
+
+def arm_points(ps: PairSamples, i: int, cup: Cup, prm: GeometryParams) -> np.ndarray:
+    """One arm from the cup's wall to band k at sample i (7 points, one convex piece, in
+    `spoke_points`' order): a `spoke_width_mm`-wide end in the middle of the wall at the
+    heights of the band section's two corners farthest from the axis, joined to the band
+    there (`_band_end`)."""
+    sec = sweeps.driver_section_points(
+        ps, i, prm.band_depth_mm, prm.band_over_mm, prm.band_width_mm
+    )
+    outer = sec[np.argsort(np.linalg.norm(sec[:, :2], axis=1))[-2:]]
+    cc = ps.c1[i]
+    u = np.array([cc[0], cc[1], 0]) / max(np.linalg.norm(cc[:2]), 1e-9)
+    v = np.cross([0, 0, 1.0], u) * prm.spoke_width_mm / 2
+    rm = 0.5 * (cup.r_in + cup.r_out)
+    wall = np.array([rm * u + [0, 0, p[2]] for p in outer])
+    return np.concatenate([wall + v, wall - v, _band_end(sec, outer)])
+
+
+def cup_solid(cup: Cup, prm: GeometryParams, n_web: int = 3) -> tuple[m3.Manifold, list]:
+    """The cup's wall (a manifold ring) and its web arms (convex point sets)."""
+    z1 = cup.z_top + cup.web
+    wall = cylinder_z(cup.r_out, cup.z_bottom, z1, seg=192) - cylinder_z(
+        cup.r_in, cup.z_bottom - 1, z1 + 1, seg=192
+    )
+    w = prm.cup_web_width_mm / 2
+    x1 = float(np.sqrt(cup.r_out**2 - w**2)) - 0.05
+    web = []
+    for a in np.deg2rad(90.0 + np.arange(n_web) * 360.0 / n_web):
+        rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+        g = np.array(np.meshgrid([0.0, x1], [-w, w], [cup.z_top, z1])).reshape(3, -1).T
+        g[:, :2] = g[:, :2] @ rot.T
+        web.append(g)
+    return wall, web
+
+
+def default_spokes(pairs: list[PairSamples], prm: GeometryParams) -> list[tuple[int, int, float]]:
+    """`spokes_per_band` radial spokes per band, evenly spaced around the driver axis at
+    the band's own height (k, sample, z on the axis)."""
+    out = []
+    for k, ps in enumerate(pairs):
+        ang = np.arctan2(ps.c1[:, 1], ps.c1[:, 0])
+        for j in range(prm.spokes_per_band):
+            target = -np.pi + (j + 0.5) * 2 * np.pi / prm.spokes_per_band
+            i = int(np.argmin(np.abs(np.angle(np.exp(1j * (ang - target))))))
+            out.append((k, i, float(ps.c1[i, 2])))
+    return out
+
+
+class SweptBody:
+    """Is a driver-frame point ever inside the follower (grown by the clearance) during
+    the motion? Tests points against the follower's grown convex pieces at `poses`
+    driver angles: each point is taken into the follower frame at each pose and tested
+    against the pieces whose bounding spheres hold it (half-space test of the hull)."""
+
+    def __init__(self, mech: dict[str, Any], carve: Pieces, poses: int) -> None:
+        from scipy.spatial import ConvexHull
+
+        self.rel = relative_poses(mech, np.arange(poses) / poses)
+        self.cen, self.rad = carve.bounds()
+        self.tree = cKDTree(self.cen)
+        self.eq = [ConvexHull(p).equations for p in carve.points]
+
+    def inside(self, pts: np.ndarray) -> np.ndarray:
+        """(poses, len(pts)) bool: the point lies inside the follower at that pose."""
+        r, t = self.rel[:, :3, :3], self.rel[:, :3, 3]
+        q = np.einsum("pji,pnj->pni", r, pts[None, :, :] - t[:, None, :]).reshape(-1, 3)
+        inside = np.zeros(len(q), bool)
+        qtree = cKDTree(q)
+        for c, idx in enumerate(qtree.query_ball_point(self.cen, self.rad)):
+            if idx:
+                idx = np.asarray(idx)
+                e = self.eq[c]
+                inside[idx[(q[idx] @ e[:, :3].T + e[:, 3] <= 0).all(axis=1)]] = True
+        return inside.reshape(len(self.rel), len(pts))
+
+
+def _band_section_fill(ps: PairSamples, prm: GeometryParams) -> np.ndarray:
+    """(N, 35, 3): a 5 × 7 grid over each band section (driver frame)."""
+    nn, bb = sweeps.driver_frames(ps)
+    uu, vv = np.meshgrid(
+        np.linspace(-prm.band_depth_mm, prm.band_over_mm, 5),
+        np.linspace(-prm.band_width_mm / 2, prm.band_width_mm / 2, 7),
+    )
+    return (
+        ps.c1[:, None, :]
+        + uu.reshape(-1)[None, :, None] * nn[:, None, :]
+        + vv.reshape(-1)[None, :, None] * bb[:, None, :]
+    )
+
+
+def _runs(keep: np.ndarray) -> list[np.ndarray]:
+    """Maximal circular runs of True in `keep`, as index arrays."""
+    n = len(keep)
+    if keep.all():
+        return [np.arange(n)]
+    start = int(np.argmin(keep))  # a False: runs do not wrap past it
+    out, cur = [], []
+    for j in range(1, n + 1):
+        i = (start + j) % n
+        if keep[i]:
+            cur.append(i)
+        elif cur:
+            out.append(np.array(cur))
+            cur = []
+    if cur:
+        out.append(np.array(cur))
+    return out
+
+
+def choose_links(
+    mech: dict[str, Any],
+    pairs: list[PairSamples],
+    carve: Pieces,
+    prm: GeometryParams,
+    cup: Cup | None = None,
+    poses: int = 90,
+) -> tuple[list[tuple[str, int, int, float]], list[dict[str, Any]]]:
+    """Spokes (to the hub) or arms (to the cup's wall) where the carve leaves them and the
+    band whole. Returns (kind, band, sample, z on the axis) per link, and a report.
+
+    The carve can cut a band into pieces (measured on a 1R: the follower's connectors,
+    on its own axis, sweep a ring of radius d_x through every band that crosses it, and
+    each cut-off piece was a separate body). So each band's sections are first tested
+    against the swept follower (`SweptBody`): a sample whose section keeps < 20 % of its
+    points is a cut, and every run between cuts gets its own spokes, as many as its share
+    of `spokes_per_band` (at least one; runs under 3° are left out and reported).
+    Candidates along a run (every ~4°) go to three heights on the hub (the band's own, and
+    the hub's two ends: slanted under or over the follower) and are scored by how often
+    points along them lie inside the swept follower; the least hit ones, spread along the
+    run, are kept. With a `cup`, arms from the cup's wall are candidates too, and win
+    where they are hit less (ties go to spokes). The follower's column (connectors on its
+    axis, the post, the joint) sweeps a ring of radius d_x around the driver axis over the
+    column's whole height; bands outside that ring cannot reach the hub (measured on all
+    three examples: the hub side ended at d_x − 2 mm, the bands began at d_x + 1)."""
+    swept = SweptBody(mech, carve, poses)
+    zmin, zmax = hub_z_range(pairs, prm)
+    w = prm.spoke_width_mm / 2
+    chosen: list[tuple[str, int, int, float]] = []
+    report: list[dict[str, Any]] = []
+
+    def score(links: list[np.ndarray]) -> list[tuple[int, float]]:
+        """(hits, length) per link; the links' fill points tested in batches of 64 (one
+        KD-tree per batch: the per-piece queries, not the points, are the cost)."""
+        out = []
+        for b in range(0, len(links), 64):
+            fills = [_spoke_fill(p[:2], p[2:4], p[4:6], step=1.5) for p in links[b : b + 64]]
+            inside = swept.inside(np.concatenate(fills)).sum(axis=0)
+            ends = np.cumsum([len(f) for f in fills])
+            for p, hits in zip(links[b : b + 64], np.split(inside, ends[:-1]), strict=True):
+                length = float(np.linalg.norm(p[4:6].mean(0) - p[:4].mean(0)))
+                out.append((int(hits.sum()), length))
+        return out
+
+    for k, ps in enumerate(pairs):
+        n = len(ps.c1)
+        sec = _band_section_fill(ps, prm)
+        left = ~swept.inside(sec.reshape(-1, 3)).any(axis=0).reshape(n, -1)
+        keep = left.mean(axis=1) >= 0.2
+        ang = np.arctan2(ps.c1[:, 1], ps.c1[:, 0])
+        step = max(1, n // 90)
+        for run in _runs(keep):
+            entry: dict[str, Any] = {"band": k, "samples": [int(run[0]), int(run[-1])]}
+            if len(run) < max(2, n // 120):
+                entry["spokes"] = []
+                report.append(entry)
+                continue
+            keys, pts = [], []
+            for i in run[::step]:
+                for z_axis in (float(ps.c1[i, 2]), zmin + w + 0.5, zmax - w - 0.5):
+                    keys.append((0, int(i), z_axis))
+                    pts.append(spoke_points(ps, int(i), z_axis, prm))
+                if cup is not None:
+                    keys.append((1, int(i), float("nan")))
+                    pts.append(arm_points(ps, int(i), cup, prm))
+            cands = [
+                (hits, kind, length, i, z)
+                for (kind, i, z), (hits, length) in zip(keys, score(pts), strict=True)
+            ]
+            want = max(1, int(round(prm.spokes_per_band * len(run) / n)))
+            # spread: the run split into `want` equal parts, the best candidate in each
+            pos = {int(i): j for j, i in enumerate(run)}
+            picked = []
+            for part in range(want):
+                inpart = [c for c in cands if pos[c[3]] * want // len(run) == part]
+                mid = (part + 0.5) * len(run) / want
+                if inpart:  # least hit, then spokes before arms, then nearest the middle
+                    picked.append(
+                        min(inpart, key=lambda c: (c[0], c[1], abs(pos[c[3]] - mid)))
+                    )
+            kinds = ("spoke", "arm")
+            entry["spokes"] = [
+                {
+                    "kind": kinds[kind],
+                    "sample": i,
+                    "angle_deg": float(np.degrees(ang[i])),
+                    "z_axis_mm": None if kind else z_axis,
+                    "length_mm": length,
+                    "swept_hits": hits,
+                }
+                for hits, kind, length, i, z_axis in picked
+            ]
+            chosen += [(kinds[kind], k, i, z_axis) for _, kind, _, i, z_axis in picked]
+            report.append(entry)
+    return chosen, report
+
+
+def plan_driver(
+    pairs: list[PairSamples],
+    prm: GeometryParams,
+    links: list[tuple[str, int, int, float]] | None = None,
+    cup: Cup | None = None,
+) -> tuple[Pieces, np.ndarray, dict]:
+    """Driver bands (hulls of consecutive rectangles along c1), links (`links`: (kind,
+    band, sample, z on the axis), kind "spoke" or "arm"; default `default_spokes`), hub,
+    flange and the cup's web arms as convex pieces (driver frame), plus points filling
+    their volume (for the carve's prefilter) and the hub's dimensions. The cup's wall,
+    not convex, is built by `cup_solid` in `build_parts`."""
     pieces = Pieces()
     fill = []
-    zs_all = []
     for k, ps in enumerate(pairs):
         n = len(ps.c1)
         sec = sweeps.driver_section_points(
@@ -491,22 +779,20 @@ def plan_driver(pairs: list[PairSamples], prm: GeometryParams) -> tuple[Pieces, 
                 + vv.reshape(-1)[None, :, None] * bb[:, None, :]
             ).reshape(-1, 3)
         )
-        zs_all.append(ps.c1[:, 2])
-        ang = np.arctan2(ps.c1[:, 1], ps.c1[:, 0])
-        for j in range(prm.spokes_per_band):
-            target = -np.pi + (j + 0.5) * 2 * np.pi / prm.spokes_per_band
-            i = int(np.argmin(np.abs(np.angle(np.exp(1j * (ang - target))))))
-            inner = sec[i][:2]  # the two deep corners of the band section
-            cc = ps.c1[i]
-            w = prm.spoke_width_mm / 2
-            axis = np.array([[0, 0, cc[2] - w], [0, 0, cc[2] + w]])
-            u = np.array([cc[0], cc[1], 0]) / max(np.linalg.norm(cc[:2]), 1e-9)
-            v = np.cross([0, 0, 1.0], u) * w
-            spoke = np.concatenate([axis + v, axis - v, inner])
-            pieces.add(spoke, "spoke")
-            fill.append(_spoke_fill(axis + v, axis - v, inner))
-    zmin = float(min(z.min() for z in zs_all)) - prm.band_width_mm
-    zmax = float(max(z.max() for z in zs_all)) + prm.band_width_mm / 2
+    zmin, zmax = hub_z_range(pairs, prm)
+    if links is None:
+        links = [("spoke", k, i, z) for k, i, z in default_spokes(pairs, prm)]
+    for kind, k, i, z_axis in links:
+        if kind == "arm":
+            assert cup is not None
+            link = arm_points(pairs[k], i, cup, prm)
+        else:
+            link = spoke_points(pairs[k], i, z_axis, prm)
+        pieces.add(link, kind)
+        fill.append(_spoke_fill(link[:2], link[2:4], link[4:6]))
+    if cup is not None:
+        zmax = max(zmax, cup.z_top + cup.web)
+        pieces.add(cup_solid(cup, prm)[1], "web")
     hp = prm.horn_params
     z_flange = zmin - hp["flange_t"]
     hub = np.concatenate(
@@ -647,11 +933,18 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
 
     # driver: bands along c1, spokes to the hub, hub + horn flange; then carved
     t1 = time.perf_counter()
-    dpieces, dfill, hub = plan_driver(pairs, prm)
+    cup = None if prm.driver_connection == "spokes" else plan_cup(mech, pairs, plan.carve, prm)
+    links, link_report = choose_links(mech, pairs, plan.carve, prm, cup)
+    if prm.driver_connection == "auto" and not any(kind == "arm" for kind, *_ in links):
+        cup = None
+    timings["links_s"] = time.perf_counter() - t1
+    dpieces, dfill, hub = plan_driver(pairs, prm, links, cup)
     zmin, zmax = hub["z"]
     z_flange = hub["z_flange"]
     hp = prm.horn_params
     driver = dpieces.solid()
+    if cup is not None:
+        driver = union([driver, cup_solid(cup, prm)[0]])
     horn_cut = []
     if hp["n_bolts"]:
         for k in range(int(hp["n_bolts"])):
@@ -711,6 +1004,8 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
             "width_mm": prm.band_width_mm,
         },
         "hub": {"radius_mm": prm.hub_radius_mm, "z_mm": [zmin, zmax], "flange_z_mm": z_flange},
+        "links": link_report,
+        "cup": None if cup is None else asdict(cup),
         "horn": {"preset": prm.horn, **hp},
         "joint": plan.info,
         "support": sup_info,
