@@ -35,6 +35,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from synth.mechanism_io import PairSamples, driver_poses, follower_poses, pair_samples
+from synth.play import clearance_play
 
 
 @dataclass(frozen=True)
@@ -445,51 +446,24 @@ def summary_dict(geo: CollisionGeometry) -> dict[str, Any]:
 
 
 def clearance_backlash(
-    mech: dict[str, Any], clearance_mm: float, n_samples: int = 72, n_dirs: int = 14
+    mech: dict[str, Any], clearance_mm: float, n_samples: int = 360
 ) -> dict[str, Any]:
     """How far the follower can move inside the clearance with all K contacts at their
-    designed points and normals (first order): per sample, max rotation (deg) and, for
-    1R1T, slide (mm) over the polytope {x : −J_k·x ≤ clearance}, J_k = generalized normal
-    ([(p×n)·z] 1R; [(p×n)·z, n·z] 1R1T, x = (rad, mm); p×n for 3R, x = rotation vector).
-    A lower bound of the error any contact model must show; unbounded = not in closure."""
-    from scipy.optimize import linprog
-
-    cls = mech["class"]
-    pairs = pair_samples(mech, n_samples)
-    p = np.stack([ps.p for ps in pairs], axis=1)  # (N, K, 3)
-    n = np.stack([ps.n for ps in pairs], axis=1)
-    pxn = np.cross(p, n)
-    if cls == "1R":
-        jac = pxn[..., 2:3]
-    elif cls == "1R1T":
-        jac = np.stack([pxn[..., 2], n[..., 2]], axis=-1)
-    else:
-        jac = pxn
-    dim = jac.shape[-1]
-    rng = np.random.default_rng(0)
-    dirs = np.concatenate([np.eye(dim), -np.eye(dim), rng.normal(size=(n_dirs, dim))])
-    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-    rot = np.zeros(n_samples)
-    slide = np.zeros(n_samples)
-    for i in range(n_samples):
-        a_ub = -jac[i]
-        b_ub = np.full(len(a_ub), clearance_mm)
-        for u in dirs:
-            res = linprog(-u, A_ub=a_ub, b_ub=b_ub, bounds=[(-1e3, 1e3)] * dim, method="highs")
-            if res.status != 0:
-                continue
-            x = res.x
-            r = abs(x[0]) if dim < 3 else float(np.linalg.norm(x))
-            rot[i] = max(rot[i], math.degrees(r))
-            if dim == 2:
-                slide[i] = max(slide[i], abs(x[1]))
-    worst = int(rot.argmax())
+    designed points and normals (first order; `synth.play`, the same measure
+    `mpcmech check` reports with the engaged contacts): per sample the largest rotation
+    (deg) and, for 1R1T, slide (mm) over the polytope {ξ : −a_k·ξ ≤ clearance}. A lower
+    bound of the error any contact model must show; inf = not in closure."""
+    k = len(mech["pairs"])
+    play = clearance_play(mech, clearance_mm, np.ones((k, n_samples), bool))
+    rot = np.array([np.inf if r is None else r for r in play["rotation_deg_per_sample"]])
     return {
         "clearance_mm": clearance_mm,
-        "max_rotation_deg": float(rot.max()),
-        "at_driver_angle_deg": 360.0 * worst / n_samples,
-        "median_rotation_deg": float(np.median(rot)),
-        "max_slide_mm": float(slide.max()) if cls == "1R1T" else None,
+        "max_rotation_deg": play["rotation_deg"]["max"] or math.inf,
+        "at_driver_angle_deg": 360.0 * int(np.argmax(rot)) / n_samples,
+        "median_rotation_deg": play["rotation_deg"]["median"] or math.inf,
+        "max_slide_mm": (play["translation_mm"]["max"] or math.inf)
+        if "translation_mm" in play
+        else None,
         "note": "first-order play allowed by the clearance at the designed contacts"
-        " (1e3 = unbounded, contacts do not close the motion)",
+        " (inf = unbounded: the contacts do not close the motion)",
     }

@@ -65,6 +65,10 @@ class CandidateSettings:
     presolve_iters: int = 40
     slsqp_iters: int = 400
     unit_mm: float = 5.0
+    # 1R/1R1T: least torque arm |(p × n)·z| of a contact, mm (0: none). The play a
+    # clearance c leaves is about c / arm (0.2 mm at a 1 mm arm: 11°), and the paper's
+    # angle bound γ0 alone allows arms of |p_xy|·sin γ0.
+    arm_min_mm: float = 0.0
 
 
 @dataclass
@@ -117,7 +121,13 @@ class PairProblem:
         s, w = self.s, self.s.weights
         geo = self.kin.geometry(xb, self.spec)
         e = energies(
-            geo, self.spec, self.cls, s.solver_gamma(self.cls), s.unit_mm, s.axial_min + 0.02
+            geo,
+            self.spec,
+            self.cls,
+            s.solver_gamma(self.cls),
+            s.unit_mm,
+            s.axial_min + 0.02,
+            1.02 * s.arm_min_mm,  # the solver's margin, as for γ0
         )
         f = w.smooth * e.smooth + w.tangent * e.tangent + w.normal * e.normal + w.planar * e.planar
         if self.avoid:
@@ -266,6 +276,10 @@ def seed_curve(
         amp = rng.uniform(*WP["amp"]) * half
         r = rng.uniform(*WP["r"]) * settings.length_min / (2 * math.pi)
         y0 = r * rng.uniform(*WP["y"]) * (1.0 if rng.random() < 0.5 else -1.0)
+        if settings.arm_min_mm > 0:
+            # the torque arm is about |p_y| here: start the path beyond the bound
+            arm = settings.arm_min_mm / settings.unit_mm
+            y0 = math.copysign(max(abs(y0), arm * rng.uniform(1.1, 1.5)), y0)
         x0 = rng.uniform(*WP["x"]) * r
         ax = rng.uniform(*WP["ax"]) * r / m
         ph, phx = rng.uniform(0, 2 * math.pi, 2)
@@ -519,7 +533,9 @@ def assess(
     problem = PairProblem(kin, spec, cls, settings)
     f, c = problem.evaluate(x[None, :])
     geo = kin.geometry(x, spec)
-    e = energies(geo, spec, cls, settings.gamma0, settings.unit_mm, settings.axial_min)
+    e = energies(
+        geo, spec, cls, settings.gamma0, settings.unit_mm, settings.axial_min, settings.arm_min_mm
+    )
     # Relative-velocity constraint is reported separately; feasibility uses the rest
     # plus the acceptance bound of the product (0.05).
     viol = float(np.max(c[0]))

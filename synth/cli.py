@@ -68,6 +68,14 @@ def _dx_values(spec: str | None, unit_mm: float) -> tuple[float, ...] | None:
     help="accept only mechanisms whose carved driver keeps form closure (short loops, "
     "bigger pools; experimental, see README)",
 )
+@click.option(
+    "--arm-min-mm",
+    default=0.0,
+    show_default=True,
+    type=float,
+    help="1R/1R1T: least torque arm of every contact about the follower axis, mm; the play "
+    "a clearance c leaves is about c / arm (0: the paper's angle bound only)",
+)
 @click.option("--quiet", is_flag=True, help="no progress output")
 @click.option(
     "--progress", "force_progress", is_flag=True, help="progress even when not a terminal"
@@ -85,6 +93,7 @@ def synth_command(
     pool_size: int | None,
     max_attempts: int | None,
     carve_aware: bool,
+    arm_min_mm: float,
     quiet: bool,
     force_progress: bool,
     as_json: bool,
@@ -111,6 +120,10 @@ def synth_command(
         settings = replace(settings, pool_size=pool_size)
     if max_attempts:
         settings = replace(settings, max_attempts=max_attempts)
+    if arm_min_mm < 0:
+        raise InputError("--arm-min-mm", None, "must not be negative")
+    if arm_min_mm:
+        settings = replace(settings, candidate=replace(settings.candidate, arm_min_mm=arm_min_mm))
     if k_max is not None and k_max < motion.dof + 1:
         raise InputError(
             "--k-max", None, f"must be at least N+1 = {motion.dof + 1} for class {motion.cls}"

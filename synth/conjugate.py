@@ -254,6 +254,7 @@ def energies(
     gamma0: float,
     unit_mm: float,
     axial_min: float,
+    arm_min_mm: float = 0.0,
 ) -> PairEnergies:
     """Energy terms of Eq. 21–23 and 19, normalized by the sample count."""
     n_s = geo.c2.shape[1]
@@ -288,6 +289,9 @@ def energies(
         q = tau[..., 2] / pxy
         if spec.torque_sign:
             cc = sg - spec.torque_sign * q
+            if arm_min_mm > 0:  # the torque arm itself, in units (play = clearance / arm)
+                a = arm_min_mm / unit_mm
+                cc = np.concatenate([cc, (a - spec.torque_sign * tau[..., 2]) / a], axis=-1)
         else:
             cc = sg**2 - q**2
     else:  # 1R1T: the (n_z, τ_z/|p_xy|) projection must stay away from zero, with signs if set
@@ -295,6 +299,9 @@ def energies(
         parts = []
         if spec.torque_sign:
             parts.append(sg - spec.torque_sign * q)
+            if arm_min_mm > 0:
+                a = arm_min_mm / unit_mm
+                parts.append((a - spec.torque_sign * tau[..., 2]) / a)
         if spec.axial_sign:
             parts.append(axial_min - spec.axial_sign * n[..., 2])
         if not parts:

@@ -12,6 +12,7 @@ import numpy as np
 from synth.closure import hull_signed_distance, projected_normals
 from synth.conjugate import N_CTRL_FRAME, PairKinematics
 from synth.motion import Motion
+from synth.play import clearance_play
 from synth.search import SearchResult, SearchSettings
 from synth.undercut import carved_closure
 
@@ -130,6 +131,13 @@ def mechanism_dict(
         # contacts the form closure of metrics.carved relies on. A key beyond DESIGN.md's
         # table (additive): consumers that ignore it see the designed contacts as before.
         data["samples"]["engaged"] = carved["alive"]
+        # the play the default 0.2 mm clearance leaves with those contacts (synth.play):
+        # the orientation error a printed mechanism can show under any load
+        play = clearance_play(data, 0.2, np.asarray(carved["alive"], dtype=bool))
+        data["metrics"]["play_at_0.2mm"] = {
+            k: v for k, v in play.items() if k != "rotation_deg_per_sample"
+        }
+    data["metrics"]["arm_min_mm"] = settings.candidate.arm_min_mm
     return data
 
 

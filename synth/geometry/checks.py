@@ -17,6 +17,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from synth.mechanism_io import follower_poses, pair_samples, relative_poses
+from synth.play import clearance_play
 from synth.undercut import carved_closure
 
 
@@ -347,6 +348,11 @@ def run_checks(out: Path, mech: dict[str, Any], st: CheckSettings) -> Report:
         "E_maxDist": carved["E_maxDist"],
         "engaged_fraction_per_pair": [1.0 - p["lost_fraction"] for p in carved["pairs"]],
     }
+    # how far the follower can move inside the clearance with the engaged contacts: the
+    # error a printed mechanism can show under any load (informational; docs/geometry.md)
+    clearance = float(mech.get("geometry", {}).get("clearance_mm", 0.2))
+    play = clearance_play(mech, clearance, np.asarray(carved["alive"], dtype=bool))
+    rep.results["play"] = {k: v for k, v in play.items() if k != "rotation_deg_per_sample"}
     if carved["E_valiTime"] < 1.0:
         rep.fail(
             "closure",

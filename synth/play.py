@@ -1,0 +1,119 @@
+"""Play at a clearance: how far the follower can move while every engaged contact still
+has its gap (first order in the displacement).
+
+The carve leaves a gap c (the clearance) between each designed contact's crest and the
+driver. A small follower displacement ξ in joint coordinates moves the crest point p by
+dp = ω × p + v, i.e. along −n (towards the driver; n points into the follower) by
+−(n·v + ω·(p × n)). The follower is free inside the polytope
+
+    P(t) = {ξ : −a_k · ξ ≤ c for every engaged contact k},
+
+with a_k the contact's generalized normal in the joint's coordinates (1R: (p × n)_z, ξ = ω_z;
+1R1T: (n_z, (p × n)_z), ξ = (v_z mm, ω_z rad); 3R: p × n, ξ = ω). Form closure is exactly
+"P(t) is bounded" (paper §4.3); its size is the error a printed mechanism can show with no
+load at all, whichever way gravity and friction push it: the largest rotation (and, 1R1T,
+translation) over P(t). Rotation play scales as c / (moment arm): 0.2 mm at 5 mm from the
+axis is 2.3°.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from scipy.spatial import HalfspaceIntersection
+
+from synth.mechanism_io import pair_samples
+
+
+def joint_normals(cls: str, p: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """Generalized normals a_k in the joint's coordinates, (..., D); p in mm, n unit."""
+    tau = np.cross(p, n)
+    if cls == "1R":
+        return tau[..., 2:3]
+    if cls == "1R1T":
+        return np.stack([n[..., 2], tau[..., 2]], axis=-1)
+    return tau
+
+
+def _vertices(a: np.ndarray, c: float) -> np.ndarray | None:
+    """Vertices of {ξ : −a ξ ≤ c} (a: (K, D), D ≥ 2), or None if it is unbounded."""
+    d = a.shape[1]
+    # unbounded (the a_k do not positively span): qhull fails or gives far vertices
+    halfspaces = np.concatenate([-a, -np.full((len(a), 1), c)], axis=1)
+    try:
+        with np.errstate(divide="ignore", invalid="ignore"):  # unbounded: inf vertices
+            hs = HalfspaceIntersection(halfspaces, np.zeros(d))
+            v = hs.intersections
+    except Exception:  # qhull: degenerate or unbounded
+        return None
+    if not np.isfinite(v).all() or np.abs(v).max() > 1e6:
+        return None
+    return v
+
+
+def play_at(cls: str, a: np.ndarray, c: float) -> tuple[float, float]:
+    """(largest rotation in rad, largest translation in mm) over P for one sample's
+    engaged normals a (K, D); inf where P is unbounded (no form closure)."""
+    if len(a) == 0:
+        return np.inf, np.inf
+    if cls == "1R":
+        s = a[:, 0]
+        if not ((s > 0).any() and (s < 0).any()):
+            return np.inf, 0.0
+        hi = float(np.min(c / -s[s < 0]))  # −s θ ≤ c with s < 0: θ ≤ c / −s
+        lo = float(np.max(-c / s[s > 0]))
+        return max(hi, -lo), 0.0
+    v = _vertices(a, c)
+    if v is None:
+        return np.inf, np.inf
+    if cls == "1R1T":
+        return float(np.abs(v[:, 1]).max()), float(np.abs(v[:, 0]).max())
+    return float(np.linalg.norm(v, axis=1).max()), 0.0
+
+
+def clearance_play(
+    mech: dict[str, Any], clearance_mm: float, engaged: np.ndarray | None = None
+) -> dict[str, Any]:
+    """Play of `mech` at `clearance_mm` over the period, with the engaged contacts
+    (`engaged` (K, N) bool; default `samples.engaged` of the mechanism, else all)."""
+    cls = mech["class"]
+    if engaged is None and "engaged" in mech.get("samples", {}):
+        engaged = np.asarray(mech["samples"]["engaged"], dtype=bool)
+    n = engaged.shape[1] if engaged is not None else 360
+    ps = pair_samples(mech, n)
+    if engaged is None:
+        engaged = np.ones((len(ps), n), bool)
+    a = np.stack([joint_normals(cls, s.p, s.n) for s in ps], axis=1)  # (N, K, D)
+    rot = np.empty(n)
+    tra = np.empty(n)
+    for i in range(n):
+        rot[i], tra[i] = play_at(cls, a[i][engaged[:, i]], clearance_mm)
+    rot_deg = np.degrees(rot)
+    out: dict[str, Any] = {
+        "clearance_mm": clearance_mm,
+        "samples": n,
+        "bounded_fraction": float(np.isfinite(rot).mean()),
+        "rotation_deg": _stats(rot_deg),
+        "rotation_deg_per_sample": [
+            round(float(x), 4) if np.isfinite(x) else None for x in rot_deg
+        ],
+    }
+    if cls == "1R1T":
+        out["translation_mm"] = _stats(tra)
+    return out
+
+
+def _stats(x: np.ndarray) -> dict[str, float | None]:
+    """max, 95th percentile and median; unbounded samples count as the largest values
+    and a statistic that is unbounded is None (JSON null)."""
+    s = np.sort(x)
+
+    def val(v: float) -> float | None:
+        return float(v) if np.isfinite(v) else None
+
+    return {
+        "max": val(s[-1]),
+        "p95": val(s[int(np.ceil(0.95 * len(s))) - 1]),
+        "median": val(s[(len(s) - 1) // 2]),
+    }
