@@ -76,6 +76,12 @@ def _dx_values(spec: str | None, unit_mm: float) -> tuple[float, ...] | None:
     help="1R/1R1T: least torque arm of every contact about the follower axis, mm; the play "
     "a clearance c leaves is about c / arm (0: the paper's angle bound only)",
 )
+@click.option(
+    "--loop-length",
+    default=None,
+    help="c2 length range in paper units as 'min,max' (default 4π,6π; --carve-aware: "
+    "π/2,π); e.g. '3.14,12.57'",
+)
 @click.option("--quiet", is_flag=True, help="no progress output")
 @click.option(
     "--progress", "force_progress", is_flag=True, help="progress even when not a terminal"
@@ -94,6 +100,7 @@ def synth_command(
     max_attempts: int | None,
     carve_aware: bool,
     arm_min_mm: float,
+    loop_length: str | None,
     quiet: bool,
     force_progress: bool,
     as_json: bool,
@@ -124,6 +131,16 @@ def synth_command(
         raise InputError("--arm-min-mm", None, "must not be negative")
     if arm_min_mm:
         settings = replace(settings, candidate=replace(settings.candidate, arm_min_mm=arm_min_mm))
+    if loop_length is not None:
+        try:
+            lo, hi = (float(v) for v in loop_length.split(","))
+        except ValueError:
+            raise InputError("--loop-length", None, "expected 'min,max' (paper units)") from None
+        if not 0 < lo < hi:
+            raise InputError("--loop-length", None, "needs 0 < min < max")
+        settings = replace(
+            settings, candidate=replace(settings.candidate, length_min=lo, length_max=hi)
+        )
     if k_max is not None and k_max < motion.dof + 1:
         raise InputError(
             "--k-max", None, f"must be at least N+1 = {motion.dof + 1} for class {motion.cls}"

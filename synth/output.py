@@ -138,6 +138,10 @@ def mechanism_dict(
             k: v for k, v in play.items() if k != "rotation_deg_per_sample"
         }
     data["metrics"]["arm_min_mm"] = settings.candidate.arm_min_mm
+    data["metrics"]["loop_length_units"] = [
+        settings.candidate.length_min,
+        settings.candidate.length_max,
+    ]
     return data
 
 

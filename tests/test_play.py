@@ -73,3 +73,24 @@ def test_arm_bound_in_synthesis_bounds_the_play(tmp_path) -> None:
     play = clearance_play(mech, 0.2, np.ones((k, 360), bool))
     assert play["bounded_fraction"] == 1.0
     assert play["rotation_deg"]["max"] <= math.degrees(0.2 / (3.0 * 0.98))
+
+
+def test_synth_rejects_bad_arm_and_loop_length_with_one_line(tmp_path, capsys) -> None:
+    from pathlib import Path
+
+    import pytest
+
+    from mpcmech.cli import main
+
+    motion = str(Path(__file__).resolve().parents[1] / "examples" / "fig11_nonuniform_1r.yaml")
+    for args, field in (
+        (["--arm-min-mm", "-1"], "--arm-min-mm"),
+        (["--loop-length", "3,2"], "--loop-length"),
+        (["--loop-length", "pi"], "--loop-length"),
+    ):
+        with pytest.raises(SystemExit) as exc:
+            main(["synth", motion, "-o", str(tmp_path / "x"), *args])
+        assert exc.value.code == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and field in err[0]
+        assert not (tmp_path / "x" / "mechanism.json").exists()
