@@ -35,7 +35,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from synth.mechanism_io import PairSamples, driver_poses, follower_poses, pair_samples
-from synth.play import clearance_play
+from synth.play import play_per_sample
 
 
 @dataclass(frozen=True)
@@ -454,16 +454,13 @@ def clearance_backlash(
     (deg) and, for 1R1T, slide (mm) over the polytope {ξ : −a_k·ξ ≤ clearance}. A lower
     bound of the error any contact model must show; inf = not in closure."""
     k = len(mech["pairs"])
-    play = clearance_play(mech, clearance_mm, np.ones((k, n_samples), bool))
-    rot = np.array([np.inf if r is None else r for r in play["rotation_deg_per_sample"]])
+    rot, slide = play_per_sample(mech, clearance_mm, np.ones((k, n_samples), bool))
     return {
         "clearance_mm": clearance_mm,
-        "max_rotation_deg": play["rotation_deg"]["max"] or math.inf,
+        "max_rotation_deg": float(rot.max()),
         "at_driver_angle_deg": 360.0 * int(np.argmax(rot)) / n_samples,
-        "median_rotation_deg": play["rotation_deg"]["median"] or math.inf,
-        "max_slide_mm": (play["translation_mm"]["max"] or math.inf)
-        if "translation_mm" in play
-        else None,
+        "median_rotation_deg": float(np.median(rot)),
+        "max_slide_mm": float(slide.max()) if mech["class"] == "1R1T" else None,
         "note": "first-order play allowed by the clearance at the designed contacts"
         " (inf = unbounded: the contacts do not close the motion)",
     }

@@ -281,6 +281,12 @@ def energies(
     pn = np.maximum(np.sqrt(np.sum(p * p, axis=-1)), 1e-9)
     pxy = np.maximum(np.sqrt(p[..., 0] ** 2 + p[..., 1] ** 2), 1e-9)
     sg = math.sin(gamma0)
+    # the torque arm itself, in units, with the pair's sign (play = clearance / arm)
+    arm_c = (
+        [(arm_min_mm / unit_mm - spec.torque_sign * tau[..., 2]) * (unit_mm / arm_min_mm)]
+        if arm_min_mm > 0 and spec.torque_sign and cls in ("1R", "1R1T")
+        else []
+    )
     if cls == "3R":
         cc = (np.sum(n * p, axis=-1) / pn) ** 2 - sg**2  # Eq. 30
     elif cls == "1R":
@@ -288,20 +294,14 @@ def energies(
         # of n (the cosine of the pressure angle), the 1R analogue of Eq. 30.
         q = tau[..., 2] / pxy
         if spec.torque_sign:
-            cc = sg - spec.torque_sign * q
-            if arm_min_mm > 0:  # the torque arm itself, in units (play = clearance / arm)
-                a = arm_min_mm / unit_mm
-                cc = np.concatenate([cc, (a - spec.torque_sign * tau[..., 2]) / a], axis=-1)
+            cc = np.concatenate([sg - spec.torque_sign * q, *arm_c], axis=-1)
         else:
             cc = sg**2 - q**2
     else:  # 1R1T: the (n_z, τ_z/|p_xy|) projection must stay away from zero, with signs if set
         q = tau[..., 2] / pxy
         parts = []
         if spec.torque_sign:
-            parts.append(sg - spec.torque_sign * q)
-            if arm_min_mm > 0:
-                a = arm_min_mm / unit_mm
-                parts.append((a - spec.torque_sign * tau[..., 2]) / a)
+            parts += [sg - spec.torque_sign * q, *arm_c]
         if spec.axial_sign:
             parts.append(axial_min - spec.axial_sign * n[..., 2])
         if not parts:

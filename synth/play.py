@@ -72,11 +72,12 @@ def play_at(cls: str, a: np.ndarray, c: float) -> tuple[float, float]:
     return float(np.linalg.norm(v, axis=1).max()), 0.0
 
 
-def clearance_play(
+def play_per_sample(
     mech: dict[str, Any], clearance_mm: float, engaged: np.ndarray | None = None
-) -> dict[str, Any]:
-    """Play of `mech` at `clearance_mm` over the period, with the engaged contacts
-    (`engaged` (K, N) bool; default `samples.engaged` of the mechanism, else all)."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """(rotation in deg, translation in mm) per sample, inf where unbounded, with the
+    engaged contacts (`engaged` (K, N) bool; default `samples.engaged` of the mechanism,
+    else all contacts at N = 360)."""
     cls = mech["class"]
     if engaged is None and "engaged" in mech.get("samples", {}):
         engaged = np.asarray(mech["samples"]["engaged"], dtype=bool)
@@ -89,17 +90,25 @@ def clearance_play(
     tra = np.empty(n)
     for i in range(n):
         rot[i], tra[i] = play_at(cls, a[i][engaged[:, i]], clearance_mm)
-    rot_deg = np.degrees(rot)
+    return np.degrees(rot), tra
+
+
+def clearance_play(
+    mech: dict[str, Any], clearance_mm: float, engaged: np.ndarray | None = None
+) -> dict[str, Any]:
+    """Play of `mech` at `clearance_mm` over the period (`play_per_sample`), as JSON:
+    statistics, and the rotation per sample (None where unbounded)."""
+    rot_deg, tra = play_per_sample(mech, clearance_mm, engaged)
     out: dict[str, Any] = {
         "clearance_mm": clearance_mm,
-        "samples": n,
-        "bounded_fraction": float(np.isfinite(rot).mean()),
+        "samples": len(rot_deg),
+        "bounded_fraction": float(np.isfinite(rot_deg).mean()),
         "rotation_deg": _stats(rot_deg),
         "rotation_deg_per_sample": [
             round(float(x), 4) if np.isfinite(x) else None for x in rot_deg
         ],
     }
-    if cls == "1R1T":
+    if mech["class"] == "1R1T":
         out["translation_mm"] = _stats(tra)
     return out
 

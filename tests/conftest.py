@@ -100,19 +100,26 @@ GEOMETRY_CARVE_POSES = 90
 GEOMETRY_CHECK_ANGLES = 90
 
 
-@pytest.fixture(scope="session")
-def geometry_1r1t(synth_1r1t_dir, tmp_path_factory):
+def build_and_check(out, **geometry_options) -> tuple[dict, bool]:
+    """`build_geometry` then `check_parts` on OUT at the tests' coarse sampling; returns
+    the check report (OUT/check.json) and whether the check passed."""
     import json
-    import shutil
 
     from mpcmech.errors import CheckFailed
     from synth.geometry_cli import build_geometry, check_parts
 
+    build_geometry(out, carve_poses=GEOMETRY_CARVE_POSES, **geometry_options)
+    try:
+        return check_parts(out, angles=GEOMETRY_CHECK_ANGLES), True
+    except CheckFailed:
+        return json.loads((out / "check.json").read_text()), False
+
+
+@pytest.fixture(scope="session")
+def geometry_1r1t(synth_1r1t_dir, tmp_path_factory):
+    import shutil
+
     out = tmp_path_factory.mktemp("geom") / "1r1t"
     shutil.copytree(synth_1r1t_dir, out)
-    build_geometry(out, carve_poses=GEOMETRY_CARVE_POSES, preview=True)
-    try:
-        rep = check_parts(out, angles=GEOMETRY_CHECK_ANGLES)
-    except CheckFailed:
-        rep = json.loads((out / "check.json").read_text())
+    rep, _ = build_and_check(out, preview=True)
     return out, rep

@@ -15,7 +15,7 @@ import pytest
 import trimesh
 from conftest import GEOMETRY_CARVE_POSES as CARVE
 from conftest import GEOMETRY_CHECK_ANGLES as ANGLES
-from conftest import synthesize_example
+from conftest import build_and_check, synthesize_example
 
 from mpcmech.cli import main
 from mpcmech.errors import CheckFailed
@@ -127,11 +127,7 @@ def round_loops_1r(tmp_path_factory):
     out = tmp_path_factory.mktemp("round") / "1r"
     result = synthesize_example("fig11_nonuniform_1r", settings, out)
     assert result.ok, result.reason
-    build_geometry(out, carve_poses=CARVE, preview=False)
-    try:
-        rep = check_parts(out, angles=ANGLES)
-    except CheckFailed:
-        rep = json.loads((out / "check.json").read_text())
+    rep, _ = build_and_check(out, preview=False)
     return out, rep
 
 
@@ -157,8 +153,8 @@ def test_round_loops_driver_is_one_body_held_by_a_cup(round_loops_1r):
     # the bands lie outside the ring the follower's column sweeps around the driver axis
     # (radius d_x), so radial spokes are cut there; the cup's arms come from outside
     out, rep = round_loops_1r
-    geo = json.loads((out / "mechanism.json").read_text())["geometry"]
-    d_x = json.loads((out / "mechanism.json").read_text())["driver"]["axis_point"][0]
+    mech = json.loads((out / "mechanism.json").read_text())
+    geo, d_x = mech["geometry"], mech["driver"]["axis_point"][0]
     assert geo["cup"] is not None and geo["cup"]["r_in"] > d_x
     links = [lk for band in geo["links"] for lk in band["spokes"]]
     assert {band["band"] for band in geo["links"]} == {0, 1}
@@ -174,10 +170,8 @@ def test_spokes_only_leave_the_round_loop_bands_cut_off(round_loops_1r, tmp_path
     out, _ = round_loops_1r
     alt = tmp_path / "spokes"
     shutil.copytree(out, alt)
-    build_geometry(alt, carve_poses=CARVE, preview=False, driver_connection="spokes")
-    with pytest.raises(CheckFailed):
-        check_parts(alt, angles=ANGLES)
-    rep = json.loads((alt / "check.json").read_text())
+    rep, passed = build_and_check(alt, preview=False, driver_connection="spokes")
+    assert not passed
     assert rep["results"]["integrity"]["driver"]["bodies"] > 1
 
 

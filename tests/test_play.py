@@ -32,6 +32,7 @@ def test_3r_six_axis_contacts_play_is_the_cube_diagonal() -> None:
 def test_1r1t_play_matches_a_linear_programme() -> None:
     rng = np.random.default_rng(3)
     c = 0.2
+    compared = 0
     for _ in range(20):
         # five contacts whose normals positively span the (v_z, ω_z) plane
         ang = np.sort(rng.uniform(0, 2 * np.pi, 5))
@@ -47,6 +48,8 @@ def test_1r1t_play_matches_a_linear_programme() -> None:
             best.append(-res.fun)
         assert math.isclose(rot, max(best[:2]), rel_tol=1e-6)
         assert math.isclose(slide, max(best[2:]), rel_tol=1e-6)
+        compared += 1
+    assert compared >= 10  # the draws that span the plane were compared, not skipped
 
 
 def test_arm_bound_in_synthesis_bounds_the_play(tmp_path) -> None:

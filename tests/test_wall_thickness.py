@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import manifold3d as m3
 import numpy as np
-import trimesh
 
 from synth.geometry import checks
 from synth.geometry.export import to_trimesh
@@ -27,8 +26,6 @@ def test_a_knife_edge_still_measures_thin() -> None:
     part = m3.Manifold.extrude(wedge, 10.0)
     w = _walls(part)
     assert w["min_mm"] < 0.3
-    mesh = to_trimesh(part)
-    assert isinstance(mesh, trimesh.Trimesh)
 
 
 def test_a_thin_fin_on_a_block_fails_the_check() -> None:

@@ -143,21 +143,20 @@ def _first_run(
     where the hit normal faces the ray). Runs separated by less than `merge_mm` of air are
     one wall: booleans leave crevices of ~0.002 mm between fused pieces (a facet pair
     folded into the surface), which are no gap in a print."""
-    runs: list[list[float]] = [[0.0, np.inf]] if inside else []
+    runs: list[list[float]] = [[0.0, np.inf]] if inside else []  # [start, end]; end inf: open
     for h in hits:
         t = h.distance * length
+        is_open = bool(runs) and np.isinf(runs[-1][1])
         if float(np.dot(h.normal, direction)) < 0:  # entering
-            if runs and runs[-1][1] is not np.inf and t - runs[-1][1] < merge_mm:
+            if runs and not is_open and t - runs[-1][1] < merge_mm:
                 runs[-1][1] = np.inf  # reopen: the gap was a crevice
-            elif not runs or runs[-1][1] is not np.inf:
+            elif not is_open:
                 runs.append([t, np.inf])
-        elif runs and runs[-1][1] is np.inf:
+        elif is_open:
             runs[-1][1] = t
-    if not runs:
+    if not runs or np.isinf(runs[0][1]):
         return None
-    # the first run, with any later run that starts within merge_mm of its end
-    start, end = runs[0]
-    return (start, end) if np.isfinite(end) else None
+    return runs[0][0], runs[0][1]
 
 
 def wall_thickness(name: str, mesh: trimesh.Trimesh, st: CheckSettings, rep: Report) -> None:
@@ -196,10 +195,10 @@ def wall_thickness(name: str, mesh: trimesh.Trimesh, st: CheckSettings, rep: Rep
         run = _first_run(man.ray_cast(tuple(a), tuple(a + length * d)), d, length, True)
         if run is not None:
             thick[j] = run[1] - run[0]
-    start = centre
     order = np.argsort(thick)
     worst = [
-        {"thickness_mm": float(thick[k]), "location": start[k].round(3).tolist()} for k in order[:5]
+        {"thickness_mm": float(thick[k]), "location": centre[k].round(3).tolist()}
+        for k in order[:5]
     ]
     rep.results.setdefault("wall", {})[name] = {
         "min_mm": float(thick[order[0]]),
@@ -212,7 +211,7 @@ def wall_thickness(name: str, mesh: trimesh.Trimesh, st: CheckSettings, rep: Rep
             "wall",
             name,
             None,
-            start[order[0]],
+            centre[order[0]],
             f"wall {thick[order[0]]:.2f} mm < {st.min_wall_mm} mm ({n_bad} of {len(fi)} rays)",
         )
 

@@ -478,6 +478,13 @@ def _band_end(sec: np.ndarray, corners: np.ndarray) -> np.ndarray:
     return np.concatenate([inner, centre[None]])
 
 
+def _radial_frame(c: np.ndarray, half_width: float) -> tuple[np.ndarray, np.ndarray]:
+    """The horizontal unit vector from the driver axis towards c, and the tangential
+    vector of length `half_width` beside it (a link's half width)."""
+    u = np.array([c[0], c[1], 0.0]) / max(float(np.linalg.norm(c[:2])), 1e-9)
+    return u, np.cross([0, 0, 1.0], u) * half_width
+
+
 def spoke_points(ps: PairSamples, i: int, z_axis: float, prm: GeometryParams) -> np.ndarray:
     """One spoke (7 points, one convex piece): a `spoke_width_mm` square on the driver
     axis at height `z_axis` (its two ends on either side of the radial plane through c1[i],
@@ -486,11 +493,9 @@ def spoke_points(ps: PairSamples, i: int, z_axis: float, prm: GeometryParams) ->
     sec = sweeps.driver_section_points(
         ps, i, prm.band_depth_mm, prm.band_over_mm, prm.band_width_mm
     )
-    cc = ps.c1[i]
     w = prm.spoke_width_mm / 2
     axis = np.array([[0, 0, z_axis - w], [0, 0, z_axis + w]])
-    u = np.array([cc[0], cc[1], 0]) / max(np.linalg.norm(cc[:2]), 1e-9)
-    v = np.cross([0, 0, 1.0], u) * w
+    _, v = _radial_frame(ps.c1[i], w)
     return np.concatenate([axis + v, axis - v, _band_end(sec, sec[:2])])
 
 
@@ -513,8 +518,8 @@ def plan_cup(
 ) -> Cup:
     """A cup clear of the swept follower: its wall 1 mm outside the farthest reach of the
     follower's clearance-grown pieces from the driver axis, its web 1 mm above their
-    highest point (over 360 poses), its wall down to half a band width under the lowest
-    band."""
+    highest point (over 360 poses), its wall down to a band width under the lowest c1
+    (as low as the hub)."""
     rel = relative_poses(mech, np.arange(360) / 360)
     pts = np.concatenate(carve.points)
     pts = pts[np.unique(np.round(pts, 2), axis=0, return_index=True)[1]]
@@ -524,7 +529,7 @@ def plan_cup(
         r_max = max(r_max, float(np.linalg.norm(q[..., :2], axis=-1).max()))
         z_max = max(z_max, float(q[..., 2].max()))
     r_in = r_max + 1.0
-    z_bottom = min(float(ps.c1[:, 2].min()) for ps in pairs) - prm.band_width_mm
+    z_bottom = hub_z_range(pairs, prm)[0]
     return Cup(r_in, r_in + prm.cup_wall_mm, z_bottom, z_max + 1.0, prm.cup_web_mm)
 
 
@@ -537,20 +542,23 @@ def arm_points(ps: PairSamples, i: int, cup: Cup, prm: GeometryParams) -> np.nda
         ps, i, prm.band_depth_mm, prm.band_over_mm, prm.band_width_mm
     )
     outer = sec[np.argsort(np.linalg.norm(sec[:, :2], axis=1))[-2:]]
-    cc = ps.c1[i]
-    u = np.array([cc[0], cc[1], 0]) / max(np.linalg.norm(cc[:2]), 1e-9)
-    v = np.cross([0, 0, 1.0], u) * prm.spoke_width_mm / 2
+    u, v = _radial_frame(ps.c1[i], prm.spoke_width_mm / 2)
     rm = 0.5 * (cup.r_in + cup.r_out)
     wall = np.array([rm * u + [0, 0, p[2]] for p in outer])
     return np.concatenate([wall + v, wall - v, _band_end(sec, outer)])
 
 
-def cup_solid(cup: Cup, prm: GeometryParams, n_web: int = 3) -> tuple[m3.Manifold, list]:
-    """The cup's wall (a manifold ring) and its web arms (convex point sets)."""
+def cup_wall(cup: Cup) -> m3.Manifold:
+    """The cup's cylindrical wall (a manifold ring; not convex, so not a piece)."""
     z1 = cup.z_top + cup.web
-    wall = cylinder_z(cup.r_out, cup.z_bottom, z1, seg=192) - cylinder_z(
+    return cylinder_z(cup.r_out, cup.z_bottom, z1, seg=192) - cylinder_z(
         cup.r_in, cup.z_bottom - 1, z1 + 1, seg=192
     )
+
+
+def cup_web(cup: Cup, prm: GeometryParams, n_web: int = 3) -> list[np.ndarray]:
+    """The cup's web arms from the hub to the wall (convex point sets)."""
+    z1 = cup.z_top + cup.web
     w = prm.cup_web_width_mm / 2
     x1 = float(np.sqrt(cup.r_out**2 - w**2)) - 0.05
     web = []
@@ -559,7 +567,7 @@ def cup_solid(cup: Cup, prm: GeometryParams, n_web: int = 3) -> tuple[m3.Manifol
         g = np.array(np.meshgrid([0.0, x1], [-w, w], [cup.z_top, z1])).reshape(3, -1).T
         g[:, :2] = g[:, :2] @ rot.T
         web.append(g)
-    return wall, web
+    return web
 
 
 def default_spokes(pairs: list[PairSamples], prm: GeometryParams) -> list[tuple[int, int, float]]:
@@ -743,7 +751,7 @@ def plan_driver(
     band, sample, z on the axis), kind "spoke" or "arm"; default `default_spokes`), hub,
     flange and the cup's web arms as convex pieces (driver frame), plus points filling
     their volume (for the carve's prefilter) and the hub's dimensions. The cup's wall,
-    not convex, is built by `cup_solid` in `build_parts`."""
+    not convex, is added by `build_parts` (`cup_wall`)."""
     pieces = Pieces()
     fill = []
     for k, ps in enumerate(pairs):
@@ -767,18 +775,7 @@ def plan_driver(
             ],
             f"band{k}",
         )
-        nn, bb = sweeps.driver_frames(ps)
-        uu, vv = np.meshgrid(
-            np.linspace(-prm.band_depth_mm, prm.band_over_mm, 5),
-            np.linspace(-prm.band_width_mm / 2, prm.band_width_mm / 2, 7),
-        )
-        fill.append(
-            (
-                ps.c1[:, None, :]
-                + uu.reshape(-1)[None, :, None] * nn[:, None, :]
-                + vv.reshape(-1)[None, :, None] * bb[:, None, :]
-            ).reshape(-1, 3)
-        )
+        fill.append(_band_section_fill(ps, prm).reshape(-1, 3))
     zmin, zmax = hub_z_range(pairs, prm)
     if links is None:
         links = [("spoke", k, i, z) for k, i, z in default_spokes(pairs, prm)]
@@ -792,7 +789,7 @@ def plan_driver(
         fill.append(_spoke_fill(link[:2], link[2:4], link[4:6]))
     if cup is not None:
         zmax = max(zmax, cup.z_top + cup.web)
-        pieces.add(cup_solid(cup, prm)[1], "web")
+        pieces.add(cup_web(cup, prm), "web")
     hp = prm.horn_params
     z_flange = zmin - hp["flange_t"]
     hub = np.concatenate(
@@ -944,7 +941,7 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     hp = prm.horn_params
     driver = dpieces.solid()
     if cup is not None:
-        driver = union([driver, cup_solid(cup, prm)[0]])
+        driver = union([driver, cup_wall(cup)])
     horn_cut = []
     if hp["n_bolts"]:
         for k in range(int(hp["n_bolts"])):
