@@ -54,7 +54,8 @@ def clean(man: m3.Manifold, min_volume_mm3: float = 1e-3) -> tuple[m3.Manifold, 
     keep = [c for c in comps if c.volume() > min_volume_mm3]
     if len(keep) == len(comps):
         return man, 0
-    return m3.Manifold.compose(keep), len(comps) - len(keep)
+    # the shells are disjoint, so their union is their composition
+    return m3.Manifold.batch_boolean(keep, m3.OpType.Add), len(comps) - len(keep)
 
 
 def assembly_scene(
