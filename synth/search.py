@@ -14,11 +14,12 @@ For d_x from small to large and, at each d_x, K = N+1, N+2, …:
    check at all N samples.
 3. *Carve awareness* (opt-in, `carve_aware_settings`): the printed driver is carved by
    the follower's motion, and a designed contact that a ridge sweeps through at another
-   time is carved away (`synth.undercut`). The combination score counts only the
-   contacts a candidate's own ridge leaves; if the chosen combination's carved closure
-   misses the targets, an iterated local search re-chooses band by band with the other
-   bands' ridges too. A result meets the targets only if the contacts the carve leaves
-   keep the follower in form closure.
+   time is carved away (`synth.undercut`), and so is one that the band's plate (the
+   slab that fills the ridge loop) sweeps through. The combination score counts only
+   the contacts a candidate's own ridge and plate leave; if the chosen combination's
+   carved closure misses the targets, an iterated local search re-chooses band by band
+   with the other bands' ridges and plates too. A result meets the targets only if the
+   contacts the carve leaves keep the follower in form closure.
 
 The first (d_x, K) that meets the targets is the result: the most compact driver
 distance first, then the fewest pairs at that distance.
@@ -48,6 +49,8 @@ from synth.undercut import (
     RIDGE_ACROSS_MM,
     RIDGE_ALONG_MM,
     TOLERANCE_MM,
+    Plate,
+    band_plate,
     carved_closure_of,
     closure_of_alive,
     depth_in_ridge,
@@ -314,7 +317,7 @@ def driver_to_follower(kin: PairKinematics, unit_mm: float) -> np.ndarray:
 
 
 def _alive(kin: PairKinematics, c: Candidate, unit_mm: float, g: np.ndarray) -> np.ndarray:
-    """(N,) which of the candidate's designed driver contacts its own ridge leaves."""
+    """(N,) which of the candidate's designed driver contacts its own ridge and plate leave."""
     ps = _samples(kin, c, unit_mm)
     return own_ridge_alive(ps.c1, ps.c2, ps.n2, ps.t2, g)
 
@@ -456,12 +459,12 @@ def coordinate_descent(
 
 
 class _CrossCarve:
-    """Which contacts of one candidate another candidate's ridge sweeps through.
+    """Which contacts of one candidate another candidate's ridge or plate sweeps through.
 
     mask(a, b): (n_j,) bool over the scoring samples j, True where no pose of the period
-    puts contact c1_j of candidate a inside the ridge of candidate b (a ≠ b: other bands;
-    a's own ridge is in the search's own-ridge masks). Computed on demand and cached, as
-    a combination search touches few of the M² band-pair products.
+    puts contact c1_j of candidate a inside the ridge or plate of candidate b (a ≠ b:
+    other bands; a's own band is in the search's own-band masks). Computed on demand and
+    cached, as a combination search touches few of the M² band-pair products.
     """
 
     def __init__(
@@ -474,6 +477,7 @@ class _CrossCarve:
         self.samples, self.idx, self.tol = samples, idx, tol_mm
         self.rot, self.trans = g_df[:, :3, :3], g_df[:, :3, 3]
         self.cache: dict[tuple[int, int, int, int], np.ndarray] = {}
+        self.plates: dict[tuple[int, int], Plate] = {}
         # cheap rejection: a point inside the section ellipse of crest sample m is within
         # √((2a)² + b²) of c2_m, so within that of the crest's bounding sphere
         reach = float(np.hypot(2.0 * RIDGE_ALONG_MM, RIDGE_ACROSS_MM)) + 1e-3
@@ -497,20 +501,29 @@ class _CrossCarve:
             self.z[key] = np.einsum("tab,jb->tja", self.rot, c1) + self.trans[:, None]
         return self.z[key]
 
+    def _plate(self, k: int, m: int) -> Plate:
+        if (k, m) not in self.plates:
+            self.plates[(k, m)] = band_plate(self.samples[k][m])
+        return self.plates[(k, m)]
+
     def mask(self, k: int, m: int, k2: int, m2: int) -> np.ndarray:
         key = (k, m, k2, m2)
         out = self.cache.get(key)
         if out is None:
             z = self._z(k, m)
+            out = np.ones(len(self.idx), dtype=bool)
+            depth = np.full(z.shape[:-1], -np.inf)
             centre, radius = self.sphere[k2][m2]
             near = np.linalg.norm(z - centre, axis=-1) <= radius  # (N_τ, n_j)
-            out = np.ones(len(self.idx), dtype=bool)
             if near.any():
-                depth = np.full(near.shape, -np.inf)
                 depth[near] = depth_in_ridge(
                     z[near], self.samples[k2][m2], RIDGE_ALONG_MM, RIDGE_ACROSS_MM
                 )
-                out = depth.max(axis=0) <= self.tol
+            plate = self._plate(k2, m2)
+            near = np.linalg.norm(z - plate.outline.core, axis=-1) <= plate.radius
+            if near.any():
+                depth[near] = np.maximum(depth[near], plate.depth(z[near]))
+            out = depth.max(axis=0) <= self.tol
             self.cache[key] = out
         return out
 
@@ -525,12 +538,12 @@ def carve_refine(
     max_sweeps: int = 6,
     kicks: int = 24,
 ) -> tuple[np.ndarray, float]:
-    """Coordinate descent on the closure of the contacts that survive every ridge.
+    """Coordinate descent on the closure of the contacts that survive every band.
 
-    The combination search scores each candidate's own-ridge losses only (its masks are
-    per candidate). Ridges of other bands also sweep through contacts where the bands
-    are close (3R: bands 0.75 mm apart), so this pass re-chooses one band at a time
-    with the cross-band losses of the current choice of the others."""
+    The combination search scores each candidate's own-band losses only (its masks are
+    per candidate). Ridges and plates of other bands also sweep through contacts where
+    the bands are close (3R: bands 0.75 mm apart), so this pass re-chooses one band at a
+    time with the cross-band losses of the current choice of the others."""
     idx = cross.idx
     k = len(g_pools)
     sizes = [len(g) for g in g_pools]

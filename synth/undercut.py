@@ -12,10 +12,13 @@ The driver point is expressed in the follower frame at time τ,
 
     Z_j(τ) = M2(τ)⁻¹ D(τ) c1_j,
 
-and compared with each ridge: a half-ellipse section swept along c2, centre c2 + a·n2,
-semi-axes a on n2 (into the follower) and b across (t2 × n2), at the nearest crest
-sample. The whole ellipse counts as follower (the half beyond the base is the plate).
-Lengths in millimetres.
+and compared with each band of the follower: its ridge, a half-ellipse section swept
+along c2, centre c2 + a·n2, semi-axes a on n2 (into the follower) and b across
+(t2 × n2), at the nearest crest sample (the whole ellipse counts as follower), and its
+plate, the slab `mpcmech geometry` fills the ridge loop with (`sweeps.plate_outline`,
+`PLATE_THICKNESS_MM` thick). Counting the ridges alone missed a third of the carved
+contacts on round loops: where the loop is wide, the plate's face sweeps through the
+driver's contacts of other times. Lengths in millimetres.
 """
 
 from __future__ import annotations
@@ -23,15 +26,65 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from matplotlib.path import Path
 from scipy.spatial import cKDTree
 
 from synth.closure import hull_signed_distance, projected_normals
+from synth.geometry.sweeps import PlateOutline, plate_outline
 from synth.mechanism_io import PairSamples, pair_samples, relative_poses
 
-# The follower ridge section geometry builds (synth.geometry.parts.PartParams).
+# The follower ridge section and plate geometry builds (synth.geometry.parts.GeometryParams).
 RIDGE_ALONG_MM = 2.4
 RIDGE_ACROSS_MM = 1.4
-TOLERANCE_MM = 0.05  # deeper than this inside a ridge counts as carved away
+PLATE_THICKNESS_MM = 2.4
+TOLERANCE_MM = 0.05  # deeper than this inside a ridge or plate counts as carved away
+_BOUNDARY_STEP_MM = 0.05  # outline resampling for the distance to the plate's rim
+
+
+class Plate:
+    """A band's plate as a point-membership test (follower frame, mm)."""
+
+    def __init__(self, outline: PlateOutline, thickness_mm: float = PLATE_THICKNESS_MM):
+        self.outline = outline
+        self.half = 0.5 * thickness_mm
+        self.paths = [Path(p) for p in outline.polygons]
+        pts = []
+        for p in outline.polygons:
+            q = np.vstack([p, p[:1]])
+            seg = np.diff(q, axis=0)
+            steps = np.maximum(1, np.ceil(np.linalg.norm(seg, axis=1) / _BOUNDARY_STEP_MM))
+            for a, d, m in zip(q[:-1], seg, steps.astype(int), strict=True):
+                pts.append(a + np.outer(np.arange(m) / m, d))
+        self.rim = cKDTree(np.concatenate(pts))
+        allp = np.concatenate(outline.polygons)
+        # bounding sphere, for a cheap rejection
+        self.radius = float(np.hypot(np.linalg.norm(allp, axis=1).max(), self.half))
+
+    def depth(self, z: np.ndarray) -> np.ndarray:
+        """How deep points z (..., 3) lie inside the plate (distance to its nearer face or
+        rim, mm); −inf outside."""
+        shape = z.shape[:-1]
+        z = z.reshape(-1, 3)
+        o = self.outline
+        rel = z - o.core
+        u = rel @ o.normal
+        out = np.full(len(z), -np.inf)
+        cand = np.flatnonzero(np.abs(u) < self.half)
+        if cand.size:
+            xy = np.stack([rel[cand] @ o.e1, rel[cand] @ o.e2], -1)
+            odd = np.zeros(len(cand), dtype=bool)
+            for path in self.paths:
+                odd ^= path.contains_points(xy)
+            if odd.any():
+                i = cand[odd]
+                d_rim = self.rim.query(xy[odd])[0]
+                out[i] = np.minimum(self.half - np.abs(u[i]), d_rim)
+        return out.reshape(shape)
+
+
+def band_plate(ps: PairSamples, along_mm: float = RIDGE_ALONG_MM) -> Plate:
+    """The plate `mpcmech geometry` fills band `ps`'s ridge loop with."""
+    return Plate(plate_outline(ps, along_mm))
 
 
 def depth_in_ridge(
@@ -56,6 +109,14 @@ def depth_in_ridge(
     return depth.reshape(shape)
 
 
+def depth_in_band(
+    z: np.ndarray, crest: PairSamples, plate: Plate | None, along_mm: float, across_mm: float
+) -> np.ndarray:
+    """How deep points z (..., 3) lie inside band `crest`'s ridge or its plate, mm."""
+    d = depth_in_ridge(z, crest, along_mm, across_mm)
+    return d if plate is None else np.maximum(d, plate.depth(z))
+
+
 def own_ridge_alive(
     c1: np.ndarray,
     c2: np.ndarray,
@@ -66,7 +127,8 @@ def own_ridge_alive(
     across_mm: float = RIDGE_ACROSS_MM,
     tol_mm: float = TOLERANCE_MM,
 ) -> np.ndarray:
-    """(N,) bool: which designed driver contacts c1_j of one pair its own ridge leaves.
+    """(N,) bool: which designed driver contacts c1_j of one pair its own ridge and plate
+    leave.
 
     c1 (N,3) driver frame, c2/n2/t2 (N,3) follower frame, mm, at t_j = j/N;
     driver_to_follower (N,4,4) = (D⁻¹ M2)⁻¹ at the same t. The search uses this per
@@ -86,7 +148,7 @@ def own_ridge_alive(
     )
     g = driver_to_follower
     z = np.einsum("tab,jb->tja", g[:, :3, :3], c1) + g[:, None, :3, 3]
-    depth = depth_in_ridge(z, crest, along_mm, across_mm)
+    depth = depth_in_band(z, crest, band_plate(crest, along_mm), along_mm, across_mm)
     depth[np.arange(n), np.arange(n)] = -np.inf
     return depth.max(axis=0) <= tol_mm
 
@@ -99,7 +161,8 @@ def carve_depth(
     ps: list[PairSamples] | None = None,
 ) -> np.ndarray:
     """(K_driver, K_ridge, N): deepest, over the period, that driver contact j of pair k
-    lies inside the ridge of pair k' (mm; the designed touch τ = t_j itself excluded).
+    lies inside the ridge or plate of pair k' (mm; the designed touch τ = t_j itself
+    excluded).
     `ps`: the pairs already sampled at n_samples, if the caller has them."""
     ps = ps if ps is not None else pair_samples(mech, n_samples)
     t = np.arange(n_samples) / n_samples
@@ -113,11 +176,12 @@ def carve_depth_of(
     """`carve_depth` on sampled pairs; g (N,4,4): driver frame → follower frame at t_i."""
     n_samples = len(g)
     out = np.full((len(ps), len(ps), n_samples), -np.inf)
+    plates = [band_plate(p, along_mm) for p in ps]
     for k, drv in enumerate(ps):
         # z[τ, j] = G(τ) c1_j
         z = np.einsum("tab,jb->tja", g[:, :3, :3], drv.c1) + g[:, None, :3, 3]
         for kk, rid in enumerate(ps):
-            depth = depth_in_ridge(z, rid, along_mm, across_mm)
+            depth = depth_in_band(z, rid, plates[kk], along_mm, across_mm)
             if kk == k:
                 depth[np.arange(n_samples), np.arange(n_samples)] = -np.inf
             out[k, kk] = depth.max(axis=0)
@@ -184,6 +248,7 @@ def carved_closure_of(
 
     return {
         "ridge_mm": {"along": along_mm, "across": across_mm},
+        "plate_mm": PLATE_THICKNESS_MM,
         "tolerance_mm": tol_mm,
         "samples": n_samples,
         "pairs": [

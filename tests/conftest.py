@@ -45,8 +45,9 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 CI_SYNTH_BUDGET = {"pool_size": 8, "max_attempts": 16, "dx_values": (5.0,), "workers": 2, "seed": 0}
 # The carve-aware profile (synth.search.carve_aware_settings) on the same example at d_x =
 # 30 mm only: each (d_x, K) step draws its own random stream there, so this is the
-# mechanism the full carve-aware search returns (K = 6, d_x = 30 mm, measured 2026-12-15).
-CARVE_AWARE_BUDGET = {"dx_values": (6.0,), "workers": 2, "seed": 0}
+# mechanism the full carve-aware search returns there. Since the plates count in the
+# carve (2026-12-16) K = 6 misses (carved E_valiTime 0.956) and K = 7 is ok (377 s).
+CARVE_AWARE_BUDGET = {"dx_values": (6.0,), "k_max": 8, "workers": 2, "seed": 0}
 
 
 def synthesize_example(example: str, settings, out):

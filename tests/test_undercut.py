@@ -16,33 +16,78 @@ from synth.undercut import (
     RIDGE_ACROSS_MM,
     RIDGE_ALONG_MM,
     TOLERANCE_MM,
+    band_plate,
     carve_depth,
     carved_closure,
     own_ridge_alive,
 )
 
 
+def _printed_plate(ps):
+    """The plate `mpcmech geometry` prints for band ps, as a trimesh mesh."""
+    import trimesh
+
+    from synth.geometry.parts import GeometryParams, plate_solid
+
+    solid, _, _ = plate_solid(ps, GeometryParams())
+    m = solid.to_mesh()
+    return trimesh.Trimesh(np.asarray(m.vert_properties)[:, :3], np.asarray(m.tri_verts))
+
+
 def _brute_depth(mech, k_drv: int, k_ridge: int, j: int, n: int) -> float:
-    """Deepest driver point j of pair k_drv gets inside ridge k_ridge, pose by pose,
-    against a 4× finer crest, with the section ellipse evaluated directly."""
+    """Deepest driver point j of pair k_drv gets inside band k_ridge, pose by pose:
+    the ridge against a 4× finer crest, with the section ellipse evaluated directly; the
+    plate as the signed distance to the printed plate's mesh."""
+    import trimesh
     motion = mechanism_motion(mech)
     drv = pair_samples(mech, n, motion)[k_drv]
     crest = pair_samples(mech, 4 * n, motion)[k_ridge]
+    plate = _printed_plate(pair_samples(mech, n, motion)[k_ridge])
     a, b = RIDGE_ALONG_MM, RIDGE_ACROSS_MM
     best = -np.inf
+    zs = []
     for i in range(n):
         if k_drv == k_ridge and i == j:
             continue
         t = np.array([i / n])
         pose = np.linalg.inv(follower_poses(mech, t)[0]) @ driver_poses(mech, t)[0]
         z = pose[:3, :3] @ drv.c1[j] + pose[:3, 3]
+        zs.append(z)
         m = int(np.argmin(np.linalg.norm(crest.c2 - z, axis=1)))
         d = z - crest.c2[m]
         u = float(d @ crest.n2[m])
         w = float(d @ np.cross(crest.t2[m], crest.n2[m]))
         if abs(w) < b:
             best = max(best, a * np.sqrt(1 - (w / b) ** 2) - abs(u - a))
+    sd = trimesh.proximity.signed_distance(plate, np.asarray(zs))  # > 0 inside
+    if (sd > 0).any():
+        best = max(best, float(sd.max()))
     return best
+
+
+def test_plate_depth_is_the_printed_plates_signed_distance(synth_1r1t_dir):
+    """`Plate.depth` (the search's plate test) against the plate solid geometry prints,
+    on points scattered through and around each band's plate."""
+    import trimesh
+
+    mech = load_mechanism(synth_1r1t_dir)
+    rng = np.random.default_rng(1)
+    for ps in pair_samples(mech, 360):
+        plate = band_plate(ps)
+        mesh = _printed_plate(ps)
+        o = plate.outline
+        allp = np.concatenate(o.polygons)
+        xy = rng.uniform(allp.min(axis=0) - 0.5, allp.max(axis=0) + 0.5, size=(3000, 2))
+        u = rng.uniform(-plate.half - 0.5, plate.half + 0.5, size=3000)
+        z = o.core + xy[:, :1] * o.e1 + xy[:, 1:] * o.e2 + u[:, None] * o.normal
+        sd = trimesh.proximity.signed_distance(mesh, z)
+        got = plate.depth(z)
+        inside = sd > 0.02
+        outside = sd < -0.02
+        assert inside.sum() > 100 and outside.sum() > 100
+        assert np.all(got[inside] > 0) and np.all(~(got[outside] > 0))
+        # the rim is an offset polygon resampled at 0.05 mm: depth within 0.03 mm
+        assert np.max(np.abs(got[inside] - sd[inside])) < 0.03
 
 
 def test_carve_depth_matches_a_pose_by_pose_measurement(synth_1r1t_dir):
@@ -95,7 +140,8 @@ def test_carve_aware_result_is_in_form_closure_with_the_contacts_the_carve_leave
 
 
 def test_search_cross_band_masks_agree_with_the_reported_carve(synth_1r1t_dir):
-    """The search's on-demand masks (other bands' ridges) are the reported carve depth."""
+    """The search's on-demand masks (other bands' ridges and plates) are the reported
+    carve depth."""
     from synth.search import _CrossCarve
 
     mech = load_mechanism(synth_1r1t_dir)

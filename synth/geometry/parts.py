@@ -199,13 +199,6 @@ def _circle_pts(r: float, z: float, n: int = 48, center=(0.0, 0.0)) -> np.ndarra
     return np.stack([center[0] + r * np.cos(a), center[1] + r * np.sin(a), np.full(n, z)], -1)
 
 
-def _plane_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    ref = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(normal, ref)
-    e1 /= np.linalg.norm(e1)
-    return e1, np.cross(normal, e1)
-
-
 # ------------------------------------------------------------------ follower
 
 
@@ -224,46 +217,27 @@ class FollowerPlan:
     carve_spans: list[tuple[int, int, int, int, int]]  # (carve piece, pair, i0, i1, N)
 
 
-def plate_normal_and_core(ps: PairSamples, prm: GeometryParams) -> tuple[np.ndarray, np.ndarray]:
-    """Best-fit plane normal of a band's ridge base (sign towards +z) and its centroid."""
-    base = ps.c2 + prm.ridge_along_mm * sweeps.ridge_frames(ps)[0]
-    core = base.mean(axis=0)
-    _, _, vt = np.linalg.svd(base - core)
-    pn = vt[2] if vt[2][2] >= 0 else -vt[2]
-    return pn, core
-
-
 def plate_solid(
     ps: PairSamples,
-    pn: np.ndarray,
-    core: np.ndarray,
     prm: GeometryParams,
     grow: float = 0.0,
     simplify: float = 0.0,
-) -> tuple[m3.Manifold, list[np.ndarray]]:
-    """The plate filling band k's ridge loop: the loop of ridge-base centres projected on
-    the band's plane, filled with the non-zero rule (self-overlapping loops are fine),
-    extruded to `plate_thickness_mm` (+2·grow) centred on the plane. Also returns the
-    plate's convex pieces (triangle prisms of its triangulation), for the carve."""
-    base = ps.c2 + prm.ridge_along_mm * sweeps.ridge_frames(ps)[0]
-    e1, e2 = _plane_basis(pn)
-    rel = base - core
-    poly = np.stack([rel @ e1, rel @ e2], -1)
-    cs = m3.CrossSection([poly], m3.FillRule.NonZero)
-    # 0.3 mm past the ridge-base line, into the ridge: the plate's rim then lies inside
-    # the ridge, not on its flat base (coincident faces would leave degenerate triangles)
-    cs = cs.offset(0.3 + grow, m3.JoinType.Round, circular_segments=16)
-    if simplify > 0:
-        cs = cs.simplify(simplify)
+) -> tuple[m3.Manifold, list[np.ndarray], sweeps.PlateOutline]:
+    """The plate filling band k's ridge loop (`sweeps.plate_outline`, grown by `grow`),
+    extruded to `plate_thickness_mm` (+2·grow) centred on the band's plane. Also returns
+    the plate's convex pieces (triangle prisms of its triangulation), for the carve, and
+    the outline."""
+    out = sweeps.plate_outline(ps, prm.ridge_along_mm, grow, simplify)
+    e1, e2, pn, core = out.e1, out.e2, out.normal, out.core
     h = 0.5 * prm.plate_thickness_mm + grow
     rot = np.column_stack([e1, e2, pn, core - h * pn])  # local (x, y, z) → follower frame
-    solid = m3.Manifold.extrude(cs, 2 * h).transform(rot)
-    polys = cs.to_polygons()
+    solid = m3.Manifold.extrude(out.section, 2 * h).transform(rot)
+    polys = out.section.to_polygons()
     verts2 = np.concatenate(polys)
     tris = m3.triangulate(polys)
     v3 = core + verts2[:, :1] * e1 + verts2[:, 1:] * e2
     prisms = [np.concatenate([v3[t] + h * pn, v3[t] - h * pn]) for t in np.asarray(tris)]
-    return solid, prisms
+    return solid, prisms, out
 
 
 def plan_follower(
@@ -279,8 +253,8 @@ def plan_follower(
     for k, ps in enumerate(pairs):
         n = len(ps.c2)
         sec = sweeps.ridge_section_points(ps, slice(None), a, b)
-        pn, core = plate_normal_and_core(ps, prm)
-        plate, _ = plate_solid(ps, pn, core, prm)
+        plate, _, outline = plate_solid(ps, prm)
+        pn, core = outline.normal, outline.core
         plates.append(plate)
         # web: the ridge's base joined to the plate slab, wherever the band leaves its
         # best-fit plane (inside the half ellipse where the band is planar)
@@ -317,7 +291,7 @@ def plan_follower(
                 np.concatenate([secg[idx].reshape(-1, 3), slabg[idx].reshape(-1, 3)]),
                 f"ridge{k}",
             )
-        _, prisms = plate_solid(ps, pn, core, prm, grow=c + 0.05, simplify=0.05)
+        _, prisms, _ = plate_solid(ps, prm, grow=c + 0.05, simplify=0.05)
         carve.add(prisms, f"plate{k}")
         pns.append(pn)
         cores.append(core)

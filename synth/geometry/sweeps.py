@@ -11,6 +11,9 @@ n2 / n1 point *into the follower*. The follower ridge has its crest on c2 and bu
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
+import manifold3d as m3
 import numpy as np
 
 from synth.mechanism_io import PairSamples
@@ -71,6 +74,61 @@ def ridge_base_points(ps: PairSamples, along_mm: float, across_mm: float) -> np.
     n, b = ridge_frames(ps)
     centre = ps.c2 + along_mm * n
     return np.stack([centre - across_mm * b, centre + across_mm * b], axis=1)
+
+
+# The plate's rim goes this far past the ridge-base line, into the ridge: it then lies
+# inside the ridge, not on its flat base (coincident faces leave degenerate triangles).
+PLATE_RIM_MM = 0.3
+
+
+@dataclass(frozen=True)
+class PlateOutline:
+    """A band's plate: the loop of ridge-base centres projected on the band's best-fit
+    plane, filled with the non-zero rule, offset by `PLATE_RIM_MM` (+grow); follower frame.
+    `polygons` are the filled region's contours in plane coordinates (x along e1, y along
+    e2, origin at `core`), as manifold3d returns them: outer contours and holes that do
+    not cross, so a point is inside where it is inside an odd number of them."""
+
+    core: np.ndarray  # (3,) centroid of the ridge base
+    normal: np.ndarray  # (3,) unit, +z side
+    e1: np.ndarray
+    e2: np.ndarray
+    section: m3.CrossSection
+    polygons: list[np.ndarray]  # (M,2) each
+
+
+def plane_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors completing `normal` to a right-handed frame."""
+    ref = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(normal, ref)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(normal, e1)
+
+
+def plate_plane(ps: PairSamples, along_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Best-fit plane normal of a band's ridge base (sign towards +z) and its centroid."""
+    base = ps.c2 + along_mm * ridge_frames(ps)[0]
+    core = base.mean(axis=0)
+    _, _, vt = np.linalg.svd(base - core)
+    pn = vt[2] if vt[2][2] >= 0 else -vt[2]
+    return pn, core
+
+
+def plate_outline(
+    ps: PairSamples, along_mm: float, grow: float = 0.0, simplify: float = 0.0
+) -> PlateOutline:
+    """The outline of band `ps`'s plate (see `PlateOutline`), grown by `grow` mm."""
+    pn, core = plate_plane(ps, along_mm)
+    base = ps.c2 + along_mm * ridge_frames(ps)[0]
+    e1, e2 = plane_basis(pn)
+    rel = base - core
+    poly = np.stack([rel @ e1, rel @ e2], -1)
+    cs = m3.CrossSection.non_zero([poly])  # self-overlapping loops fill, either winding
+    cs = cs.offset(PLATE_RIM_MM + grow, m3.JoinType.Round, quality=16)
+    if simplify > 0:
+        cs = cs.simplify(simplify)
+    polys = [np.asarray(p, float) for p in cs.to_polygons()]
+    return PlateOutline(core, pn, e1, e2, cs, polys)
 
 
 def driver_frames(ps: PairSamples) -> tuple[np.ndarray, np.ndarray]:
