@@ -65,6 +65,20 @@ def _brute_depth(mech, k_drv: int, k_ridge: int, j: int, n: int) -> float:
     return best
 
 
+def test_carve_survival_measures_the_section_and_plate_geometry_builds():
+    # synth.undercut mirrors the part dimensions; a change on one side only would make the
+    # search keep contacts the printed driver loses (or drop ones it keeps)
+    from synth.geometry.parts import GeometryParams
+    from synth.undercut import PLATE_THICKNESS_MM
+
+    prm = GeometryParams()
+    assert (RIDGE_ALONG_MM, RIDGE_ACROSS_MM, PLATE_THICKNESS_MM) == (
+        prm.ridge_along_mm,
+        prm.ridge_across_mm,
+        prm.plate_thickness_mm,
+    )
+
+
 def test_plate_depth_is_the_printed_plates_signed_distance(synth_1r1t_dir):
     """`Plate.depth` (the search's plate test) against the plate solid geometry prints,
     on points scattered through and around each band's plate."""
