@@ -374,22 +374,21 @@ def test_fault_ends_with_torque_off_exit_4_and_partial_report(
 def _sigint_run(rig: Rig, calibrated: tuple[Path, int], out: Path) -> tuple[int, str]:
     """`mpcmech rig run` in a subprocess, Ctrl-C 0.8 s into the measured forward phase.
 
-    Four periods forward (6 s at 40 rpm), so that the signal still lands in the motion
-    when a loaded machine delays this process's polling by seconds: with one period
-    (1.5 s) a fresh-clone CI run under load saw the whole run finish first (exit 0)."""
+    The child restores Python's Ctrl-C handler first: a shell's background job (`.ci/run
+    &`) starts with SIGINT ignored, Python then installs no KeyboardInterrupt handler,
+    and the signal is lost (the run finished, exit 0)."""
     out = with_calibration(calibrated[0], out)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(
         [
             sys.executable,
             "-c",
+            "import signal; signal.signal(signal.SIGINT, signal.default_int_handler); "
             "from mpcmech.cli import main; main()",
             "rig",
             "run",
             str(out),
             *rig.args,
-            "--periods",
-            "4",
             "--direction",
             "both",
         ],
