@@ -54,7 +54,7 @@ from synth.undercut import (
     carved_closure_of,
     closure_of_alive,
     depth_in_ridge,
-    own_ridge_alive,
+    own_band_alive,
 )
 
 Progress = Callable[[str], None]
@@ -319,7 +319,7 @@ def driver_to_follower(kin: PairKinematics, unit_mm: float) -> np.ndarray:
 def _alive(kin: PairKinematics, c: Candidate, unit_mm: float, g: np.ndarray) -> np.ndarray:
     """(N,) which of the candidate's designed driver contacts its own ridge and plate leave."""
     ps = _samples(kin, c, unit_mm)
-    return own_ridge_alive(ps.c1, ps.c2, ps.n2, ps.t2, g)
+    return own_band_alive(ps.c1, ps.c2, ps.n2, ps.t2, g)
 
 
 def _combo_dist(
@@ -511,7 +511,6 @@ class _CrossCarve:
         out = self.cache.get(key)
         if out is None:
             z = self._z(k, m)
-            out = np.ones(len(self.idx), dtype=bool)
             depth = np.full(z.shape[:-1], -np.inf)
             centre, radius = self.sphere[k2][m2]
             near = np.linalg.norm(z - centre, axis=-1) <= radius  # (N_τ, n_j)

@@ -110,14 +110,13 @@ def depth_in_ridge(
 
 
 def depth_in_band(
-    z: np.ndarray, crest: PairSamples, plate: Plate | None, along_mm: float, across_mm: float
+    z: np.ndarray, crest: PairSamples, plate: Plate, along_mm: float, across_mm: float
 ) -> np.ndarray:
     """How deep points z (..., 3) lie inside band `crest`'s ridge or its plate, mm."""
-    d = depth_in_ridge(z, crest, along_mm, across_mm)
-    return d if plate is None else np.maximum(d, plate.depth(z))
+    return np.maximum(depth_in_ridge(z, crest, along_mm, across_mm), plate.depth(z))
 
 
-def own_ridge_alive(
+def own_band_alive(
     c1: np.ndarray,
     c2: np.ndarray,
     n2: np.ndarray,

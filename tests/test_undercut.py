@@ -19,7 +19,7 @@ from synth.undercut import (
     band_plate,
     carve_depth,
     carved_closure,
-    own_ridge_alive,
+    own_band_alive,
 )
 
 
@@ -39,10 +39,12 @@ def _brute_depth(mech, k_drv: int, k_ridge: int, j: int, n: int) -> float:
     the ridge against a 4× finer crest, with the section ellipse evaluated directly; the
     plate as the signed distance to the printed plate's mesh."""
     import trimesh
+
     motion = mechanism_motion(mech)
-    drv = pair_samples(mech, n, motion)[k_drv]
+    samples = pair_samples(mech, n, motion)
+    drv = samples[k_drv]
     crest = pair_samples(mech, 4 * n, motion)[k_ridge]
-    plate = _printed_plate(pair_samples(mech, n, motion)[k_ridge])
+    plate = _printed_plate(samples[k_ridge])
     a, b = RIDGE_ALONG_MM, RIDGE_ACROSS_MM
     best = -np.inf
     zs = []
@@ -175,5 +177,5 @@ def test_search_cross_band_masks_agree_with_the_reported_carve(synth_1r1t_dir):
             assert np.array_equal(cross.mask(a, 0, b, 0), expect), (a, b)
     # the own-ridge mask of the search is the diagonal of the same measurement
     for a in range(k):
-        own = own_ridge_alive(ps[a].c1, ps[a].c2, ps[a].n2, ps[a].t2, g)
+        own = own_band_alive(ps[a].c1, ps[a].c2, ps[a].n2, ps[a].t2, g)
         assert np.array_equal(own, depth[a, a] <= TOLERANCE_MM)

@@ -232,7 +232,7 @@ def plate_solid(
     h = 0.5 * prm.plate_thickness_mm + grow
     rot = np.column_stack([e1, e2, pn, core - h * pn])  # local (x, y, z) → follower frame
     solid = m3.Manifold.extrude(out.section, 2 * h).transform(rot)
-    polys = out.section.to_polygons()
+    polys = out.polygons
     verts2 = np.concatenate(polys)
     tris = m3.triangulate(polys)
     v3 = core + verts2[:, :1] * e1 + verts2[:, 1:] * e2

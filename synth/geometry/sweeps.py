@@ -105,9 +105,9 @@ def plane_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return e1, np.cross(normal, e1)
 
 
-def plate_plane(ps: PairSamples, along_mm: float) -> tuple[np.ndarray, np.ndarray]:
-    """Best-fit plane normal of a band's ridge base (sign towards +z) and its centroid."""
-    base = ps.c2 + along_mm * ridge_frames(ps)[0]
+def plate_plane(base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Best-fit plane normal of a band's ridge-base centres `base` (N,3) (sign towards +z)
+    and their centroid."""
     core = base.mean(axis=0)
     _, _, vt = np.linalg.svd(base - core)
     pn = vt[2] if vt[2][2] >= 0 else -vt[2]
@@ -118,8 +118,8 @@ def plate_outline(
     ps: PairSamples, along_mm: float, grow: float = 0.0, simplify: float = 0.0
 ) -> PlateOutline:
     """The outline of band `ps`'s plate (see `PlateOutline`), grown by `grow` mm."""
-    pn, core = plate_plane(ps, along_mm)
     base = ps.c2 + along_mm * ridge_frames(ps)[0]
+    pn, core = plate_plane(base)
     e1, e2 = plane_basis(pn)
     rel = base - core
     poly = np.stack([rel @ e1, rel @ e2], -1)
