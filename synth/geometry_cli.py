@@ -47,8 +47,9 @@ def build_geometry(
     parts = build_parts(mech, prm)
     meshes, dropped = {}, {}
     for name in ("follower", "driver", "support"):
-        man, dropped[name] = export.clean(getattr(parts, name))
-        meshes[name] = export.to_trimesh(man)
+        man, n_shells = export.clean(getattr(parts, name))
+        meshes[name], n_flat = export.drop_flat_shells(export.to_trimesh(man))
+        dropped[name] = n_shells + n_flat
     t1 = time.perf_counter()
     rel = export.write_parts(out, meshes, mech)
     if preview:

@@ -224,3 +224,27 @@ def test_missing_mechanism_is_input_error(tmp_path, capsys):
         main(["geometry", str(tmp_path)])
     assert exc.value.code == 2
     assert "mechanism.json" in capsys.readouterr().err
+
+
+def test_flat_shell_pinched_at_a_vertex_is_dropped_and_the_body_kept():
+    # a boolean can leave a flat tetrahedron sharing one vertex with the body; an STL's
+    # edge adjacency counts it as a second body, manifold3d's decompose does not
+    from synth.geometry import export
+
+    box = trimesh.creation.box((10.0, 10.0, 10.0))
+    corner = int(np.argmax(box.vertices.sum(axis=1)))  # (5, 5, 5)
+    p = box.vertices[corner]
+    flat = np.array([p + [1.0, 0.0, 0.0], p + [0.0, 1.0, 0.0], p + [0.5, 0.5, 0.0]])
+    v = np.vstack([box.vertices, flat])
+    a, b, c = len(box.vertices), len(box.vertices) + 1, len(box.vertices) + 2
+    tet = [[corner, a, b], [corner, b, c], [corner, c, a], [a, c, b]]
+    mesh = trimesh.Trimesh(v, np.vstack([box.faces, tet]), process=False)
+    assert len(mesh.split(only_watertight=False)) == 2
+    out, n = export.drop_flat_shells(mesh)
+    assert n == 1
+    assert len(out.faces) == len(box.faces) and out.is_watertight
+    assert out.volume == pytest.approx(1000.0)
+    # a shell with volume is kept
+    small = trimesh.creation.box((1.0, 1.0, 1.0)).apply_translation((20.0, 0.0, 0.0))
+    two = trimesh.util.concatenate([box, small])
+    assert export.drop_flat_shells(two)[1] == 0

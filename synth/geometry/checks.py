@@ -75,6 +75,41 @@ def _manifold(mesh: trimesh.Trimesh) -> m3.Manifold:
     return m3.Manifold(m)
 
 
+# The follower's normal at a crest sample: the least-squares plane through the surface
+# points that rays along n2 meet on a ring this far around c2 (in the plane of t2 and
+# t2 × n2). A single ray's face normal is not the surface's: the sample is a mesh vertex,
+# and the 0.01 mm size offset between neighbouring pieces (see plan_follower) leaves
+# steps up to 0.01 mm high whose facets stand ~70° off (the carve-aware 1R of the tests,
+# 2026-12-18: 67.7° at 3 of 180 samples from two rays 0.04 mm either side along t2). On a
+# 0.2 mm ring such a step tilts the plane by < 2° (on a 0.08 mm ring by up to 4.3°); the
+# crest's own curvature is symmetric about c2, and a fold or a covering piece, which moves
+# some of the ring's hits by more, still shows.
+_NORMAL_RING_MM = 0.2
+_NORMAL_RAYS = 8
+
+
+def _crest_normal_error(
+    mfol: m3.Manifold, c2: np.ndarray, n2: np.ndarray, t2: np.ndarray
+) -> float:
+    """Angle (degrees) between the follower surface's normal at c2 (`_NORMAL_RING_MM`
+    plane fit) and −n2; 180 where fewer than 3 rays meet the follower."""
+    b2 = np.cross(t2, n2)
+    b2 /= max(float(np.linalg.norm(b2)), 1e-12)
+    t = t2 / max(float(np.linalg.norm(t2)), 1e-12)
+    pts = []
+    for phi in 2.0 * np.pi * np.arange(_NORMAL_RAYS) / _NORMAL_RAYS:
+        o = c2 + _NORMAL_RING_MM * (np.cos(phi) * t + np.sin(phi) * b2)
+        hits = mfol.ray_cast(tuple(o - n2), tuple(o + n2))
+        if hits:
+            pts.append(o - n2 + 2.0 * hits[0].distance * n2)
+    if len(pts) < 3:
+        return 180.0
+    q = np.asarray(pts) - np.mean(pts, axis=0)
+    nrm = np.linalg.svd(q)[2][-1]  # the plane's normal, sign free
+    cosang = abs(float(np.dot(nrm, n2))) / max(float(np.linalg.norm(n2)), 1e-12)
+    return float(np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0))))
+
+
 def _transform(man: m3.Manifold, mat: np.ndarray) -> m3.Manifold:
     return man.transform(np.asarray(mat, float)[:3, :4])
 
@@ -218,20 +253,35 @@ def wall_thickness(name: str, mesh: trimesh.Trimesh, st: CheckSettings, rep: Rep
 
 def _tiles(man: m3.Manifold, size: float) -> list[tuple[m3.Manifold, np.ndarray]]:
     """The solid cut into axis-aligned boxes of `size` mm: (piece, its hull's vertices)
-    per non-empty box. Intersections over the motion then touch only overlapping boxes."""
+    per non-empty box. Intersections over the motion then touch only overlapping boxes.
+
+    The boxes come from recursive halving along the axis with the most boxes left (a
+    plane split of an ever smaller piece), not from one intersection of the whole solid
+    per box: on a 190 000-triangle driver with 12 mm boxes (fig11 at 20 mm/unit) the
+    per-box intersections took 467 s."""
     bb = np.array(man.bounding_box()).reshape(2, 3)
     n = np.maximum(1, np.ceil((bb[1] - bb[0]) / size)).astype(int)
     edges = [np.linspace(bb[0][a] - 1e-3, bb[1][a] + 1e-3, n[a] + 1) for a in range(3)]
     out = []
-    for ix in range(n[0]):
-        for iy in range(n[1]):
-            for iz in range(n[2]):
-                lo = np.array([edges[0][ix], edges[1][iy], edges[2][iz]])
-                hi = np.array([edges[0][ix + 1], edges[1][iy + 1], edges[2][iz + 1]])
-                piece = man ^ m3.Manifold.cube(tuple(hi - lo)).translate(tuple(lo))
-                if piece.is_empty() or piece.volume() <= 0:
-                    continue
-                out.append((piece, _hull_vertices(piece)))
+
+    def cut(piece: m3.Manifold, lo: np.ndarray, hi: np.ndarray) -> None:
+        if piece.is_empty() or piece.volume() <= 0:
+            return
+        cells = hi - lo
+        if (cells == 1).all():
+            out.append((piece, _hull_vertices(piece)))
+            return
+        ax = int(np.argmax(cells))
+        mid = (lo[ax] + hi[ax]) // 2
+        normal = np.zeros(3)
+        normal[ax] = 1.0
+        upper, lower = piece.split_by_plane(tuple(normal), float(edges[ax][mid]))
+        hi_low, lo_up = hi.copy(), lo.copy()
+        hi_low[ax], lo_up[ax] = mid, mid
+        cut(lower, lo, hi_low)
+        cut(upper, lo_up, hi)
+
+    cut(man, np.zeros(3, int), n)
     return out
 
 
@@ -320,19 +370,7 @@ def run_checks(out: Path, mech: dict[str, Any], st: CheckSettings) -> Report:
         hits = mfol.ray_cast(tuple(c2[i] - n2[i]), tuple(c2[i] + n2[i]))
         if hits:
             d2[i] = abs(hits[0].distance * 2.0 - 1.0)
-        # the normal from two rays 0.04 mm either side along the curve: the sample itself
-        # is a mesh vertex on an edge, where a ray's face normal is arbitrary
-        worst = 0.0
-        for sgn in (-1.0, 1.0):
-            o = c2[i] + sgn * 0.04 * t2[i]
-            hh = mfol.ray_cast(tuple(o - n2[i]), tuple(o + n2[i]))
-            if not hh:
-                worst = 180.0
-                continue
-            nrm = np.asarray(hh[0].normal, float)
-            cosang = float(np.dot(nrm, -n2[i]) / max(np.linalg.norm(nrm), 1e-12))
-            worst = max(worst, float(np.degrees(np.arccos(np.clip(cosang, -1, 1)))))
-        ang[i] = worst
+        ang[i] = _crest_normal_error(mfol, c2[i], n2[i], t2[i])
     d2 = np.maximum(d2, dclose)
     c1 = np.concatenate([p.c1 for p in pairs])
     n1 = np.concatenate([p.n1 for p in pairs])

@@ -58,6 +58,29 @@ def clean(man: m3.Manifold, min_volume_mm3: float = 1e-3) -> tuple[m3.Manifold, 
     return m3.Manifold.batch_boolean(keep, m3.OpType.Add), len(comps) - len(keep)
 
 
+def drop_flat_shells(
+    mesh: trimesh.Trimesh, min_volume_mm3: float = 1e-3
+) -> tuple[trimesh.Trimesh, int]:
+    """Drop edge-connected shells of no volume (flat tetrahedra a boolean leaves pinched to
+    the body at one vertex, which `clean` cannot see: manifold3d counts a shared vertex as
+    connected, an STL's edge-adjacency does not); returns how many."""
+    labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, len(mesh.faces))
+    n = int(labels.max()) + 1 if len(labels) else 0
+    if n <= 1:
+        return mesh, 0
+    # signed volume per shell: sum of the faces' origin tetrahedra
+    tri = mesh.triangles
+    vol = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])) / 6.0
+    shell_vol = np.bincount(labels, weights=vol, minlength=n)
+    flat = np.abs(shell_vol) <= min_volume_mm3
+    if not flat.any():
+        return mesh, 0
+    keep = ~flat[labels]
+    out = trimesh.Trimesh(mesh.vertices, mesh.faces[keep], process=False)
+    out.remove_unreferenced_vertices()
+    return out, int(flat.sum())
+
+
 def assembly_scene(
     meshes: dict[str, trimesh.Trimesh], mech: dict[str, Any], t: float = 0.0
 ) -> trimesh.Scene:
