@@ -46,6 +46,7 @@ from synth.conjugate import PairKinematics
 from synth.mechanism_io import PairSamples, driver_poses_about, samples_of
 from synth.motion import Motion
 from synth.undercut import (
+    CLEARANCE_MM,
     RIDGE_ACROSS_MM,
     RIDGE_ALONG_MM,
     TOLERANCE_MM,
@@ -55,6 +56,7 @@ from synth.undercut import (
     closure_of_alive,
     depth_in_ridge,
     own_band_alive,
+    probe,
 )
 
 Progress = Callable[[str], None]
@@ -319,7 +321,7 @@ def driver_to_follower(kin: PairKinematics, unit_mm: float) -> np.ndarray:
 def _alive(kin: PairKinematics, c: Candidate, unit_mm: float, g: np.ndarray) -> np.ndarray:
     """(N,) which of the candidate's designed driver contacts its own ridge and plate leave."""
     ps = _samples(kin, c, unit_mm)
-    return own_band_alive(ps.c1, ps.c2, ps.n2, ps.t2, g)
+    return own_band_alive(ps.c1, ps.n1, ps.c2, ps.n2, ps.t2, g)
 
 
 def _combo_dist(
@@ -480,7 +482,8 @@ class _CrossCarve:
         self.plates: dict[tuple[int, int], Plate] = {}
         # cheap rejection: a point inside the section ellipse of crest sample m is within
         # √((2a)² + b²) of c2_m, so within that of the crest's bounding sphere
-        reach = float(np.hypot(2.0 * RIDGE_ALONG_MM, RIDGE_ACROSS_MM)) + 1e-3
+        c = CLEARANCE_MM
+        reach = float(np.hypot(2.0 * RIDGE_ALONG_MM + c, RIDGE_ACROSS_MM + c)) + 1e-3
         self.sphere = [
             [
                 (
@@ -497,13 +500,14 @@ class _CrossCarve:
         # (N_τ, n_j, 3): the scoring contacts of (k, m) in the follower frame at every τ
         key = (k, m)
         if key not in self.z:
-            c1 = self.samples[k][m].c1[self.idx]
+            ps = self.samples[k][m]
+            c1 = probe(ps.c1[self.idx], ps.n1[self.idx])
             self.z[key] = np.einsum("tab,jb->tja", self.rot, c1) + self.trans[:, None]
         return self.z[key]
 
     def _plate(self, k: int, m: int) -> Plate:
         if (k, m) not in self.plates:
-            self.plates[(k, m)] = band_plate(self.samples[k][m])
+            self.plates[(k, m)] = band_plate(self.samples[k][m], grow=CLEARANCE_MM)
         return self.plates[(k, m)]
 
     def mask(self, k: int, m: int, k2: int, m2: int) -> np.ndarray:
@@ -516,7 +520,7 @@ class _CrossCarve:
             near = np.linalg.norm(z - centre, axis=-1) <= radius  # (N_τ, n_j)
             if near.any():
                 depth[near] = depth_in_ridge(
-                    z[near], self.samples[k2][m2], RIDGE_ALONG_MM, RIDGE_ACROSS_MM
+                    z[near], self.samples[k2][m2], RIDGE_ALONG_MM, RIDGE_ACROSS_MM, CLEARANCE_MM
                 )
             plate = self._plate(k2, m2)
             near = np.linalg.norm(z - plate.outline.core, axis=-1) <= plate.radius

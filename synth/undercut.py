@@ -1,24 +1,35 @@
 """Carve survival of the designed contacts: does a follower ridge sweep through c1?
 
 The printed driver is carved by the follower's motion (paper §5.3). A designed driver
-contact point c1_k(t_j) survives the carve only if, at every time τ of the period, it
-lies outside every follower ridge. Point conjugation (Eq. 1–3) only makes the two curves
+contact point c1_k(t_j) survives the carve only if, at every other time τ of the period,
+the follower stays clear of it. Point conjugation (Eq. 1–3) only makes the two curves
 touch at t_j, and the induced normal curvature condition (Eq. 4) speaks of the immediate
 neighbourhood; neither says anything about τ far from t_j. Where a ridge sweeps through
 a designed contact, the carve removes it: that contact is not on the printed driver at
 t_j, and form closure at t_j must come from the contacts that are left.
 
-The driver point is expressed in the follower frame at time τ,
+The carve removes the follower grown by the clearance c, so the printed driver surface at
+the designed touch lies c behind c1_j, at the probe q_j = c1_j − c·n1_j. The contact keeps
+its designed gap (c, up to the tolerance) only if no other pose of the grown follower
+reaches q_j: testing c1_j against the follower itself, as until 2026-12-18, was lenient by
+about the clearance — a plate grazing c1_j side-on at 0.1 mm, or a ridge passing 0.2 mm
+behind it, carved the contact and the band behind it away (fig11 at 20 mm/unit: 18 % of
+the contacts counted engaged had no driver within 3 mm in the printed part). The probe is
+expressed in the follower frame at time τ,
 
-    Z_j(τ) = M2(τ)⁻¹ D(τ) c1_j,
+    Z_j(τ) = M2(τ)⁻¹ D(τ) q_j,
 
-and compared with each band of the follower: its ridge, a half-ellipse section swept
+and compared with each band of the follower grown by c: its ridge, a half-ellipse section swept
 along c2, centre c2 + a·n2, semi-axes a on n2 (into the follower) and b across
 (t2 × n2), at the nearest crest sample (the whole ellipse counts as follower), and its
-plate, the slab `mpcmech geometry` fills the ridge loop with (`sweeps.plate_outline`,
-`PLATE_THICKNESS_MM` thick). Counting the ridges alone missed a third of the carved
+plate, the slab `mpcmech geometry` joins the ridge loop with (`sweeps.plate_outline`,
+`PLATE_THICKNESS_MM` thick): a ring web `PLATE_WEB_MM` wide inside the ridge and a hub of
+`PLATE_HUB_MM` radius at its core. Counting the ridges alone missed a third of the carved
 contacts on round loops: where the loop is wide, the plate's face sweeps through the
-driver's contacts of other times. Lengths in millimetres.
+driver's contacts of other times (hence the ring, not a filled plate). The ribs that join
+hub and ring are placed by geometry where no engaged contact passes
+(`synth.geometry.parts.choose_ribs`), so they are not counted here. Lengths in
+millimetres.
 """
 
 from __future__ import annotations
@@ -30,13 +41,16 @@ from matplotlib.path import Path
 from scipy.spatial import cKDTree
 
 from synth.closure import hull_signed_distance, projected_normals
-from synth.geometry.sweeps import PlateOutline, plate_outline
+from synth.geometry.sweeps import PlateOutline, PlateWeb, plate_outline
 from synth.mechanism_io import PairSamples, pair_samples, relative_poses
 
 # The follower ridge section and plate geometry builds (synth.geometry.parts.GeometryParams).
 RIDGE_ALONG_MM = 2.4
 RIDGE_ACROSS_MM = 1.4
 PLATE_THICKNESS_MM = 2.4
+CLEARANCE_MM = 0.2  # geometry's default carve clearance (GeometryParams.clearance_mm)
+PLATE_WEB_MM = 2.0
+PLATE_HUB_MM = 3.5
 TOLERANCE_MM = 0.05  # deeper than this inside a ridge or plate counts as carved away
 _BOUNDARY_STEP_MM = 0.05  # outline resampling for the distance to the plate's rim
 
@@ -82,18 +96,27 @@ class Plate:
         return out.reshape(shape)
 
 
-def band_plate(ps: PairSamples, along_mm: float = RIDGE_ALONG_MM) -> Plate:
-    """The plate `mpcmech geometry` fills band `ps`'s ridge loop with."""
-    return Plate(plate_outline(ps, along_mm))
+def band_plate(ps: PairSamples, along_mm: float = RIDGE_ALONG_MM, grow: float = 0.0) -> Plate:
+    """The plate `mpcmech geometry` joins band `ps`'s ridge loop with (ring and hub; the
+    ribs are placed where no engaged contact passes), grown by `grow` mm."""
+    web = PlateWeb(PLATE_WEB_MM, PLATE_HUB_MM)
+    return Plate(plate_outline(ps, along_mm, grow, web=web), PLATE_THICKNESS_MM + 2 * grow)
+
+
+def probe(c1: np.ndarray, n1: np.ndarray, clearance_mm: float = CLEARANCE_MM) -> np.ndarray:
+    """Where the carved driver surface lies behind the designed contacts c1 (…,3): c1 − c·n1
+    (n1 points into the follower)."""
+    return c1 - clearance_mm * n1
 
 
 def depth_in_ridge(
-    z: np.ndarray, crest: PairSamples, along_mm: float, across_mm: float
+    z: np.ndarray, crest: PairSamples, along_mm: float, across_mm: float, grow: float = 0.0
 ) -> np.ndarray:
-    """How deep the follower-frame points z (..., 3) are inside the ridge on `crest`, mm.
+    """How deep the follower-frame points z (..., 3) are inside the ridge on `crest`, grown
+    by `grow` (the section ellipse's semi-axes a + grow, b + grow about the same centre), mm.
 
     Distance along n2 to the nearer boundary of the section ellipse at the nearest crest
-    sample; −inf where the point is beside the section (|w| ≥ b).
+    sample; −inf where the point is beside the section (|w| ≥ b + grow).
     """
     shape = z.shape[:-1]
     z = z.reshape(-1, 3)
@@ -103,21 +126,28 @@ def depth_in_ridge(
     b2 = np.cross(crest.t2[m], n2)
     u = np.sum(d * n2, axis=1)
     w = np.sum(d * b2, axis=1)
-    a, b = along_mm, across_mm
+    a, b = along_mm + grow, across_mm + grow
     half = a * np.sqrt(np.clip(1.0 - (w / b) ** 2, 0.0, None))
-    depth = np.where(np.abs(w) < b, half - np.abs(u - a), -np.inf)
+    depth = np.where(np.abs(w) < b, half - np.abs(u - along_mm), -np.inf)
     return depth.reshape(shape)
 
 
 def depth_in_band(
-    z: np.ndarray, crest: PairSamples, plate: Plate, along_mm: float, across_mm: float
+    z: np.ndarray,
+    crest: PairSamples,
+    plate: Plate,
+    along_mm: float,
+    across_mm: float,
+    grow: float = 0.0,
 ) -> np.ndarray:
-    """How deep points z (..., 3) lie inside band `crest`'s ridge or its plate, mm."""
-    return np.maximum(depth_in_ridge(z, crest, along_mm, across_mm), plate.depth(z))
+    """How deep points z (..., 3) lie inside band `crest`'s ridge grown by `grow` or its
+    plate (grown by the caller), mm."""
+    return np.maximum(depth_in_ridge(z, crest, along_mm, across_mm, grow), plate.depth(z))
 
 
 def own_band_alive(
     c1: np.ndarray,
+    n1: np.ndarray,
     c2: np.ndarray,
     n2: np.ndarray,
     t2: np.ndarray,
@@ -125,11 +155,12 @@ def own_band_alive(
     along_mm: float = RIDGE_ALONG_MM,
     across_mm: float = RIDGE_ACROSS_MM,
     tol_mm: float = TOLERANCE_MM,
+    clearance_mm: float = CLEARANCE_MM,
 ) -> np.ndarray:
     """(N,) bool: which designed driver contacts c1_j of one pair its own ridge and plate
-    leave.
+    leave (their probes, `probe`, against the band grown by the clearance).
 
-    c1 (N,3) driver frame, c2/n2/t2 (N,3) follower frame, mm, at t_j = j/N;
+    c1, n1 (N,3) driver frame, c2/n2/t2 (N,3) follower frame, mm, at t_j = j/N;
     driver_to_follower (N,4,4) = (D⁻¹ M2)⁻¹ at the same t. The search uses this per
     candidate (for 1R/1R1T the other pairs' ridges lie in other z-bands)."""
     n = len(c1)
@@ -139,15 +170,15 @@ def own_band_alive(
         n2=n2,
         t2=t2,
         c1=c1,
-        n1=n2,
+        n1=n1,
         t1=t2,
         p=c2,
         n=n2,
         z_band=(0.0, 0.0),
     )
-    g = driver_to_follower
-    z = np.einsum("tab,jb->tja", g[:, :3, :3], c1) + g[:, None, :3, 3]
-    depth = depth_in_band(z, crest, band_plate(crest, along_mm), along_mm, across_mm)
+    g, c = driver_to_follower, clearance_mm
+    z = np.einsum("tab,jb->tja", g[:, :3, :3], probe(c1, n1, c)) + g[:, None, :3, 3]
+    depth = depth_in_band(z, crest, band_plate(crest, along_mm, c), along_mm, across_mm, c)
     depth[np.arange(n), np.arange(n)] = -np.inf
     return depth.max(axis=0) <= tol_mm
 
@@ -158,29 +189,36 @@ def carve_depth(
     along_mm: float = RIDGE_ALONG_MM,
     across_mm: float = RIDGE_ACROSS_MM,
     ps: list[PairSamples] | None = None,
+    clearance_mm: float = CLEARANCE_MM,
 ) -> np.ndarray:
-    """(K_driver, K_ridge, N): deepest, over the period, that driver contact j of pair k
-    lies inside the ridge or plate of pair k' (mm; the designed touch τ = t_j itself
-    excluded).
+    """(K_driver, K_ridge, N): deepest, over the period, that the probe of driver contact j
+    of pair k (`probe`) lies inside the ridge or plate of pair k' grown by the clearance —
+    how far the carve cuts behind the designed driver surface (mm; the designed touch
+    τ = t_j itself excluded).
     `ps`: the pairs already sampled at n_samples, if the caller has them."""
     ps = ps if ps is not None else pair_samples(mech, n_samples)
     t = np.arange(n_samples) / n_samples
     g = np.linalg.inv(relative_poses(mech, t))  # driver frame → follower frame, [τ]
-    return carve_depth_of(ps, g, along_mm, across_mm)
+    return carve_depth_of(ps, g, along_mm, across_mm, clearance_mm)
 
 
 def carve_depth_of(
-    ps: list[PairSamples], g: np.ndarray, along_mm: float, across_mm: float
+    ps: list[PairSamples],
+    g: np.ndarray,
+    along_mm: float,
+    across_mm: float,
+    clearance_mm: float = CLEARANCE_MM,
 ) -> np.ndarray:
     """`carve_depth` on sampled pairs; g (N,4,4): driver frame → follower frame at t_i."""
     n_samples = len(g)
+    c = clearance_mm
     out = np.full((len(ps), len(ps), n_samples), -np.inf)
-    plates = [band_plate(p, along_mm) for p in ps]
+    plates = [band_plate(p, along_mm, c) for p in ps]
     for k, drv in enumerate(ps):
-        # z[τ, j] = G(τ) c1_j
-        z = np.einsum("tab,jb->tja", g[:, :3, :3], drv.c1) + g[:, None, :3, 3]
+        # z[τ, j] = G(τ) q_j
+        z = np.einsum("tab,jb->tja", g[:, :3, :3], probe(drv.c1, drv.n1, c)) + g[:, None, :3, 3]
         for kk, rid in enumerate(ps):
-            depth = depth_in_band(z, rid, plates[kk], along_mm, across_mm)
+            depth = depth_in_band(z, rid, plates[kk], along_mm, across_mm, c)
             if kk == k:
                 depth[np.arange(n_samples), np.arange(n_samples)] = -np.inf
             out[k, kk] = depth.max(axis=0)
@@ -194,6 +232,7 @@ def carved_closure(
     across_mm: float = RIDGE_ACROSS_MM,
     tol_mm: float = TOLERANCE_MM,
     epsilon: float = 0.02,
+    clearance_mm: float = CLEARANCE_MM,
 ) -> dict[str, Any]:
     """Which designed contacts survive the carve, and form closure with those alone.
 
@@ -205,7 +244,9 @@ def carved_closure(
     ps = pair_samples(mech, n_samples)
     t = np.arange(n_samples) / n_samples
     g = np.linalg.inv(relative_poses(mech, t))
-    return carved_closure_of(mech["class"], ps, g, along_mm, across_mm, tol_mm, epsilon)
+    return carved_closure_of(
+        mech["class"], ps, g, along_mm, across_mm, tol_mm, epsilon, clearance_mm
+    )
 
 
 def closure_of_alive(g: np.ndarray, alive: np.ndarray) -> np.ndarray:
@@ -226,10 +267,11 @@ def carved_closure_of(
     across_mm: float = RIDGE_ACROSS_MM,
     tol_mm: float = TOLERANCE_MM,
     epsilon: float = 0.02,
+    clearance_mm: float = CLEARANCE_MM,
 ) -> dict[str, Any]:
     """`carved_closure` on sampled pairs; g (N,4,4): driver frame → follower frame."""
     n_samples = len(g)
-    depth = carve_depth_of(ps, g, along_mm, across_mm)
+    depth = carve_depth_of(ps, g, along_mm, across_mm, clearance_mm)
     k = depth.shape[0]
     worst = depth.max(axis=1)  # (K, N) over all ridges
     alive = worst <= tol_mm
@@ -248,7 +290,10 @@ def carved_closure_of(
     return {
         "ridge_mm": {"along": along_mm, "across": across_mm},
         "plate_mm": PLATE_THICKNESS_MM,
+        "plate_web_mm": PLATE_WEB_MM,
+        "plate_hub_mm": PLATE_HUB_MM,
         "tolerance_mm": tol_mm,
+        "clearance_mm": clearance_mm,
         "samples": n_samples,
         "pairs": [
             {

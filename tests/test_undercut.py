@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
+from conftest import synthesize_example
 
 from synth.mechanism_io import (
+    PairSamples,
     driver_poses,
     follower_poses,
     load_mechanism,
@@ -23,29 +26,34 @@ from synth.undercut import (
 )
 
 
-def _printed_plate(ps):
-    """The plate `mpcmech geometry` prints for band ps, as a trimesh mesh."""
+def _printed_plate(ps, grow: float = 0.0):
+    """The plate `mpcmech geometry` prints for band ps (grown by `grow`), as a trimesh
+    mesh."""
     import trimesh
 
     from synth.geometry.parts import GeometryParams, plate_solid
 
-    solid, _, _ = plate_solid(ps, GeometryParams())
+    solid, _, _ = plate_solid(ps, GeometryParams(), grow=grow)
     m = solid.to_mesh()
     return trimesh.Trimesh(np.asarray(m.vert_properties)[:, :3], np.asarray(m.tri_verts))
 
 
 def _brute_depth(mech, k_drv: int, k_ridge: int, j: int, n: int) -> float:
-    """Deepest driver point j of pair k_drv gets inside band k_ridge, pose by pose:
-    the ridge against a 4× finer crest, with the section ellipse evaluated directly; the
-    plate as the signed distance to the printed plate's mesh."""
+    """Deepest the probe of driver contact j of pair k_drv (c1 − c·n1, where the carved
+    surface lies) gets inside band k_ridge grown by the clearance c, pose by pose: the
+    ridge against a 4× finer crest, with the grown section ellipse evaluated directly; the
+    plate as the signed distance to the printed plate's mesh grown by c."""
     import trimesh
+
+    from synth.undercut import CLEARANCE_MM as c
 
     motion = mechanism_motion(mech)
     samples = pair_samples(mech, n, motion)
     drv = samples[k_drv]
     crest = pair_samples(mech, 4 * n, motion)[k_ridge]
-    plate = _printed_plate(samples[k_ridge])
-    a, b = RIDGE_ALONG_MM, RIDGE_ACROSS_MM
+    plate = _printed_plate(samples[k_ridge], grow=c)
+    a, b = RIDGE_ALONG_MM + c, RIDGE_ACROSS_MM + c
+    q = drv.c1[j] - c * drv.n1[j]
     best = -np.inf
     zs = []
     for i in range(n):
@@ -53,14 +61,14 @@ def _brute_depth(mech, k_drv: int, k_ridge: int, j: int, n: int) -> float:
             continue
         t = np.array([i / n])
         pose = np.linalg.inv(follower_poses(mech, t)[0]) @ driver_poses(mech, t)[0]
-        z = pose[:3, :3] @ drv.c1[j] + pose[:3, 3]
+        z = pose[:3, :3] @ q + pose[:3, 3]
         zs.append(z)
         m = int(np.argmin(np.linalg.norm(crest.c2 - z, axis=1)))
         d = z - crest.c2[m]
         u = float(d @ crest.n2[m])
         w = float(d @ np.cross(crest.t2[m], crest.n2[m]))
         if abs(w) < b:
-            best = max(best, a * np.sqrt(1 - (w / b) ** 2) - abs(u - a))
+            best = max(best, a * np.sqrt(1 - (w / b) ** 2) - abs(u - RIDGE_ALONG_MM))
     sd = trimesh.proximity.signed_distance(plate, np.asarray(zs))  # > 0 inside
     if (sd > 0).any():
         best = max(best, float(sd.max()))
@@ -71,54 +79,117 @@ def test_carve_survival_measures_the_section_and_plate_geometry_builds():
     # synth.undercut mirrors the part dimensions; a change on one side only would make the
     # search keep contacts the printed driver loses (or drop ones it keeps)
     from synth.geometry.parts import GeometryParams
-    from synth.undercut import PLATE_THICKNESS_MM
+    from synth.undercut import CLEARANCE_MM, PLATE_HUB_MM, PLATE_THICKNESS_MM, PLATE_WEB_MM
 
     prm = GeometryParams()
+    assert CLEARANCE_MM == prm.clearance_mm
     assert (RIDGE_ALONG_MM, RIDGE_ACROSS_MM, PLATE_THICKNESS_MM) == (
         prm.ridge_along_mm,
         prm.ridge_across_mm,
         prm.plate_thickness_mm,
     )
+    assert (PLATE_WEB_MM, PLATE_HUB_MM) == (prm.plate_web_mm, prm.plate_hub_mm)
+
+
+def _assert_depth_is_signed_distance(plate, mesh, rng) -> None:
+    """`plate.depth` against the signed distance to `mesh`, on points scattered through
+    and around the plate."""
+    import trimesh
+
+    o = plate.outline
+    allp = np.concatenate(o.polygons)
+    xy = rng.uniform(allp.min(axis=0) - 0.5, allp.max(axis=0) + 0.5, size=(3000, 2))
+    u = rng.uniform(-plate.half - 0.5, plate.half + 0.5, size=3000)
+    z = o.core + xy[:, :1] * o.e1 + xy[:, 1:] * o.e2 + u[:, None] * o.normal
+    sd = trimesh.proximity.signed_distance(mesh, z)
+    got = plate.depth(z)
+    inside = sd > 0.02
+    outside = sd < -0.02
+    assert inside.sum() > 100 and outside.sum() > 100
+    assert np.all(got[inside] > 0) and np.all(~(got[outside] > 0))
+    # the rim is an offset polygon resampled at 0.05 mm: depth within 0.03 mm
+    assert np.max(np.abs(got[inside] - sd[inside])) < 0.03
 
 
 def test_plate_depth_is_the_printed_plates_signed_distance(synth_1r1t_dir):
-    """`Plate.depth` (the search's plate test) against the plate solid geometry prints,
-    on points scattered through and around each band's plate."""
-    import trimesh
+    """`Plate.depth` (the search's plate test) against the plate solid geometry prints."""
+    from synth.undercut import CLEARANCE_MM
 
     mech = load_mechanism(synth_1r1t_dir)
     rng = np.random.default_rng(1)
     for ps in pair_samples(mech, 360):
-        plate = band_plate(ps)
-        mesh = _printed_plate(ps)
-        o = plate.outline
-        allp = np.concatenate(o.polygons)
-        xy = rng.uniform(allp.min(axis=0) - 0.5, allp.max(axis=0) + 0.5, size=(3000, 2))
-        u = rng.uniform(-plate.half - 0.5, plate.half + 0.5, size=3000)
-        z = o.core + xy[:, :1] * o.e1 + xy[:, 1:] * o.e2 + u[:, None] * o.normal
-        sd = trimesh.proximity.signed_distance(mesh, z)
-        got = plate.depth(z)
-        inside = sd > 0.02
-        outside = sd < -0.02
-        assert inside.sum() > 100 and outside.sum() > 100
-        assert np.all(got[inside] > 0) and np.all(~(got[outside] > 0))
-        # the rim is an offset polygon resampled at 0.05 mm: depth within 0.03 mm
-        assert np.max(np.abs(got[inside] - sd[inside])) < 0.03
+        _assert_depth_is_signed_distance(band_plate(ps), _printed_plate(ps), rng)
+        # as the carve sees it (the search's test): grown by the clearance
+        grown = band_plate(ps, grow=CLEARANCE_MM)
+        _assert_depth_is_signed_distance(grown, _printed_plate(ps, CLEARANCE_MM), rng)
+
+
+def _round_band(r_mm: float = 15.0, n: int = 360) -> PairSamples:
+    """A planar circular band of radius r_mm at z = 10 mm, n2 towards its centre: a loop
+    wide enough for the plate's ring web to open (the synthesized 1R1T loops are too
+    narrow)."""
+    a = 2 * np.pi * np.arange(n) / n
+    c2 = np.stack([r_mm * np.cos(a), r_mm * np.sin(a), np.full(n, 10.0)], -1)
+    n2 = -np.stack([np.cos(a), np.sin(a), np.zeros(n)], -1)
+    t2 = np.stack([-np.sin(a), np.cos(a), np.zeros(n)], -1)
+    return PairSamples(
+        t=np.arange(n) / n, c2=c2, n2=n2, t2=t2, c1=c2, n1=n2, t1=t2, p=c2, n=n2,
+        z_band=(9.0, 11.0),
+    )  # fmt: skip
+
+
+def test_web_plate_is_a_ring_with_hub_and_ribs_as_printed():
+    import trimesh
+
+    from synth.geometry.parts import GeometryParams, plate_solid, plate_web
+    from synth.geometry.sweeps import plate_outline
+    from synth.undercut import Plate
+
+    prm = GeometryParams()
+    ps = _round_band()
+    rng = np.random.default_rng(2)
+    for ribs in ((), (0.0, 120.0, 240.0)):
+        o = plate_outline(ps, RIDGE_ALONG_MM, web=plate_web(prm, ribs))
+        plate = Plate(o)
+        solid, _, _ = plate_solid(ps, prm, ribs_deg=ribs)
+        m = solid.to_mesh()
+        mesh = trimesh.Trimesh(np.asarray(m.vert_properties)[:, :3], np.asarray(m.tri_verts))
+        assert mesh.is_watertight
+        _assert_depth_is_signed_distance(plate, mesh, rng)
+        # ridge base at r = 15 − 2.4: the ring spans r ∈ [12.6 − 2.0, 12.6 + 0.3]; the
+        # hub r < 3.5; between them only the ribs
+        def at(r, deg, o=o):
+            q = np.radians(deg)
+            return o.core + r * (np.cos(q) * o.e1 + np.sin(q) * o.e2)
+
+        assert plate.depth(at(11.5, 45.0)) > 0 and plate.depth(at(2.0, 45.0)) > 0
+        assert not plate.depth(at(7.0, 60.0)) > 0
+        assert (plate.depth(at(7.0, 0.0)) > 0) == bool(ribs)
+    # the search's plate is the ring and hub without ribs
+    assert len(band_plate(ps).outline.polygons) == 3  # ring (outer, hole) and hub
 
 
 def test_carve_depth_matches_a_pose_by_pose_measurement(synth_1r1t_dir):
     mech = load_mechanism(synth_1r1t_dir)
     n = 120
     depth = carve_depth(mech, n)
-    k = depth.shape[0]
     rng = np.random.default_rng(0)
-    for _ in range(6):
-        kd, kr, j = int(rng.integers(k)), int(rng.integers(k)), int(rng.integers(n))
-        ref = _brute_depth(mech, kd, kr, j, n)
+    # six contacts where the measure is near its threshold (within 1 mm), two anywhere
+    near = np.argwhere(depth > -1.0)
+    picks = [tuple(near[i]) for i in rng.choice(len(near), size=6, replace=False)]
+    picks += [tuple(int(rng.integers(m)) for m in depth.shape) for _ in range(2)]
+    compared = 0
+    for kd, kr, j in picks:
+        ref = _brute_depth(mech, int(kd), int(kr), int(j), n)
         got = depth[kd, kr, j]
-        if np.isfinite(ref) or np.isfinite(got):
-            # The crest samples differ (N vs 4N): nearest-sample error ≤ ~0.1 mm here.
+        # The measure is used by its sign against the tolerance: compared where either is
+        # within 1 mm of the surface (far outside the section the ellipse formula is no
+        # distance, and the nearest crest samples of N and 4N samples differ by more).
+        # Nearest-sample error ≤ ~0.1 mm there.
+        if max(ref, got) > -1.0:
             assert abs(ref - got) < 0.15, (kd, kr, j, ref, got)
+            compared += 1
+    assert compared >= 6
 
 
 def test_mechanism_json_reports_the_carved_closure(synth_1r1t_dir):
@@ -177,5 +248,59 @@ def test_search_cross_band_masks_agree_with_the_reported_carve(synth_1r1t_dir):
             assert np.array_equal(cross.mask(a, 0, b, 0), expect), (a, b)
     # the own-ridge mask of the search is the diagonal of the same measurement
     for a in range(k):
-        own = own_band_alive(ps[a].c1, ps[a].c2, ps[a].n2, ps[a].t2, g)
+        own = own_band_alive(ps[a].c1, ps[a].n1, ps[a].c2, ps[a].n2, ps[a].t2, g)
         assert np.array_equal(own, depth[a, a] <= TOLERANCE_MM)
+
+
+@pytest.fixture(scope="module")
+def wide_loops_1r(tmp_path_factory):
+    """A real carve-aware 1R synthesis at 20 mm per unit with loops up to 2π units: plates
+    wide enough that their ring web opens."""
+    from dataclasses import replace
+
+    from synth.search import SearchSettings, carve_aware_settings
+
+    s = carve_aware_settings(SearchSettings(dx_values=(5.0,), unit_mm=20.0, workers=2, seed=0))
+    cand = replace(s.candidate, arm_min_mm=6.0, length_min=np.pi / 2, length_max=2 * np.pi)
+    settings = replace(s, candidate=cand)
+    out = tmp_path_factory.mktemp("wide") / "1r"
+    synthesize_example("fig11_nonuniform_1r", settings, out)
+    return load_mechanism(out)
+
+
+def test_ribs_keep_every_engaged_contact_the_ring_keeps(wide_loops_1r):
+    # choose_ribs places each plate's ribs where no engaged driver contact passes: with
+    # the ribs in the plate (Plate.depth, an independent point test), no engaged contact
+    # is lost that the ring and hub alone kept
+    from synth.geometry.parts import GeometryParams, choose_ribs, plate_anchor, plate_web
+    from synth.geometry.sweeps import plate_outline
+    from synth.undercut import CLEARANCE_MM, Plate, probe
+
+    mech, prm = wide_loops_1r, GeometryParams()
+    c = CLEARANCE_MM
+    pairs = pair_samples(mech, 360)
+    ribs, report = choose_ribs(mech, pairs, prm)
+    assert len(ribs) == len(pairs) and all(ribs)
+    opened = 0
+    g = np.linalg.inv(relative_poses(mech, np.arange(360) / 360))
+    for k, ps in enumerate(pairs):
+        ring = band_plate(ps, grow=c)  # as the carve sees it: grown by the clearance
+        opened += len(band_plate(ps).outline.polygons) > 1
+        web = plate_web(prm, ribs[k])
+        with_ribs = Plate(plate_outline(ps, RIDGE_ALONG_MM, c, web=web), ring.half * 2)
+        assert report[k]["contact_hits"] == [0] * len(ribs[k]), report[k]
+        for kd, drv in enumerate(pairs):
+            alive = np.asarray(mech["metrics"]["carved"]["alive"][kd], bool)
+            q = probe(drv.c1[alive], drv.n1[alive])
+            z = np.einsum("tab,jb->tja", g[:, :3, :3], q) + g[:, None, :3, 3]
+            if kd == k:  # the designed touch and its neighbours are on the ridge
+                j = np.flatnonzero(alive)
+                dt = np.abs(np.arange(360)[:, None] - j[None, :])
+                z = z[np.minimum(dt, 360 - dt) > 2]
+            kept = ~(ring.depth(z) > TOLERANCE_MM)
+            assert not (with_ribs.depth(z)[kept] > TOLERANCE_MM).any(), (k, kd)
+        # the connectors leave the plate at the joint axis, in the plate's plane
+        a = plate_anchor(ring.outline.core, ring.outline.normal, "1R")
+        assert a[0] == a[1] == 0.0
+        assert abs((a - ring.outline.core) @ ring.outline.normal) < 1e-9
+    assert opened >= 1  # at least one plate is a ring, not a filled slab

@@ -56,6 +56,15 @@ class GeometryParams:
     ridge_along_mm: float = 2.4  # half-ellipse semi-axis on −n (major axis)
     ridge_across_mm: float = 1.4  # half-ellipse semi-axis across the ridge
     plate_thickness_mm: float = 2.4
+    # The plate is a ring web, not a filled slab: a filled plate's faces sweep through
+    # driver contacts of other times on wide loops (fig11 at 20 mm/unit: a further 15-27 %
+    # of each pair's contacts lost; a 2 mm ring 0-12 %). Ribs join the ring to a hub at the
+    # plate's core (connectors, post), at angles the engaged contacts do not pass.
+    # plate_web_mm = 0: a filled plate.
+    plate_web_mm: float = 2.0  # ring width inside the ridge-base line
+    plate_hub_mm: float = 3.5  # hub radius (the post is 3 mm)
+    plate_rib_mm: float = 2.4  # rib width
+    plate_ribs: int = 3  # ribs per plate, at most
     band_depth_mm: float = 4.0  # driver rectangle, behind the contact (−n1)
     # driver rectangle past the contact (+n1). 0: the band's face passes through c1 and the
     # carve leaves only the clearance groove of the crest. A 1.2 mm lip (a groove around
@@ -213,8 +222,14 @@ class FollowerPlan:
     carve: Pieces
     plate_normal: list[np.ndarray]
     plate_core: list[np.ndarray]
+    plate_anchor: list[np.ndarray]  # where each plate's connectors leave it (plate_anchor)
     info: dict[str, Any]
     carve_spans: list[tuple[int, int, int, int, int]]  # (carve piece, pair, i0, i1, N)
+
+
+def plate_web(prm: GeometryParams, ribs_deg: tuple[float, ...] = ()) -> sweeps.PlateWeb:
+    """The plate opening of `prm` with ribs at `ribs_deg`."""
+    return sweeps.PlateWeb(prm.plate_web_mm, prm.plate_hub_mm, prm.plate_rib_mm, ribs_deg)
 
 
 def plate_solid(
@@ -222,12 +237,15 @@ def plate_solid(
     prm: GeometryParams,
     grow: float = 0.0,
     simplify: float = 0.0,
+    ribs_deg: tuple[float, ...] = (),
 ) -> tuple[m3.Manifold, list[np.ndarray], sweeps.PlateOutline]:
-    """The plate filling band k's ridge loop (`sweeps.plate_outline`, grown by `grow`),
-    extruded to `plate_thickness_mm` (+2·grow) centred on the band's plane. Also returns
-    the plate's convex pieces (triangle prisms of its triangulation), for the carve, and
-    the outline."""
-    out = sweeps.plate_outline(ps, prm.ridge_along_mm, grow, simplify)
+    """Band k's plate (`sweeps.plate_outline`: ring web, hub and ribs at `ribs_deg`, grown
+    by `grow`), extruded to `plate_thickness_mm` (+2·grow) centred on the band's plane.
+    Also returns the plate's convex pieces (triangle prisms of its triangulation), for the
+    carve, and the outline."""
+    out = sweeps.plate_outline(
+        ps, prm.ridge_along_mm, grow, simplify, plate_web(prm, ribs_deg)
+    )
     e1, e2, pn, core = out.e1, out.e2, out.normal, out.core
     h = 0.5 * prm.plate_thickness_mm + grow
     rot = np.column_stack([e1, e2, pn, core - h * pn])  # local (x, y, z) → follower frame
@@ -240,10 +258,191 @@ def plate_solid(
     return solid, prisms, out
 
 
+def plate_anchor(core: np.ndarray, pn: np.ndarray, cls: str) -> np.ndarray:
+    """Where a plate's connectors leave it for the joint. 1R/1R1T: the point where the
+    joint axis (z) pierces the plate's plane, so that the connector runs inside the plate's
+    plane to the axis and then along it (a segment on the axis sweeps nothing while the
+    follower turns and slides; the earlier route, level from the core to 0.3 of its radius,
+    swept a disc at the core's height and cut a driver band into 14 pieces on fig11 at
+    20 mm/unit). Where the plane is too steep for that (|n_z| < 0.5) and for 3R: 0.3 of
+    the core's distance from the axis, at the core's height."""
+    if cls in ("1R", "1R1T") and abs(pn[2]) >= 0.5:
+        z = core[2] + (pn[0] * core[0] + pn[1] * core[1]) / pn[2]
+        return np.array([0.0, 0.0, z])
+    return np.array([0.3 * core[0], 0.3 * core[1], core[2]])
+
+
+def web_past_crest(ps: PairSamples, prm: GeometryParams, pn: np.ndarray, core: np.ndarray) -> float:
+    """Fraction of band `ps`'s samples where the web that joins the ridge to its plate
+    (the ridge centre projected on the plate's plane, ± half the plate's thickness) reaches
+    past the crest's tangent plane (u < 0 along n2): there the web's hull can cover the
+    band's own c2, and the carve then takes the designed driver contact away. A band far
+    from planar (its ridge several mm off its plate's plane, with n2 tilted out of it)
+    shows this; synthesis does not count the webs (`synth.undercut`)."""
+    a, hh = prm.ridge_along_mm, 0.5 * prm.plate_thickness_mm
+    n2 = sweeps.ridge_frames(ps)[0]
+    off = (ps.c2 + a * n2 - core) @ pn  # ridge centre's height over the plane
+    d = n2 @ pn
+    # u (depth along n2 from the crest) of the nearer of the two slab points
+    u = a - off * d - hh * np.abs(d)
+    return float(np.mean(u < 0.0))
+
+
+def _engaged(mech: dict[str, Any], k: int, n: int) -> np.ndarray:
+    """(n,) bool: which of pair k's contacts the printed driver keeps
+    (`metrics.carved.alive` at the synthesis sampling, all when it is absent)."""
+    alive = (mech.get("metrics") or {}).get("carved", {}).get("alive")
+    if alive is None:
+        return np.ones(n, bool)
+    a = np.asarray(alive[k], bool)
+    return a[np.round(np.arange(n) * len(a) / n).astype(int) % len(a)]
+
+
+def _traces(
+    mech: dict[str, Any], pairs: list[PairSamples], prm: GeometryParams, poses: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Follower-frame paths of the driver over the period: (engaged contacts' probes
+    c1_j − c·n1_j, where the carved surface lies (`synth.undercut.probe`), not within 2
+    samples of their own time; points of the band bodies, a 5 × 7 section grid at every
+    3rd sample, at every 2nd pose)."""
+    t = np.arange(poses) / poses
+    g = np.linalg.inv(relative_poses(mech, t))  # driver frame → follower frame
+    zs, bs = [np.zeros((0, 3))], [np.zeros((0, 3))]
+    for k, ps in enumerate(pairs):
+        n = len(ps.c1)
+        j = np.flatnonzero(_engaged(mech, k, n))
+        if j.size:
+            q = ps.c1[j] - prm.clearance_mm * ps.n1[j]
+            z = np.einsum("tab,jb->tja", g[:, :3, :3], q) + g[:, None, :3, 3]
+            dt = np.abs(t[:, None] - j[None, :] / n)
+            zs.append(z[np.minimum(dt, 1.0 - dt) > 2.0 / n])
+        body = _band_section_fill(ps, prm)[::3].reshape(-1, 3)
+        gb = g[::2]
+        zb = np.einsum("tab,jb->tja", gb[:, :3, :3], body) + gb[:, None, :3, 3]
+        bs.append(zb.reshape(-1, 3))
+    return np.concatenate(zs), np.concatenate(bs)
+
+
+def _segment_hits(pts: np.ndarray, a: np.ndarray, b: np.ndarray, r: float) -> int:
+    """How many points lie within r of the segment a–b."""
+    d = b - a
+    s = np.clip((pts - a) @ d / max(float(d @ d), 1e-12), 0.0, 1.0)
+    return int(np.sum(np.linalg.norm(pts - a - s[:, None] * d, axis=1) < r))
+
+
+def choose_ribs(
+    mech: dict[str, Any], pairs: list[PairSamples], prm: GeometryParams, poses: int = 360
+) -> tuple[list[tuple[float, ...]], list[dict[str, Any]]]:
+    """Rib angles per band: where no engaged driver contact, and if possible no driver band,
+    passes through the rib.
+
+    Each engaged contact's probe (where the carved surface lies behind it), taken into the
+    follower frame at `poses` driver angles (not within 2 samples of its own time), traces
+    a path, and so do points of the driver's band bodies (`_traces`). A rib candidate
+    (every 5°, from the hub to the ring) is hit where a trace point lies within the
+    clearance of it (the carve grows it by that), outside the ring and hub (which the
+    synthesis already counts, `synth.undercut`). Ribs: up to `plate_ribs` candidates no
+    contact hits (of those, the ones no band body hits, where there are any): the shortest
+    first, then each the farthest in angle from those chosen (at least 60° apart). Where
+    every candidate is hit: the least hit one, so that the hub stays joined to the ring.
+    Returns the angles and a report per band (with the hits of the connector from the core
+    to its anchor, `plate_anchor`, which the ribs do not cover)."""
+    from matplotlib.path import Path as MplPath
+
+    if prm.plate_web_mm <= 0:
+        return [() for _ in pairs], []
+    contact, body = _traces(mech, pairs, prm, poses)
+    margin = prm.clearance_mm
+    cand = np.arange(0.0, 360.0, 5.0)
+    out: list[tuple[float, ...]] = []
+    report: list[dict[str, Any]] = []
+
+    def in_plane(pts: np.ndarray, o: sweeps.PlateOutline) -> np.ndarray:
+        rel = pts - o.core
+        near = np.abs(rel @ o.normal) < 0.5 * prm.plate_thickness_mm + margin
+        return np.stack([rel[near] @ o.e1, rel[near] @ o.e2], -1)
+
+    def inside(xy: np.ndarray, o: sweeps.PlateOutline) -> np.ndarray:
+        odd = np.zeros(len(xy), bool)
+        for poly in o.polygons:
+            odd ^= MplPath(poly).contains_points(xy)
+        return odd
+
+    for ps in pairs:
+        grown = sweeps.plate_outline(ps, prm.ridge_along_mm, margin, web=plate_web(prm))
+        core, pn = grown.core, grown.normal
+        anchor = plate_anchor(core, pn, str(mech["class"]))
+        rc = prm.connector_radius_mm + margin
+        anchor_hits = {
+            "anchor_contact_hits": _segment_hits(contact, core, anchor, rc),
+            "anchor_band_hits": _segment_hits(body, core, anchor, rc),
+        }
+        if not grown.opened:  # a filled plate (a narrow loop): nothing to join
+            out.append(())
+            report.append({"ribs_deg": [], "filled": True, **anchor_hits})
+            continue
+        filled = sweeps.plate_outline(ps, prm.ridge_along_mm, margin)
+        # trace points beside the ring and hub but inside the filled outline (to which the
+        # ribs are clipped), in the plate's coordinates
+        xy_c, xy_b = in_plane(contact, grown), in_plane(body, grown)
+        xy_c, xy_b = xy_c[inside(xy_c, filled)], xy_b[inside(xy_b, filled)]
+        xy_c, xy_b = xy_c[~inside(xy_c, grown)], xy_b[~inside(xy_b, grown)]
+        w = 0.5 * prm.plate_rib_mm + margin
+
+        def on_rib(xy: np.ndarray, deg: float, w: float = w) -> int:
+            u = np.array([np.cos(np.radians(deg)), np.sin(np.radians(deg))])
+            along, perp = xy @ u, xy @ np.array([-u[1], u[0]])
+            return int(np.sum((along > 0) & (np.abs(perp) < w)))
+
+        hits_c = [on_rib(xy_c, a) for a in cand]
+        hits_b = [on_rib(xy_b, a) for a in cand]
+        length = [
+            sweeps.plate_outline(ps, prm.ridge_along_mm, 0.0, web=plate_web(prm, (a,)))
+            .section.area()
+            for a in cand
+        ]
+        hc, hb, ln = np.array(hits_c), np.array(hits_b), np.array(length)
+        free = np.flatnonzero(hc == 0)
+        if (hb[free] == 0).any():
+            free = free[hb[free] == 0]
+        chosen: list[int] = []
+        if free.size:
+            chosen.append(int(free[np.argmin(ln[free])]))
+            while len(chosen) < prm.plate_ribs:
+                sep = np.min(
+                    [np.abs((cand[free] - cand[c] + 180.0) % 360.0 - 180.0) for c in chosen],
+                    axis=0,
+                )
+                best = int(np.argmax(sep))
+                if sep[best] < 60.0:
+                    break
+                chosen.append(int(free[best]))
+        else:
+            chosen.append(int(np.lexsort((hb, hc))[0]))
+        chosen.sort()
+        out.append(tuple(float(cand[c]) for c in chosen))
+        report.append(
+            {
+                "ribs_deg": list(out[-1]),
+                "filled": False,
+                "free_candidates": int(np.sum(hc == 0)),
+                "contact_hits": [hits_c[c] for c in chosen],
+                "band_hits": [hits_b[c] for c in chosen],
+                **anchor_hits,
+            }
+        )
+    return out, report
+
+
 def plan_follower(
-    pairs: list[PairSamples], cls: str, prm: GeometryParams, motion_translation: tuple[float, float]
+    pairs: list[PairSamples],
+    cls: str,
+    prm: GeometryParams,
+    motion_translation: tuple[float, float],
+    ribs: list[tuple[float, ...]] | None = None,
 ) -> FollowerPlan:
-    """Convex pieces of the follower (before booleans) and of its clearance-grown copy."""
+    """Convex pieces of the follower (before booleans) and of its clearance-grown copy.
+    `ribs`: per band, the plate's rib angles (`choose_ribs`)."""
     c = prm.clearance_mm
     a, b = prm.ridge_along_mm, prm.ridge_across_mm
     pieces, carve = Pieces(), Pieces()
@@ -253,7 +452,8 @@ def plan_follower(
     for k, ps in enumerate(pairs):
         n = len(ps.c2)
         sec = sweeps.ridge_section_points(ps, slice(None), a, b)
-        plate, _, outline = plate_solid(ps, prm)
+        rb_k = ribs[k] if ribs is not None else ()
+        plate, _, outline = plate_solid(ps, prm, ribs_deg=rb_k)
         pn, core = outline.normal, outline.core
         plates.append(plate)
         # web: the ridge's base joined to the plate slab, wherever the band leaves its
@@ -291,20 +491,18 @@ def plan_follower(
                 np.concatenate([secg[idx].reshape(-1, 3), slabg[idx].reshape(-1, 3)]),
                 f"ridge{k}",
             )
-        _, prisms, _ = plate_solid(ps, prm, grow=c + 0.05, simplify=0.05)
+        _, prisms, _ = plate_solid(ps, prm, grow=c + 0.05, simplify=0.05, ribs_deg=rb_k)
         carve.add(prisms, f"plate{k}")
         pns.append(pn)
         cores.append(core)
     order = np.argsort([cc[2] for cc in cores])
+    anchors = [plate_anchor(cc, nn, cls) for cc, nn in zip(cores, pns, strict=True)]
     r = prm.connector_radius_mm
     conn: list[np.ndarray] = []
-    # consecutive plates (sorted by height) joined by a three-segment polyline that leaves
-    # each core towards the joint axis
+    # consecutive plates (sorted by height) joined by a three-segment polyline: from each
+    # core to its anchor (plate_anchor), between the anchors
     for ia, ib in zip(order[:-1], order[1:], strict=True):
-        ca, cb = cores[ia], cores[ib]
-        pa = np.array([0.3 * ca[0], 0.3 * ca[1], ca[2]])
-        pb = np.array([0.3 * cb[0], 0.3 * cb[1], cb[2]])
-        conn += thick_polyline(np.array([ca, pa, pb, cb]), r)
+        conn += thick_polyline(np.array([cores[ia], anchors[ia], anchors[ib], cores[ib]]), r)
     zlo = min(float(ps.c2[:, 2].min()) for ps in pairs) - a - prm.plate_thickness_mm
     bottom = cores[order[0]]
     joint: list[np.ndarray] = []
@@ -320,14 +518,7 @@ def plan_follower(
         u = bottom[:2] / max(float(np.linalg.norm(bottom[:2])), 1e-9)
         rw = 0.5 * (rb + 0.5 * prm.joint_pin_d_mm + prm.clearance_mm)
         conn += thick_polyline(
-            np.array(
-                [
-                    bottom,
-                    [0.3 * bottom[0], 0.3 * bottom[1], bottom[2]],
-                    [rw * u[0], rw * u[1], z1 - 1.0],
-                ]
-            ),
-            r,
+            np.array([bottom, anchors[order[0]], [rw * u[0], rw * u[1], z1 - 1.0]]), r
         )
         info.update(
             {
@@ -343,9 +534,7 @@ def plan_follower(
     else:
         rs = prm.joint_ball_d_mm / 2 + prm.clearance_mm + prm.wall_mm + 1.0
         joint.append(_sphere_pts(np.zeros(3), rs, 24))
-        conn += thick_polyline(
-            np.array([bottom, [0.3 * bottom[0], 0.3 * bottom[1], bottom[2]], [0, 0, 0]]), r
-        )
+        conn += thick_polyline(np.array([bottom, anchors[order[0]], [0, 0, 0]]), r)
         info.update(
             {
                 "center": [0, 0, 0],
@@ -359,7 +548,7 @@ def plan_follower(
     pieces.add(joint, "joint")
     carve.add([dilate(p, c) for p in conn], "connector")
     carve.add([dilate(p, c) for p in joint], "joint")
-    return FollowerPlan(pieces, plates, carve, pns, cores, info, spans)
+    return FollowerPlan(pieces, plates, carve, pns, cores, anchors, info, spans)
 
 
 def follower_joint_cut(
@@ -876,17 +1065,23 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     pairs = pair_samples(mech, prm.samples)
     d_x = float(mech["driver"]["axis_point"][0])
     tr = mech["motion"].get("translation_mm") or [0.0]
-    plan = plan_follower(pairs, cls, prm, (float(min(tr)), float(max(tr))))
+    ribs, rib_report = choose_ribs(mech, pairs, prm)
+    plan = plan_follower(pairs, cls, prm, (float(min(tr)), float(max(tr))), ribs)
+    timings["ribs_s"] = time.perf_counter() - t0
 
     # follower: ridges ∪ webs ∪ plates ∪ connectors ∪ joint ∪ post ∪ pad, then the joint
     # cut and the pad's holes
     top = int(np.argmax([c[2] for c in plan.plate_core]))
     core_top = plan.plate_core[top]
+    anchor_top = plan.plate_anchor[top]
     side_f = 1.25 * prm.tag_follower_mm + 12.0  # quiet zone + room for four M3 holes
     pad_z = max(float(ps.c2[:, 2].max()) for ps in pairs) + prm.ridge_along_mm + 8.0
-    pad_c = np.array([core_top[0], core_top[1], pad_z])
+    # 1R/1R1T: the post rises on the joint axis from the top plate's anchor (it sweeps
+    # nothing there); 3R: from the top plate's core
+    foot = anchor_top if cls in ("1R", "1R1T") and anchor_top[0] == 0.0 else core_top
+    pad_c = np.array([foot[0], foot[1], pad_z])
     tag_f_pose = tag_pad_pose(pad_c, (0, 0, 1))
-    post = thick_polyline(np.array([core_top, pad_c - [0, 0, 2.0]]), 3.0)
+    post = thick_polyline(np.array([core_top, foot, pad_c - [0, 0, 2.0]]), 3.0)
     pad = pad_points(tag_f_pose, side_f, 3.0)
     plan.pieces.add(post, "post")
     plan.pieces.add(pad, "pad")
@@ -968,6 +1163,12 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
             "theta_deg": sweeps._THETA_DEG.tolist(),
         },
         "plate_thickness_mm": prm.plate_thickness_mm,
+        "plate_web": {
+            "web_mm": prm.plate_web_mm,
+            "hub_mm": prm.plate_hub_mm,
+            "rib_mm": prm.plate_rib_mm,
+            "bands": rib_report,
+        },
         "driver_band": {
             "section": "rectangle",
             "depth_mm": prm.band_depth_mm,
@@ -986,6 +1187,9 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
                 "z_band": list(ps.z_band),
                 "plate_normal": plan.plate_normal[k].tolist(),
                 "plate_core": plan.plate_core[k].tolist(),
+                "web_past_crest_fraction": web_past_crest(
+                    ps, prm, plan.plate_normal[k], plan.plate_core[k]
+                ),
                 "samples": prm.samples,
             }
             for k, ps in enumerate(pairs)

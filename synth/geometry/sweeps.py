@@ -83,11 +83,18 @@ PLATE_RIM_MM = 0.3
 
 @dataclass(frozen=True)
 class PlateOutline:
-    """A band's plate: the loop of ridge-base centres projected on the band's best-fit
-    plane, filled with the non-zero rule, offset by `PLATE_RIM_MM` (+grow); follower frame.
-    `polygons` are the filled region's contours in plane coordinates (x along e1, y along
-    e2, origin at `core`), as manifold3d returns them: outer contours and holes that do
-    not cross, so a point is inside where it is inside an odd number of them."""
+    """A band's plate, in the band's best-fit plane (follower frame).
+
+    The loop of ridge-base centres, projected on the plane and filled with the non-zero
+    rule, is the band's *fill*. A filled plate (`web_mm` = 0) is the fill offset by
+    `PLATE_RIM_MM` (+grow). A web plate is the ring between that outline and the fill
+    shrunk by `web_mm` (+grow), a hub disc of `hub_mm` radius at the core (where the
+    connectors and the post attach) and straight ribs from the hub to the ring at the
+    angles `ribs_deg` (in the plane, from e1 towards e2); a loop too narrow to leave a hole
+    stays a filled plate. `polygons` are the region's
+    contours in plane coordinates (x along e1, y along e2, origin at `core`), as
+    manifold3d returns them: outer contours and holes that do not cross, so a point is
+    inside where it is inside an odd number of them."""
 
     core: np.ndarray  # (3,) centroid of the ridge base
     normal: np.ndarray  # (3,) unit, +z side
@@ -95,6 +102,17 @@ class PlateOutline:
     e2: np.ndarray
     section: m3.CrossSection
     polygons: list[np.ndarray]  # (M,2) each
+    opened: bool = False  # a ring web with hub (and ribs), not a filled plate
+
+
+@dataclass(frozen=True)
+class PlateWeb:
+    """How a band's plate is opened (mm, degrees); `web_mm` = 0: a filled plate."""
+
+    web_mm: float = 0.0  # ring width inside the ridge-base line
+    hub_mm: float = 0.0  # hub disc radius at the core
+    rib_mm: float = 2.4  # rib width
+    ribs_deg: tuple[float, ...] = ()
 
 
 def plane_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -114,8 +132,23 @@ def plate_plane(base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return pn, core
 
 
+def _disc(r: float, n: int = 32) -> m3.CrossSection:
+    return m3.CrossSection.circle(r, n)
+
+
+def rib_section(angle_deg: float, width_mm: float, length_mm: float) -> m3.CrossSection:
+    """A rib from the plane's origin along `angle_deg`, `width_mm` wide, `length_mm` long."""
+    h = 0.5 * width_mm
+    rect = m3.CrossSection.square((length_mm, 2 * h)).translate((0.0, -h))
+    return rect.rotate(angle_deg)
+
+
 def plate_outline(
-    ps: PairSamples, along_mm: float, grow: float = 0.0, simplify: float = 0.0
+    ps: PairSamples,
+    along_mm: float,
+    grow: float = 0.0,
+    simplify: float = 0.0,
+    web: PlateWeb = PlateWeb(),
 ) -> PlateOutline:
     """The outline of band `ps`'s plate (see `PlateOutline`), grown by `grow` mm."""
     base = ps.c2 + along_mm * ridge_frames(ps)[0]
@@ -123,12 +156,34 @@ def plate_outline(
     e1, e2 = plane_basis(pn)
     rel = base - core
     poly = np.stack([rel @ e1, rel @ e2], -1)
-    cs = m3.CrossSection.non_zero([poly])  # self-overlapping loops fill, either winding
-    cs = cs.offset(PLATE_RIM_MM + grow, m3.JoinType.Round, quality=16)
+    fill = m3.CrossSection.non_zero([poly])  # self-overlapping loops fill, either winding
+    cs = fill.offset(PLATE_RIM_MM + grow, m3.JoinType.Round, quality=16)
+    opened = False
+    # Only a loop wide enough to leave a hole, and whose core (where the connectors and the
+    # post attach) lies inside it, is opened; a narrow one (a hairpin) stays a filled
+    # plate. Decided on the ungrown loop, so that a grown copy has the same hub and ribs.
+    if (
+        web.web_mm > 0
+        and not fill.offset(-web.web_mm, m3.JoinType.Round, quality=16).is_empty()
+        and (fill ^ _disc(0.05, 8)).area() > 0.0
+    ):
+        opened = True
+        hole = fill.offset(-(web.web_mm + grow), m3.JoinType.Round, quality=16)
+        inner = m3.CrossSection()
+        if web.hub_mm > 0:
+            inner = _disc(web.hub_mm + grow)
+        if web.ribs_deg:
+            reach = float(np.linalg.norm(poly, axis=1).max()) + 2.0
+            ribs = [rib_section(a, web.rib_mm + 2 * grow, reach) for a in web.ribs_deg]
+            inner = inner + m3.CrossSection.batch_boolean(ribs, m3.OpType.Add)
+        # hub and ribs clipped to the filled outline: nothing of the web leaves the plate
+        # a filled plate would be (a rib across a concave stretch of the loop, or a hub
+        # wider than a small loop, would cut through the ridge's crest)
+        cs = (cs - hole) + (inner ^ cs)
     if simplify > 0:
         cs = cs.simplify(simplify)
     polys = [np.asarray(p, float) for p in cs.to_polygons()]
-    return PlateOutline(core, pn, e1, e2, cs, polys)
+    return PlateOutline(core, pn, e1, e2, cs, polys, opened)
 
 
 def driver_frames(ps: PairSamples) -> tuple[np.ndarray, np.ndarray]:
