@@ -277,9 +277,10 @@ def _half_ellipse_sd(u: np.ndarray, v: np.ndarray, a: float, b: float) -> np.nda
 
 
 def tile_points(tile: Tile, nx: int = 3, ny: int = 3) -> np.ndarray:
-    """Grid of points on a tile's top face (driver frame, mm), x-major."""
-    gx = np.linspace(-tile.half[0], tile.half[0], nx)
-    gy = np.linspace(-tile.half[1], tile.half[1], ny)
+    """Grid of points on a tile's top face (driver frame, mm), x-major; a 1-point axis
+    takes the face's centre (np.linspace would give its first edge)."""
+    gx = np.linspace(-tile.half[0], tile.half[0], nx) if nx > 1 else np.zeros(1)
+    gy = np.linspace(-tile.half[1], tile.half[1], ny) if ny > 1 else np.zeros(1)
     x, y = np.meshgrid(gx, gy, indexing="ij")
     loc = np.stack([x.ravel(), y.ravel(), np.full(x.size, tile.half[2])], axis=1)
     return tile.center + loc @ tile.rot.T

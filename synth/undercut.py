@@ -100,7 +100,11 @@ def band_plate(ps: PairSamples, along_mm: float = RIDGE_ALONG_MM, grow: float = 
     """The plate `mpcmech geometry` joins band `ps`'s ridge loop with (ring and hub; the
     ribs are placed where no engaged contact passes), grown by `grow` mm."""
     web = PlateWeb(PLATE_WEB_MM, PLATE_HUB_MM)
-    return Plate(plate_outline(ps, along_mm, grow, web=web), PLATE_THICKNESS_MM + 2 * grow)
+    keep = (0.5 * PLATE_THICKNESS_MM, RIDGE_ACROSS_MM)
+    return Plate(
+        plate_outline(ps, along_mm, grow, web=web, crest_keepout_mm=keep),
+        PLATE_THICKNESS_MM + 2 * grow,
+    )
 
 
 def probe(c1: np.ndarray, n1: np.ndarray, clearance_mm: float = CLEARANCE_MM) -> np.ndarray:

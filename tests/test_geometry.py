@@ -248,3 +248,86 @@ def test_flat_shell_pinched_at_a_vertex_is_dropped_and_the_body_kept():
     small = trimesh.creation.box((1.0, 1.0, 1.0)).apply_translation((20.0, 0.0, 0.0))
     two = trimesh.util.concatenate([box, small])
     assert export.drop_flat_shells(two)[1] == 0
+
+
+def _crown_band(n: int = 180, r_mm: float = 15.0, h_mm: float = 5.0, tilt_deg: float = 45.0):
+    """A band far from planar: a circle of radius r_mm whose height swings ±h_mm twice a
+    turn, n2 towards the axis tilted tilt_deg up (as on fig11 at 20 mm/unit, whose ridges
+    lie up to 8 mm off their plate's plane)."""
+    from synth.mechanism_io import PairSamples
+
+    a = 2 * np.pi * np.arange(n) / n
+    c2 = np.stack([r_mm * np.cos(a), r_mm * np.sin(a), 10.0 + h_mm * np.cos(2 * a)], -1)
+    t2 = np.gradient(c2, axis=0)
+    t2 /= np.linalg.norm(t2, axis=1, keepdims=True)
+    radial = np.stack([np.cos(a), np.sin(a), np.zeros(n)], -1)
+    b = np.radians(tilt_deg)
+    n2 = -np.cos(b) * radial + np.sin(b) * np.array([0.0, 0.0, 1.0])
+    n2 -= np.sum(n2 * t2, axis=1, keepdims=True) * t2
+    n2 /= np.linalg.norm(n2, axis=1, keepdims=True)
+    return PairSamples(
+        t=np.arange(n) / n, c2=c2, n2=n2, t2=t2, c1=c2, n1=n2, t1=t2, p=c2, n=n2,
+        z_band=(4.0, 16.0),
+    )  # fmt: skip
+
+
+def _crest_covered(solid, ps) -> np.ndarray:
+    out = np.zeros(len(ps.c2), bool)
+    for i in range(len(ps.c2)):
+        h = solid.ray_cast(tuple(ps.c2[i] - ps.n2[i]), tuple(ps.c2[i] + ps.n2[i]))
+        out[i] = (not h) or abs(2.0 * h[0].distance - 1.0) > 0.05
+    return out
+
+
+def test_webs_stay_behind_the_crest_of_a_band_far_from_planar():
+    from synth.geometry.parts import (
+        GeometryParams,
+        plan_follower,
+        union,
+        web_past_crest_mask,
+    )
+
+    ps = _crown_band()
+    covered = {}
+    for on in (False, True):
+        prm = GeometryParams(samples=len(ps.c2), web_behind_crest=on)
+        plan = plan_follower([ps], "1R", prm, (0.0, 0.0), [()])
+        covered[on] = _crest_covered(union([plan.pieces.solid(), *plan.plates]), ps)
+        if not on:
+            # the section model says where webs everywhere cover the crest
+            mask = web_past_crest_mask(ps, prm, plan.plate_normal[0], plan.plate_core[0])
+            assert np.mean(mask == covered[on]) >= 0.95
+        else:
+            assert 0.3 < plan.web_fraction[0] < 1.0
+    assert covered[False].mean() > 0.1
+    assert not covered[True].any()
+
+
+def _inside(solid, pts: np.ndarray) -> np.ndarray:
+    import manifold3d as m3
+
+    cube = m3.Manifold.cube((0.004, 0.004, 0.004), True)
+    return np.array([(solid ^ cube.translate(tuple(p))).volume() > 0 for p in pts])
+
+
+def test_plate_keeps_off_the_crests_and_its_grown_copy_holds_it_dilated(monkeypatch):
+    # a band whose crest faces almost along its plate's normal: the plate's rim, the ridge
+    # base projected on the plane, passes the crest where the band crosses the plane
+    import synth.geometry.parts as parts
+
+    ps = _crown_band(h_mm=5.0, tilt_deg=85.0)
+    prm = parts.GeometryParams(samples=len(ps.c2))
+    outside = ps.c2 - 0.06 * ps.n2  # just beyond each crest
+    plate, _, _ = parts.plate_solid(ps, prm)
+    assert not _inside(plate, outside).any()
+    grown, _, _ = parts.plate_solid(ps, prm, grow=prm.clearance_mm)
+    mesh = trimesh.Trimesh(
+        np.asarray(plate.to_mesh().vert_properties)[:, :3], np.asarray(plate.to_mesh().tri_verts)
+    )
+    idx = np.random.default_rng(0).choice(len(mesh.vertices), 300, replace=False)
+    moved = mesh.vertices[idx] + 0.9 * prm.clearance_mm * mesh.vertex_normals[idx]
+    assert _inside(grown, moved).all()  # the carve's plate holds the follower's, dilated
+    with monkeypatch.context() as mp:
+        mp.setattr(parts, "crest_keepout", lambda prm: (0.0, 0.0))
+        bare, _, _ = parts.plate_solid(ps, prm)
+    assert _inside(bare, outside).mean() > 0.1

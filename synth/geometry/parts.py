@@ -65,6 +65,11 @@ class GeometryParams:
     plate_hub_mm: float = 3.5  # hub radius (the post is 3 mm)
     plate_rib_mm: float = 2.4  # rib width
     plate_ribs: int = 3  # ribs per plate, at most
+    # Where a band leaves its plate's plane with n2 tilted out of it, the web that joins the
+    # ridge to the plate can pass the crest and cover c2 (fig11 at 20 mm/unit: 21-33 % of
+    # each band's crest samples; `web_past_crest_mask`). True: a sample's web is built only
+    # where it stays behind the crest's tangent (`web_behind_crest`).
+    web_behind_crest: bool = True
     band_depth_mm: float = 4.0  # driver rectangle, behind the contact (−n1)
     # driver rectangle past the contact (+n1). 0: the band's face passes through c1 and the
     # carve leaves only the clearance groove of the crest. A 1.2 mm lip (a groove around
@@ -225,6 +230,12 @@ class FollowerPlan:
     plate_anchor: list[np.ndarray]  # where each plate's connectors leave it (plate_anchor)
     info: dict[str, Any]
     carve_spans: list[tuple[int, int, int, int, int]]  # (carve piece, pair, i0, i1, N)
+    web_fraction: list[float] = field(default_factory=list)  # per band (web_behind_crest)
+
+
+def crest_keepout(prm: GeometryParams) -> tuple[float, float]:
+    """`sweeps.plate_outline`'s crest keep-out for `prm`'s plate and ridge."""
+    return (0.5 * prm.plate_thickness_mm, prm.ridge_across_mm)
 
 
 def plate_web(prm: GeometryParams, ribs_deg: tuple[float, ...] = ()) -> sweeps.PlateWeb:
@@ -244,7 +255,7 @@ def plate_solid(
     Also returns the plate's convex pieces (triangle prisms of its triangulation), for the
     carve, and the outline."""
     out = sweeps.plate_outline(
-        ps, prm.ridge_along_mm, grow, simplify, plate_web(prm, ribs_deg)
+        ps, prm.ridge_along_mm, grow, simplify, plate_web(prm, ribs_deg), crest_keepout(prm)
     )
     e1, e2, pn, core = out.e1, out.e2, out.normal, out.core
     h = 0.5 * prm.plate_thickness_mm + grow
@@ -273,19 +284,99 @@ def plate_anchor(core: np.ndarray, pn: np.ndarray, cls: str) -> np.ndarray:
 
 
 def web_past_crest(ps: PairSamples, prm: GeometryParams, pn: np.ndarray, core: np.ndarray) -> float:
-    """Fraction of band `ps`'s samples where the web that joins the ridge to its plate
-    (the ridge centre projected on the plate's plane, ± half the plate's thickness) reaches
-    past the crest's tangent plane (u < 0 along n2): there the web's hull can cover the
-    band's own c2, and the carve then takes the designed driver contact away. A band far
+    """Fraction of band `ps`'s samples where the web passes the crest
+    (`web_past_crest_mask`)."""
+    return float(np.mean(web_past_crest_mask(ps, prm, pn, core)))
+
+
+def web_past_crest_mask(
+    ps: PairSamples, prm: GeometryParams, pn: np.ndarray, core: np.ndarray, tol_mm: float = 0.05
+) -> np.ndarray:
+    """(N,) bool: the samples of band `ps` where the web that joins the ridge to its plate
+    covers the band's own crest c2 by more than `tol_mm`: there the carve of that web takes
+    the designed driver contact away.
+
+    In the section plane at each sample (u along n2 from the crest, w across), the ridge
+    piece is the hull of the half-ellipse section and the web's two slab points (the ridge
+    centre projected on the plate's plane, ± half the plate's thickness along its normal);
+    the crest is covered where it lies inside that hull by more than `tol_mm`. A band far
     from planar (its ridge several mm off its plate's plane, with n2 tilted out of it)
     shows this; synthesis does not count the webs (`synth.undercut`)."""
+    from scipy.spatial import ConvexHull
+
+    a, b, hh = prm.ridge_along_mm, prm.ridge_across_mm, 0.5 * prm.plate_thickness_mm
+    n2, b2 = sweeps.ridge_frames(ps)
+    centre = ps.c2 + a * n2
+    proj = centre - np.outer((centre - core) @ pn, pn)
+    th = np.radians(np.linspace(-90.0, 90.0, 37))
+    sec = np.stack([a - a * np.cos(th), b * np.sin(th)], -1)  # (u, w), crest at (0, 0)
+    n = len(ps.c2)
+    out = np.zeros(n, bool)
+    slabs = np.concatenate([proj + hh * pn, proj - hh * pn])
+    for i in range(n):
+        # the slab points of the pieces that hold sample i (hulls of 4 sections, stride 2)
+        nb = np.arange(i - 3, i + 4) % n
+        rel = slabs[np.concatenate([nb, nb + n])] - ps.c2[i]
+        uw = np.stack([rel @ n2[i], rel @ b2[i]], -1)
+        if (uw[:, 0] >= 0.0).all():
+            continue  # all behind the crest's tangent line: the crest stays a vertex
+        eq = ConvexHull(np.vstack([sec, uw])).equations  # n·x + c <= 0 inside
+        out[i] = float(np.min(-eq[:, 2])) > tol_mm  # the crest's depth inside the hull
+    return out
+
+
+ISLAND_MAX_MM3 = 50.0  # a floating piece up to this big (and < 1 % of the follower)
+ISLAND_MAX_SHARE = 0.01
+
+
+def drop_plate_islands(follower: m3.Manifold) -> tuple[m3.Manifold, list[float]]:
+    """The follower without the small pieces that float free of its body: fragments of a
+    plate ring that the crest keep-out (`sweeps.plate_outline`) cut off from every web and
+    rib (fig11 at 20 mm/unit: one of 17.6 mm³). They would print as loose bits; the carve
+    still counts them (the driver is cut a little more than needed there). A larger
+    detached piece (a band) is kept, so the integrity check reports it. Returns the
+    dropped pieces' volumes (mm³)."""
+    comps = follower.decompose()
+    if len(comps) <= 1:
+        return follower, []
+    vols = np.array([c.volume() for c in comps])
+    main = int(np.argmax(vols))
+    small = (vols <= ISLAND_MAX_MM3) & (vols <= ISLAND_MAX_SHARE * vols.sum())
+    small[main] = False
+    if not small.any():
+        return follower, []
+    keep = [c for c, sm in zip(comps, small, strict=True) if not sm]
+    return m3.Manifold.batch_boolean(keep, m3.OpType.Add), [float(v) for v in vols[small]]
+
+
+def web_behind_crest(
+    ps: PairSamples,
+    prm: GeometryParams,
+    pn: np.ndarray,
+    core: np.ndarray,
+    reach: int = 6,
+    margin_mm: float = 0.05,
+) -> np.ndarray:
+    """(N,) bool: the samples whose web (slab points: the ridge centre projected on the
+    plate's plane, ± half the plate's thickness) lies at least `margin_mm` behind the
+    crest's tangent plane (u ≥ margin along n2) in the frames of every sample within
+    `reach` (the convex pieces, follower and carve, that hold it). A ridge piece then
+    leaves every crest it carries on the surface; grown by the clearance c, the slab moves
+    at most c towards the crest, which the grown crest also does, so the carve does not
+    cover it either."""
     a, hh = prm.ridge_along_mm, 0.5 * prm.plate_thickness_mm
     n2 = sweeps.ridge_frames(ps)[0]
-    off = (ps.c2 + a * n2 - core) @ pn  # ridge centre's height over the plane
-    d = n2 @ pn
-    # u (depth along n2 from the crest) of the nearer of the two slab points
-    u = a - off * d - hh * np.abs(d)
-    return float(np.mean(u < 0.0))
+    centre = ps.c2 + a * n2
+    proj = centre - np.outer((centre - core) @ pn, pn)
+    n = len(ps.c2)
+    ok = np.ones(n, bool)
+    for sgn in (1.0, -1.0):
+        slab = proj + sgn * hh * pn
+        for d in range(-reach, reach + 1):
+            i = (np.arange(n) + d) % n
+            u = np.sum((slab - ps.c2[i]) * n2[i], axis=1)
+            ok &= u >= margin_mm
+    return ok
 
 
 def _engaged(mech: dict[str, Any], k: int, n: int) -> np.ndarray:
@@ -369,7 +460,9 @@ def choose_ribs(
         return odd
 
     for ps in pairs:
-        grown = sweeps.plate_outline(ps, prm.ridge_along_mm, margin, web=plate_web(prm))
+        grown = sweeps.plate_outline(
+            ps, prm.ridge_along_mm, margin, web=plate_web(prm), crest_keepout_mm=crest_keepout(prm)
+        )
         core, pn = grown.core, grown.normal
         anchor = plate_anchor(core, pn, str(mech["class"]))
         rc = prm.connector_radius_mm + margin
@@ -381,7 +474,9 @@ def choose_ribs(
             out.append(())
             report.append({"ribs_deg": [], "filled": True, **anchor_hits})
             continue
-        filled = sweeps.plate_outline(ps, prm.ridge_along_mm, margin)
+        filled = sweeps.plate_outline(
+            ps, prm.ridge_along_mm, margin, crest_keepout_mm=crest_keepout(prm)
+        )
         # trace points beside the ring and hub but inside the filled outline (to which the
         # ribs are clipped), in the plate's coordinates
         xy_c, xy_b = in_plane(contact, grown), in_plane(body, grown)
@@ -447,6 +542,7 @@ def plan_follower(
     a, b = prm.ridge_along_mm, prm.ridge_across_mm
     pieces, carve = Pieces(), Pieces()
     plates, pns, cores = [], [], []
+    web_fraction: list[float] = []  # per band, the samples whose web is built
     spans: list[tuple[int, int, int, int, int]] = []
     s = max(1, prm.carve_stride)
     for k, ps in enumerate(pairs):
@@ -469,13 +565,20 @@ def plan_follower(
         sec_odd = sweeps.ridge_section_points(ps, slice(None), a, b, _JITTER)
         slab_odd = np.stack([proj + hh - _JITTER * pn, proj - hh + _JITTER * pn], axis=1)
         slab_even = np.stack([proj + hh - 2 * _JITTER * pn, proj - hh + 2 * _JITTER * pn], axis=1)
+        web = (
+            web_behind_crest(ps, prm, pn, core, reach=max(3, s))
+            if prm.web_behind_crest
+            else np.ones(n, bool)
+        )
+        web_fraction.append(float(web.mean()))
         for i in range(0, n, 2):
             idx = np.arange(i, i + 4) % n
             sc, sl = (sec, slab_even) if (i // 2) % 2 == 0 else (sec_odd, slab_odd)
             if n % 4 and i == n - 2:  # odd count of pieces: the last differs from both
                 sc = sweeps.ridge_section_points(ps, slice(None), a, b, 2 * _JITTER)
             pieces.add(
-                np.concatenate([sc[idx].reshape(-1, 3), sl[idx].reshape(-1, 3)]), f"ridge{k}"
+                np.concatenate([sc[idx].reshape(-1, 3), sl[idx[web[idx]]].reshape(-1, 3)]),
+                f"ridge{k}",
             )
         # carve pieces: `s` grown ridge sections and their grown web in one convex piece
         secg = sweeps.ridge_section_points(
@@ -487,10 +590,11 @@ def plan_follower(
             # where the curve's radius exceeds ~3 mm; fewer points, cheaper booleans)
             idx = np.array([i, i + s // 2, i + s]) % n
             spans.append((len(carve.points), k, i, i + s, n))
-            carve.add(
-                np.concatenate([secg[idx].reshape(-1, 3), slabg[idx].reshape(-1, 3)]),
-                f"ridge{k}",
-            )
+            # the web of every sample of the span that has one (the follower's pieces hold
+            # them; three samples' slabs would not cover a web built between them alone)
+            span_i = np.arange(i, i + s + 1) % n
+            slab_i = slabg[span_i[web[span_i]]].reshape(-1, 3)
+            carve.add(np.concatenate([secg[idx].reshape(-1, 3), slab_i]), f"ridge{k}")
         _, prisms, _ = plate_solid(ps, prm, grow=c + 0.05, simplify=0.05, ribs_deg=rb_k)
         carve.add(prisms, f"plate{k}")
         pns.append(pn)
@@ -548,7 +652,9 @@ def plan_follower(
     pieces.add(joint, "joint")
     carve.add([dilate(p, c) for p in conn], "connector")
     carve.add([dilate(p, c) for p in joint], "joint")
-    return FollowerPlan(pieces, plates, carve, pns, cores, anchors, info, spans)
+    return FollowerPlan(
+        pieces, plates, carve, pns, cores, anchors, info, spans, web_fraction=web_fraction
+    )
 
 
 def follower_joint_cut(
@@ -1095,6 +1201,7 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     m2 = follower_poses(mech, np.arange(360) / 360)
     tilt = float(np.degrees(np.arccos(np.clip(m2[:, 2, 2], -1.0, 1.0))).max())
     follower = follower - union([follower_joint_cut(plan, cls, prm, tilt)] + holes)
+    follower, islands = drop_plate_islands(follower)
     timings["follower_s"] = time.perf_counter() - t0
 
     # driver: bands along c1, spokes to the hub, hub + horn flange; then carved
@@ -1163,6 +1270,7 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
             "theta_deg": sweeps._THETA_DEG.tolist(),
         },
         "plate_thickness_mm": prm.plate_thickness_mm,
+        "follower_islands_dropped": islands,
         "plate_web": {
             "web_mm": prm.plate_web_mm,
             "hub_mm": prm.plate_hub_mm,
@@ -1187,9 +1295,11 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
                 "z_band": list(ps.z_band),
                 "plate_normal": plan.plate_normal[k].tolist(),
                 "plate_core": plan.plate_core[k].tolist(),
+                # webs everywhere would cover this much of the crest; built: web_fraction
                 "web_past_crest_fraction": web_past_crest(
                     ps, prm, plan.plate_normal[k], plan.plate_core[k]
                 ),
+                "web_fraction": plan.web_fraction[k],
                 "samples": prm.samples,
             }
             for k, ps in enumerate(pairs)

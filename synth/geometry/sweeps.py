@@ -149,8 +149,13 @@ def plate_outline(
     grow: float = 0.0,
     simplify: float = 0.0,
     web: PlateWeb = PlateWeb(),
+    crest_keepout_mm: tuple[float, float] = (0.0, 0.0),
 ) -> PlateOutline:
-    """The outline of band `ps`'s plate (see `PlateOutline`), grown by `grow` mm."""
+    """The outline of band `ps`'s plate (see `PlateOutline`), grown by `grow` mm.
+
+    `crest_keepout_mm` = (the plate's half thickness, the ridge's across semi-axis): the
+    plate is kept off the outer side of every crest it would reach (`_crest_keepout`);
+    (0, 0): not."""
     base = ps.c2 + along_mm * ridge_frames(ps)[0]
     pn, core = plate_plane(base)
     e1, e2 = plane_basis(pn)
@@ -179,11 +184,81 @@ def plate_outline(
         # hub and ribs clipped to the filled outline: nothing of the web leaves the plate
         # a filled plate would be (a rib across a concave stretch of the loop, or a hub
         # wider than a small loop, would cut through the ridge's crest)
-        cs = (cs - hole) + (inner ^ cs)
+        keep = _keepout(ps, pn, core, e1, e2, crest_keepout_mm, grow)
+        cs = (cs - hole - keep) + (inner ^ cs)
+    if not opened:
+        cs = cs - _keepout(ps, pn, core, e1, e2, crest_keepout_mm, grow)
     if simplify > 0:
         cs = cs.simplify(simplify)
     polys = [np.asarray(p, float) for p in cs.to_polygons()]
     return PlateOutline(core, pn, e1, e2, cs, polys, opened)
+
+
+# The region around a crest that the plate leaves free (the ridge fills its inner part):
+# from KEEPOUT_IN_MM inside the crest to KEEPOUT_FAR_MM beyond it along n2, the ridge's
+# half-width + KEEPOUT_SIDE_MM across, half a sample spacing + KEEPOUT_SIDE_MM along the
+# curve. A plate grown by g (the carve's, and synthesis's copy of it) keeps off the box
+# shrunk by g, so that it still holds the follower's plate dilated by g.
+KEEPOUT_IN_MM = 0.3
+KEEPOUT_FAR_MM = 3.0
+KEEPOUT_SIDE_MM = 0.3
+
+
+def _keepout(
+    ps: PairSamples,
+    pn: np.ndarray,
+    core: np.ndarray,
+    e1: np.ndarray,
+    e2: np.ndarray,
+    half_across: tuple[float, float],
+    grow: float,
+) -> m3.CrossSection:
+    if half_across[0] <= 0:
+        return m3.CrossSection()
+    return _crest_keepout(ps, pn, core, e1, e2, half_across, grow)
+
+
+def _crest_keepout(
+    ps: PairSamples,
+    pn: np.ndarray,
+    core: np.ndarray,
+    e1: np.ndarray,
+    e2: np.ndarray,
+    half_across: tuple[float, float],
+    grow: float,
+) -> m3.CrossSection:
+    """The plane region (coordinates on e1, e2 from `core`) under the keep-out box of
+    every crest sample whose box reaches the plate's slab, the box shrunk by `grow`.
+
+    Where a band crosses its plate's plane with n2 tilted out of it, the plate's rim (the
+    ridge base projected on the plane, 0.3 mm out) passes the crest: fig11 at 20 mm/unit,
+    98 of the 134 crest samples still covered once the webs stayed behind the crests.
+    Which boxes count is decided on the ungrown plate, so a grown copy cuts the same."""
+    half, across = half_across
+    n2, b2 = ridge_frames(ps)
+    t2 = ps.t2 / np.linalg.norm(ps.t2, axis=1, keepdims=True)
+    step = np.linalg.norm(np.roll(ps.c2, -1, axis=0) - ps.c2, axis=1)
+
+    def boxes(g: float) -> np.ndarray:
+        uu = (KEEPOUT_IN_MM - g, -(KEEPOUT_FAR_MM - g))
+        ww = (across + KEEPOUT_SIDE_MM - g) * np.array([-1.0, 1.0])
+        corners = []
+        for u in uu:
+            for w in ww:
+                for sgn in (-1.0, 1.0):
+                    s = sgn * np.maximum(0.5 * step + KEEPOUT_SIDE_MM - g, 0.01)
+                    corners.append(ps.c2 + u * n2 + w * b2 + s[:, None] * t2)
+        return np.stack(corners, axis=1)  # (N, 8, 3)
+
+    h = (boxes(0.0) - core) @ pn
+    reach = (h.min(axis=1) < half) & (h.max(axis=1) > -half)
+    if not reach.any():
+        return m3.CrossSection()
+    rel = boxes(grow)[reach] - core
+    xy = np.stack([rel @ e1, rel @ e2], -1)  # (M, 8, 2)
+    return m3.CrossSection.batch_boolean(
+        [m3.CrossSection.hull_points(q) for q in xy], m3.OpType.Add
+    )
 
 
 def driver_frames(ps: PairSamples) -> tuple[np.ndarray, np.ndarray]:
