@@ -57,6 +57,7 @@ from synth.undercut import (
     depth_in_ridge,
     own_band_alive,
     probe,
+    ring_web,
 )
 
 Progress = Callable[[str], None]
@@ -318,10 +319,13 @@ def driver_to_follower(kin: PairKinematics, unit_mm: float) -> np.ndarray:
     return np.linalg.inv(kin.motion.poses()) @ d
 
 
-def _alive(kin: PairKinematics, c: Candidate, unit_mm: float, g: np.ndarray) -> np.ndarray:
-    """(N,) which of the candidate's designed driver contacts its own ridge and plate leave."""
+def _alive(
+    kin: PairKinematics, c: Candidate, unit_mm: float, g: np.ndarray, ring: bool
+) -> np.ndarray:
+    """(N,) which of the candidate's designed driver contacts its own ridge and plate leave
+    (`ring`: ring-web plates, `synth.undercut.ring_web`)."""
     ps = _samples(kin, c, unit_mm)
-    return own_band_alive(ps.c1, ps.n1, ps.c2, ps.n2, ps.t2, g)
+    return own_band_alive(ps.c1, ps.n1, ps.c2, ps.n2, ps.t2, g, ring=ring)
 
 
 def _combo_dist(
@@ -475,8 +479,9 @@ class _CrossCarve:
         g_df: np.ndarray,
         idx: np.ndarray,
         tol_mm: float = TOLERANCE_MM,
+        ring: bool = True,
     ) -> None:
-        self.samples, self.idx, self.tol = samples, idx, tol_mm
+        self.samples, self.idx, self.tol, self.ring = samples, idx, tol_mm, ring
         self.rot, self.trans = g_df[:, :3, :3], g_df[:, :3, 3]
         self.cache: dict[tuple[int, int, int, int], np.ndarray] = {}
         self.plates: dict[tuple[int, int], Plate] = {}
@@ -507,7 +512,9 @@ class _CrossCarve:
 
     def _plate(self, k: int, m: int) -> Plate:
         if (k, m) not in self.plates:
-            self.plates[(k, m)] = band_plate(self.samples[k][m], grow=CLEARANCE_MM)
+            self.plates[(k, m)] = band_plate(
+                self.samples[k][m], grow=CLEARANCE_MM, ring=self.ring
+            )
         return self.plates[(k, m)]
 
     def mask(self, k: int, m: int, k2: int, m2: int) -> np.ndarray:
@@ -622,7 +629,7 @@ def synthesize(
                     x[2:24:3] -= 0.5 * (c.spec.band[0] + c.spec.band[1])
                 key = np.round(x, 9).tobytes() + repr(d_x).encode()
                 if key not in alive_cache:
-                    alive_cache[key] = _alive(kin, c, settings.unit_mm, g_df)
+                    alive_cache[key] = _alive(kin, c, settings.unit_mm, g_df, ring_web(cls))
                 return alive_cache[key]
 
             for k in range(n_dof + 1, k_max + 1):
@@ -700,6 +707,7 @@ def synthesize(
                         np.linspace(
                             0, settings.samples, settings.ga_samples, endpoint=False
                         ).astype(int),
+                        ring=ring_web(cls),
                     )
                     combo2, _ = carve_refine(combo, g_pools, a_pools, cross, settings.epsilon, rng)
                     if not np.array_equal(combo2, combo):

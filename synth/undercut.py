@@ -96,10 +96,20 @@ class Plate:
         return out.reshape(shape)
 
 
-def band_plate(ps: PairSamples, along_mm: float = RIDGE_ALONG_MM, grow: float = 0.0) -> Plate:
-    """The plate `mpcmech geometry` joins band `ps`'s ridge loop with (ring and hub; the
-    ribs are placed where no engaged contact passes), grown by `grow` mm."""
-    web = PlateWeb(PLATE_WEB_MM, PLATE_HUB_MM)
+def ring_web(cls: str) -> bool:
+    """Whether `mpcmech geometry` opens the plates of a `cls` mechanism into ring webs
+    (1R, 1R1T). 3R keeps filled plates: on figure_eight_3r the ring's hub and ribs cut a
+    789 mm³ band piece off the driver under the spherical motion (21 driver bodies against
+    5 with filled plates, 2026-12-18)."""
+    return cls in ("1R", "1R1T")
+
+
+def band_plate(
+    ps: PairSamples, along_mm: float = RIDGE_ALONG_MM, grow: float = 0.0, ring: bool = True
+) -> Plate:
+    """The plate `mpcmech geometry` joins band `ps`'s ridge loop with (`ring`: ring and
+    hub, the ribs placed where no engaged contact passes; else filled), grown by `grow`."""
+    web = PlateWeb(PLATE_WEB_MM, PLATE_HUB_MM) if ring else PlateWeb()
     keep = (0.5 * PLATE_THICKNESS_MM, RIDGE_ACROSS_MM)
     return Plate(
         plate_outline(ps, along_mm, grow, web=web, crest_keepout_mm=keep),
@@ -160,6 +170,7 @@ def own_band_alive(
     across_mm: float = RIDGE_ACROSS_MM,
     tol_mm: float = TOLERANCE_MM,
     clearance_mm: float = CLEARANCE_MM,
+    ring: bool = True,
 ) -> np.ndarray:
     """(N,) bool: which designed driver contacts c1_j of one pair its own ridge and plate
     leave (their probes, `probe`, against the band grown by the clearance).
@@ -182,7 +193,8 @@ def own_band_alive(
     )
     g, c = driver_to_follower, clearance_mm
     z = np.einsum("tab,jb->tja", g[:, :3, :3], probe(c1, n1, c)) + g[:, None, :3, 3]
-    depth = depth_in_band(z, crest, band_plate(crest, along_mm, c), along_mm, across_mm, c)
+    plate = band_plate(crest, along_mm, c, ring)
+    depth = depth_in_band(z, crest, plate, along_mm, across_mm, c)
     depth[np.arange(n), np.arange(n)] = -np.inf
     return depth.max(axis=0) <= tol_mm
 
@@ -203,7 +215,7 @@ def carve_depth(
     ps = ps if ps is not None else pair_samples(mech, n_samples)
     t = np.arange(n_samples) / n_samples
     g = np.linalg.inv(relative_poses(mech, t))  # driver frame → follower frame, [τ]
-    return carve_depth_of(ps, g, along_mm, across_mm, clearance_mm)
+    return carve_depth_of(ps, g, along_mm, across_mm, clearance_mm, ring_web(mech["class"]))
 
 
 def carve_depth_of(
@@ -212,12 +224,14 @@ def carve_depth_of(
     along_mm: float,
     across_mm: float,
     clearance_mm: float = CLEARANCE_MM,
+    ring: bool = True,
 ) -> np.ndarray:
-    """`carve_depth` on sampled pairs; g (N,4,4): driver frame → follower frame at t_i."""
+    """`carve_depth` on sampled pairs; g (N,4,4): driver frame → follower frame at t_i;
+    `ring`: ring-web plates (`ring_web`)."""
     n_samples = len(g)
     c = clearance_mm
     out = np.full((len(ps), len(ps), n_samples), -np.inf)
-    plates = [band_plate(p, along_mm, c) for p in ps]
+    plates = [band_plate(p, along_mm, c, ring) for p in ps]
     for k, drv in enumerate(ps):
         # z[τ, j] = G(τ) q_j
         z = np.einsum("tab,jb->tja", g[:, :3, :3], probe(drv.c1, drv.n1, c)) + g[:, None, :3, 3]
@@ -275,7 +289,7 @@ def carved_closure_of(
 ) -> dict[str, Any]:
     """`carved_closure` on sampled pairs; g (N,4,4): driver frame → follower frame."""
     n_samples = len(g)
-    depth = carve_depth_of(ps, g, along_mm, across_mm, clearance_mm)
+    depth = carve_depth_of(ps, g, along_mm, across_mm, clearance_mm, ring_web(cls))
     k = depth.shape[0]
     worst = depth.max(axis=1)  # (K, N) over all ridges
     alive = worst <= tol_mm
@@ -294,8 +308,8 @@ def carved_closure_of(
     return {
         "ridge_mm": {"along": along_mm, "across": across_mm},
         "plate_mm": PLATE_THICKNESS_MM,
-        "plate_web_mm": PLATE_WEB_MM,
-        "plate_hub_mm": PLATE_HUB_MM,
+        "plate_web_mm": PLATE_WEB_MM if ring_web(cls) else 0.0,
+        "plate_hub_mm": PLATE_HUB_MM if ring_web(cls) else 0.0,
         "tolerance_mm": tol_mm,
         "clearance_mm": clearance_mm,
         "samples": n_samples,

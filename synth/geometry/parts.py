@@ -22,6 +22,7 @@ from synth.mechanism_io import (
     pair_samples,
     relative_poses,
 )
+from synth.undercut import ring_web
 
 HORN_PRESETS: dict[str, dict[str, float]] = {
     # Dynamixel X-series horn (HN11/HN12-I101 family): 8 × M2.5 on a Ø16 mm circle around a
@@ -249,14 +250,14 @@ def plate_solid(
     grow: float = 0.0,
     simplify: float = 0.0,
     ribs_deg: tuple[float, ...] = (),
+    ring: bool = True,
 ) -> tuple[m3.Manifold, list[np.ndarray], sweeps.PlateOutline]:
     """Band k's plate (`sweeps.plate_outline`: ring web, hub and ribs at `ribs_deg`, grown
     by `grow`), extruded to `plate_thickness_mm` (+2·grow) centred on the band's plane.
     Also returns the plate's convex pieces (triangle prisms of its triangulation), for the
     carve, and the outline."""
-    out = sweeps.plate_outline(
-        ps, prm.ridge_along_mm, grow, simplify, plate_web(prm, ribs_deg), crest_keepout(prm)
-    )
+    web = plate_web(prm, ribs_deg) if ring else sweeps.PlateWeb()
+    out = sweeps.plate_outline(ps, prm.ridge_along_mm, grow, simplify, web, crest_keepout(prm))
     e1, e2, pn, core = out.e1, out.e2, out.normal, out.core
     h = 0.5 * prm.plate_thickness_mm + grow
     rot = np.column_stack([e1, e2, pn, core - h * pn])  # local (x, y, z) → follower frame
@@ -440,7 +441,7 @@ def choose_ribs(
     to its anchor, `plate_anchor`, which the ribs do not cover)."""
     from matplotlib.path import Path as MplPath
 
-    if prm.plate_web_mm <= 0:
+    if prm.plate_web_mm <= 0 or not ring_web(str(mech["class"])):
         return [() for _ in pairs], []
     contact, body = _traces(mech, pairs, prm, poses)
     margin = prm.clearance_mm
@@ -549,7 +550,8 @@ def plan_follower(
         n = len(ps.c2)
         sec = sweeps.ridge_section_points(ps, slice(None), a, b)
         rb_k = ribs[k] if ribs is not None else ()
-        plate, _, outline = plate_solid(ps, prm, ribs_deg=rb_k)
+        ring = ring_web(cls)
+        plate, _, outline = plate_solid(ps, prm, ribs_deg=rb_k, ring=ring)
         pn, core = outline.normal, outline.core
         plates.append(plate)
         # web: the ridge's base joined to the plate slab, wherever the band leaves its
@@ -595,7 +597,9 @@ def plan_follower(
             span_i = np.arange(i, i + s + 1) % n
             slab_i = slabg[span_i[web[span_i]]].reshape(-1, 3)
             carve.add(np.concatenate([secg[idx].reshape(-1, 3), slab_i]), f"ridge{k}")
-        _, prisms, _ = plate_solid(ps, prm, grow=c + 0.05, simplify=0.05, ribs_deg=rb_k)
+        _, prisms, _ = plate_solid(
+            ps, prm, grow=c + 0.05, simplify=0.05, ribs_deg=rb_k, ring=ring
+        )
         carve.add(prisms, f"plate{k}")
         pns.append(pn)
         cores.append(core)
@@ -1272,7 +1276,7 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
         "plate_thickness_mm": prm.plate_thickness_mm,
         "follower_islands_dropped": islands,
         "plate_web": {
-            "web_mm": prm.plate_web_mm,
+            "web_mm": prm.plate_web_mm if ring_web(cls) else 0.0,
             "hub_mm": prm.plate_hub_mm,
             "rib_mm": prm.plate_rib_mm,
             "bands": rib_report,
