@@ -284,6 +284,16 @@ def plate_anchor(core: np.ndarray, pn: np.ndarray, cls: str) -> np.ndarray:
     return np.array([0.3 * core[0], 0.3 * core[1], core[2]])
 
 
+def _ridge_on_plate(
+    ps: PairSamples, along_mm: float, pn: np.ndarray, core: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(n2, proj) per sample: the ridge's inward normal and its centre c2 + along·n2
+    projected on the plate's plane (where the web's slab points are centred)."""
+    n2 = sweeps.ridge_frames(ps)[0]
+    centre = ps.c2 + along_mm * n2
+    return n2, centre - np.outer((centre - core) @ pn, pn)
+
+
 def web_past_crest(ps: PairSamples, prm: GeometryParams, pn: np.ndarray, core: np.ndarray) -> float:
     """Fraction of band `ps`'s samples where the web passes the crest
     (`web_past_crest_mask`)."""
@@ -306,9 +316,8 @@ def web_past_crest_mask(
     from scipy.spatial import ConvexHull
 
     a, b, hh = prm.ridge_along_mm, prm.ridge_across_mm, 0.5 * prm.plate_thickness_mm
-    n2, b2 = sweeps.ridge_frames(ps)
-    centre = ps.c2 + a * n2
-    proj = centre - np.outer((centre - core) @ pn, pn)
+    n2, proj = _ridge_on_plate(ps, a, pn, core)
+    b2 = sweeps.ridge_frames(ps)[1]
     th = np.radians(np.linspace(-90.0, 90.0, 37))
     sec = np.stack([a - a * np.cos(th), b * np.sin(th)], -1)  # (u, w), crest at (0, 0)
     n = len(ps.c2)
@@ -365,10 +374,8 @@ def web_behind_crest(
     leaves every crest it carries on the surface; grown by the clearance c, the slab moves
     at most c towards the crest, which the grown crest also does, so the carve does not
     cover it either."""
-    a, hh = prm.ridge_along_mm, 0.5 * prm.plate_thickness_mm
-    n2 = sweeps.ridge_frames(ps)[0]
-    centre = ps.c2 + a * n2
-    proj = centre - np.outer((centre - core) @ pn, pn)
+    hh = 0.5 * prm.plate_thickness_mm
+    n2, proj = _ridge_on_plate(ps, prm.ridge_along_mm, pn, core)
     n = len(ps.c2)
     ok = np.ones(n, bool)
     for sgn in (1.0, -1.0):
@@ -556,8 +563,7 @@ def plan_follower(
         plates.append(plate)
         # web: the ridge's base joined to the plate slab, wherever the band leaves its
         # best-fit plane (inside the half ellipse where the band is planar)
-        centre = ps.c2 + a * sweeps.ridge_frames(ps)[0]
-        proj = centre - np.outer((centre - core) @ pn, pn)
+        proj = _ridge_on_plate(ps, a, pn, core)[1]
         hh = 0.5 * prm.plate_thickness_mm * pn
         # ridge pieces: hulls of 4 consecutive sections (stride 2, so that neighbours
         # overlap in volume, not just touch) with their web to the plate slab

@@ -184,10 +184,10 @@ def plate_outline(
         # hub and ribs clipped to the filled outline: nothing of the web leaves the plate
         # a filled plate would be (a rib across a concave stretch of the loop, or a hub
         # wider than a small loop, would cut through the ridge's crest)
-        keep = _keepout(ps, pn, core, e1, e2, crest_keepout_mm, grow)
+        keep = _crest_keepout(ps, pn, core, e1, e2, crest_keepout_mm, grow)
         cs = (cs - hole - keep) + (inner ^ cs)
     if not opened:
-        cs = cs - _keepout(ps, pn, core, e1, e2, crest_keepout_mm, grow)
+        cs = cs - _crest_keepout(ps, pn, core, e1, e2, crest_keepout_mm, grow)
     if simplify > 0:
         cs = cs.simplify(simplify)
     polys = [np.asarray(p, float) for p in cs.to_polygons()]
@@ -202,20 +202,6 @@ def plate_outline(
 KEEPOUT_IN_MM = 0.3
 KEEPOUT_FAR_MM = 3.0
 KEEPOUT_SIDE_MM = 0.3
-
-
-def _keepout(
-    ps: PairSamples,
-    pn: np.ndarray,
-    core: np.ndarray,
-    e1: np.ndarray,
-    e2: np.ndarray,
-    half_across: tuple[float, float],
-    grow: float,
-) -> m3.CrossSection:
-    if half_across[0] <= 0:
-        return m3.CrossSection()
-    return _crest_keepout(ps, pn, core, e1, e2, half_across, grow)
 
 
 def _crest_keepout(
@@ -233,8 +219,11 @@ def _crest_keepout(
     Where a band crosses its plate's plane with n2 tilted out of it, the plate's rim (the
     ridge base projected on the plane, 0.3 mm out) passes the crest: fig11 at 20 mm/unit,
     98 of the 134 crest samples still covered once the webs stayed behind the crests.
-    Which boxes count is decided on the ungrown plate, so a grown copy cuts the same."""
+    Which boxes count is decided on the ungrown plate, so a grown copy cuts the same.
+    `half_across` (0, ·): no keep-out."""
     half, across = half_across
+    if half <= 0:
+        return m3.CrossSection()
     n2, b2 = ridge_frames(ps)
     t2 = ps.t2 / np.linalg.norm(ps.t2, axis=1, keepdims=True)
     step = np.linalg.norm(np.roll(ps.c2, -1, axis=0) - ps.c2, axis=1)
