@@ -149,6 +149,7 @@ class CommStats:
     rx_corrupt: int = 0
     other_failures: int = 0
     failures: int = 0  # transactions that failed after all retries
+    late_bytes_dropped: int = 0  # late answers to timed-out requests, discarded before a retry
 
 
 # The state block: (address, size) read through Indirect Data 1.. in one sync read.
@@ -232,6 +233,24 @@ class _Port(PortHandler):
         ok = super().setupPort(cflag_baud)
         self.ser.timeout = self.READ_BLOCK_S
         return ok
+
+    def discard_late_answers(self) -> int:
+        """Read and drop bytes until the line has been quiet for one latency window.
+
+        After a timed-out request its status packet may still arrive. The SDK flushes the
+        input before each transmit, but a status that lands after that flush is read as
+        the answer to the next request; a write's status carries no data, so nothing in it
+        tells the two apart. Waiting for silence first makes the retry's answer its own.
+        Returns the number of bytes dropped."""
+        quiet_s = (self.latency_timer_ms * 2.0 + 2.0) * 1e-3  # the SDK's receive timeout
+        dropped = 0
+        last = time.monotonic()
+        while time.monotonic() - last < quiet_s:
+            got = self.ser.read(self.ser.in_waiting or 1)
+            if got:
+                dropped += len(got)
+                last = time.monotonic()
+        return dropped
 
     def setPacketTimeout(self, packet_length: int) -> None:  # noqa: N802
         self.packet_start_time = self.getCurrentTime()
@@ -367,6 +386,9 @@ class ServoBus:
             for attempt in range(self.retries + 1):
                 self.stats.transactions += 1
                 try:
+                    if attempt > 0:
+                        self.stats.retries += 1
+                        self.stats.late_bytes_dropped += self._port.discard_late_answers()
                     comm, error = fn()
                 except (serial.SerialException, OSError, termios.error) as exc:
                     # termios.error: tcflush on a port whose other side has gone.
@@ -374,6 +396,11 @@ class ServoBus:
                     why = "device disconnected" if "readiness to read" in str(exc) else str(exc)
                     raise BusLost(f"{self.port_name}: bus lost during {what}: {why}") from None
                 if comm == COMM_SUCCESS:
+                    if attempt > 0:
+                        # The timed-out attempt's answer may still be on its way; if this
+                        # answer was that one, this attempt's own follows. Drop either here
+                        # rather than let the next request read it.
+                        self.stats.late_bytes_dropped += self._port.discard_late_answers()
                     if error & ~T.ERRBIT_ALERT:
                         raise ServoStatusError(dxl_id if dxl_id is not None else -1, what, error)
                     return error
@@ -383,8 +410,6 @@ class ServoBus:
                     self.stats.rx_corrupt += 1
                 else:
                     self.stats.other_failures += 1
-                if attempt < self.retries:
-                    self.stats.retries += 1
         self.stats.failures += 1
         raise BusError(
             f"{self.port_name}: {what}: {self._ph.getTxRxResult(comm).strip()} "

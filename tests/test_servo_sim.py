@@ -227,6 +227,27 @@ def test_retries_recover_dropped_and_corrupt_replies(bus: ServoBus, vbus: Virtua
     assert vbus.replies_dropped == 2 and vbus.replies_corrupted == 1
 
 
+def test_late_reply_is_not_taken_for_the_next_answer(bus: ServoBus, vbus: VirtualBus) -> None:
+    """A write's status carries no data: if a late one were read as the answer to the next
+    write, a refused goal would look accepted (seen once in CI on a loaded machine).
+
+    Timeline (T = host receive timeout, 66 ms on a pty; every reply 40 ms slow): write A's
+    reply is held back until 40 ms + 1.3 T. Without settling, the retry of A is answered at
+    T + 40 ms, write B goes out then, and A's late reply lands inside B's wait."""
+    s = bus.servo(1)
+    s.set_operating_mode("velocity")
+    limit = bus.read_int(1, T.ADDR_VELOCITY_LIMIT, 4)
+    timeout_s = (bus.port.latency_timer_ms * 2.0 + 2.0) * 1e-3
+    vbus.faults.latency_s = 0.040
+    vbus.faults.late_next_s = 1.3 * timeout_s
+    bus.write_int(1, T.ADDR_GOAL_VELOCITY, 4, limit // 2)  # accepted; its status comes late
+    assert bus.stats.rx_timeouts == 1 and vbus.replies_late == 1
+    with pytest.raises(ServoStatusError) as err:
+        bus.write_int(1, T.ADDR_GOAL_VELOCITY, 4, limit + 1)
+    assert err.value.code == T.ERR_DATA_LIMIT
+    assert bus.stats.late_bytes_dropped == 11  # one status packet without data
+
+
 def test_random_drops_and_corruption_with_latency(bus: ServoBus, vbus: VirtualBus) -> None:
     vbus.faults.drop_rate = 0.15
     vbus.faults.corrupt_rate = 0.15

@@ -47,7 +47,9 @@ class FaultConfig:
 
     `overload_after_s` / `voltage_after_s`: seconds after a servo's torque is first
     enabled; `disconnect_after_s`: seconds after the first instruction packet.
-    `drop_next` / `corrupt_next` are one-shot counters (handy in tests).
+    `drop_next` / `corrupt_next` are one-shot counters (handy in tests); `late_next_s`
+    holds the next reply back that long while the bus goes on serving, so it reaches the
+    host after the host has given up on it (what a starved bus process does).
     """
 
     drop_rate: float = 0.0
@@ -58,6 +60,7 @@ class FaultConfig:
     disconnect_after_s: float | None = None
     drop_next: int = 0
     corrupt_next: int = 0
+    late_next_s: float = 0.0
     seed: int = 0
 
     @classmethod
@@ -538,6 +541,8 @@ class VirtualBus:
         self.replies_sent = 0
         self.replies_dropped = 0
         self.replies_corrupted = 0
+        self.replies_late = 0
+        self._write_lock = threading.Lock()
         self.last_raw = b""  # the last instruction packet as it came off the wire
         now = time.monotonic()
         for s in self._servos:
@@ -941,16 +946,27 @@ class VirtualBus:
             buf[i] ^= 1 << self._rng.randrange(8)
             raw = bytes(buf)
             self.replies_corrupted += 1
-        master = self._master
-        if master is None:
+        if f.late_next_s > 0:
+            late, f.late_next_s = f.late_next_s, 0.0
+            self.replies_late += 1
+            timer = threading.Timer(late, self._write_master, (raw,))
+            timer.daemon = True
+            timer.start()
             return
-        view = memoryview(raw)
-        while view:
-            try:
-                n = os.write(master, view)
-                view = view[n:]
-            except BlockingIOError:
-                select.select([], [master], [], 0.01)
-            except OSError:
+        self._write_master(raw)
+
+    def _write_master(self, raw: bytes) -> None:
+        with self._write_lock:  # a late reply is written from a timer thread
+            master = self._master
+            if master is None:
                 return
-        self.replies_sent += 1
+            view = memoryview(raw)
+            while view:
+                try:
+                    n = os.write(master, view)
+                    view = view[n:]
+                except BlockingIOError:
+                    select.select([], [master], [], 0.01)
+                except OSError:
+                    return
+            self.replies_sent += 1
