@@ -45,10 +45,11 @@ def build_geometry(
     )
     t0 = time.perf_counter()
     parts = build_parts(mech, prm)
-    meshes, dropped = {}, {}
+    meshes, dropped, voids = {}, {}, {}
     for name in ("follower", "driver", "support"):
         man, n_shells = export.clean(getattr(parts, name))
-        meshes[name], n_flat = export.drop_flat_shells(export.to_trimesh(man))
+        mesh, n_flat = export.drop_flat_shells(export.to_trimesh(man))
+        meshes[name], voids[name] = export.fill_cavities(mesh)
         dropped[name] = n_shells + n_flat
     t1 = time.perf_counter()
     rel = export.write_parts(out, meshes, mech)
@@ -58,6 +59,7 @@ def build_geometry(
     geometry = dict(parts.geometry)
     geometry["triangles"] = {k: len(m.faces) for k, m in meshes.items()}
     geometry["dropped_zero_volume_shells"] = dropped
+    geometry["filled_cavities_mm3"] = voids
     geometry["timings_s"] = {**parts.timings, "build_s": t1 - t0, "export_s": t2 - t1}
     geometry["assembly"] = {
         "3mf": "parts/assembly.3mf" if (out / "parts" / "assembly.3mf").exists() else None,

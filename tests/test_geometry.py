@@ -250,6 +250,31 @@ def test_flat_shell_pinched_at_a_vertex_is_dropped_and_the_body_kept():
     assert export.drop_flat_shells(two)[1] == 0
 
 
+def test_closed_void_is_filled_and_not_counted_as_a_body():
+    import manifold3d as m3
+
+    from synth.geometry import checks, export
+
+    cube = m3.Manifold.cube((10.0, 10.0, 10.0), True)
+    hollow = cube - m3.Manifold.cube((2.0, 2.0, 2.0), True)  # an 8 mm³ sealed void
+    mesh = export.to_trimesh(hollow)
+    assert len(mesh.split(only_watertight=False)) == 2
+    rep = checks.Report()
+    checks.integrity("part", mesh, rep)
+    assert rep.results["integrity"]["part"]["bodies"] == 1
+    assert rep.results["integrity"]["part"]["cavities_mm3"] == pytest.approx([8.0])
+    assert not rep.failures
+    filled, voids = export.fill_cavities(mesh)
+    assert voids == pytest.approx([8.0])
+    assert filled.is_watertight and filled.volume == pytest.approx(1000.0)
+    # two separate cubes stay two bodies, and the check says so
+    two = export.to_trimesh(cube + cube.translate((20.0, 0.0, 0.0)))
+    assert export.fill_cavities(two)[1] == []
+    rep = checks.Report()
+    checks.integrity("part", two, rep)
+    assert rep.results["integrity"]["part"]["bodies"] == 2 and rep.failures
+
+
 def _crown_band(n: int = 180, r_mm: float = 15.0, h_mm: float = 5.0, tilt_deg: float = 45.0):
     """A band far from planar: a circle of radius r_mm whose height swings ±h_mm twice a
     turn, n2 towards the axis tilted tilt_deg up (as on fig11 at 20 mm/unit, whose ridges

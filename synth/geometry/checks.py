@@ -115,15 +115,20 @@ def _transform(man: m3.Manifold, mat: np.ndarray) -> m3.Manifold:
 
 
 def integrity(name: str, mesh: trimesh.Trimesh, rep: Report) -> None:
-    """Watertight, consistently wound, positive volume, one connected body."""
+    """Watertight, consistently wound, positive volume, one connected body. A shell wound
+    inward (negative volume) is the wall of a closed void in a body, not a body: voids are
+    counted and reported (`cavities`), and do not fail the check."""
     with np.errstate(all="ignore"):  # zero-volume fragments: trimesh divides by 0
-        split = mesh.split(only_watertight=False)
+        shells = mesh.split(only_watertight=False)
+        vols = [float(p.volume) for p in shells]
+    split = [p for p, v in zip(shells, vols, strict=True) if v >= 0]
     bodies = len(split)
     r = {
         "watertight": bool(mesh.is_watertight),
         "winding_consistent": bool(mesh.is_winding_consistent),
         "volume_mm3": float(mesh.volume),
         "bodies": bodies,
+        "cavities_mm3": [-v for v in vols if v < 0],
         "triangles": len(mesh.faces),
     }
     rep.results.setdefault("integrity", {})[name] = r
@@ -134,7 +139,7 @@ def integrity(name: str, mesh: trimesh.Trimesh, rep: Report) -> None:
         rep.fail("integrity", name, None, c, "faces are not consistently wound")
     if r["volume_mm3"] <= 0:
         rep.fail("integrity", name, None, c, f"volume {r['volume_mm3']:.3f} mm³ is not positive")
-    if bodies != 1:
+    if bodies != 1 and split:
         with np.errstate(all="ignore"):
             small = min(split, key=lambda p: abs(p.volume))
             where = small.bounds.mean(axis=0)

@@ -81,6 +81,28 @@ def drop_flat_shells(
     return out, int(flat.sum())
 
 
+def fill_cavities(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, list[float]]:
+    """Fill closed voids inside the part: drop its inward-wound shells (negative signed
+    volume; a manifold's shells are consistently oriented, so such a shell is the wall
+    of a cavity in the material around it). On figure_eight_3r the filled plates, the
+    crest keep-outs cut into them and the webs over them enclosed two voids of 5.7 and
+    8.1 mm³: sealed pockets that print as nothing useful and that an STL reader counts
+    as separate shells. Returns the filled mesh and the voids' volumes (mm³)."""
+    labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, len(mesh.faces))
+    n = int(labels.max()) + 1 if len(labels) else 0
+    if n <= 1:
+        return mesh, []
+    tri = mesh.triangles
+    vol = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])) / 6.0
+    shell_vol = np.bincount(labels, weights=vol, minlength=n)
+    void = shell_vol < 0
+    if not void.any():
+        return mesh, []
+    out = trimesh.Trimesh(mesh.vertices, mesh.faces[~void[labels]], process=False)
+    out.remove_unreferenced_vertices()
+    return out, [float(-v) for v in shell_vol[void]]
+
+
 def assembly_scene(
     meshes: dict[str, trimesh.Trimesh], mech: dict[str, Any], t: float = 0.0
 ) -> trimesh.Scene:
