@@ -8,6 +8,7 @@ support in W (DESIGN.md). Millimetres throughout.
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -873,20 +874,36 @@ class SweptBody:
 
         self.rel = relative_poses(mech, np.arange(poses) / poses)
         self.cen, self.rad = carve.bounds()
-        self.tree = cKDTree(self.cen)
-        self.eq = [ConvexHull(p).equations for p in carve.points]
+        eq = [ConvexHull(p).equations for p in carve.points]
+        self.normals = [np.ascontiguousarray(e[:, :3].T) for e in eq]  # (3, F) per piece
+        self.offsets = [np.ascontiguousarray(e[:, 3]) for e in eq]
+
+    def _hits(self, q: np.ndarray, near: list[list[int]], pieces: range) -> list[np.ndarray]:
+        out = []
+        for c in pieces:
+            idx = near[c]
+            if idx:
+                idx = np.asarray(idx)
+                inner = (q[idx] @ self.normals[c] <= -self.offsets[c]).all(axis=1)
+                out.append(idx[inner])
+        return out
 
     def inside(self, pts: np.ndarray) -> np.ndarray:
         """(poses, len(pts)) bool: the point lies inside the follower at that pose."""
         r, t = self.rel[:, :3, :3], self.rel[:, :3, 3]
-        q = np.einsum("pji,pnj->pni", r, pts[None, :, :] - t[:, None, :]).reshape(-1, 3)
+        q = np.matmul(pts[None, :, :] - t[:, None, :], r).reshape(-1, 3)  # qᵢ = Σⱼ rⱼᵢ xⱼ
+        # an unbalanced tree builds 2× faster here and answers these queries as fast
+        qtree = cKDTree(q, balanced_tree=False, compact_nodes=False)
+        near = qtree.query_ball_point(self.cen, self.rad, workers=2)
+        # the half-space tests are matrix products (no GIL): the pieces split over 2 threads
+        n = len(self.cen)
+        halves = (range(0, n, 2), range(1, n, 2))
+        with ThreadPoolExecutor(2) as pool:
+            hits = [h for part in pool.map(lambda ps: self._hits(q, near, ps), halves)
+                    for h in part]
         inside = np.zeros(len(q), bool)
-        qtree = cKDTree(q)
-        for c, idx in enumerate(qtree.query_ball_point(self.cen, self.rad)):
-            if idx:
-                idx = np.asarray(idx)
-                e = self.eq[c]
-                inside[idx[(q[idx] @ e[:, :3].T + e[:, 3] <= 0).all(axis=1)]] = True
+        if hits:
+            inside[np.concatenate(hits)] = True
         return inside.reshape(len(self.rel), len(pts))
 
 
