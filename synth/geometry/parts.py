@@ -1109,26 +1109,44 @@ def _windows(pos: np.ndarray, near: np.ndarray, tol: np.ndarray) -> list[tuple[i
     """Pose windows [j0, j1] for one piece: maximal runs of poses where the piece is near,
     split so that its representative points (pos: (P+1,R,3)) stay within tol[j] of the
     chord between the window's end positions (the hull over the window then over-carves
-    by at most that much on the inside of the path)."""
+    by at most that much on the inside of the path). Greedy: each window grows until the
+    next pose would break the bound; the candidate ends are tested in blocks, all at once."""
     out = []
     npos = len(near)
+    # a window may grow to end e (from e - 1) only while the piece is near at e - 1 or e
+    grow = np.zeros(npos + 1, bool)
+    grow[1:npos] = near[:-1] | near[1:]
     j = 0
     while j < npos - 1:
-        if not (near[j] or near[j + 1]):
+        if not grow[j + 1]:
             j += 1
             continue
         j0, j1 = j, j + 1
-        while j1 + 1 < npos and (near[j1] or near[j1 + 1]):
-            a, b = pos[j0], pos[j1 + 1]
-            mid = pos[j0 + 1 : j1 + 1]
-            ab = b - a
-            w = np.clip(
-                np.einsum("mri,ri->mr", mid - a, ab) / np.maximum((ab * ab).sum(-1), 1e-12), 0, 1
-            )
-            dev = np.linalg.norm(mid - (a + w[..., None] * ab), axis=-1).max()
-            if dev > tol[j0 : j1 + 2].min():
+        block = 16
+        while j1 + 1 < npos and grow[j1 + 1]:
+            # candidate ends e = j1+1 .. stop-1 (the growable run, one block at a time)
+            stop = j1 + 1
+            while stop < min(npos, j1 + 1 + block) and grow[stop]:
+                stop += 1
+            ends = np.arange(j1 + 1, stop)
+            a = pos[j0]
+            ab = pos[ends] - a  # (E,R,3)
+            mid = pos[j0 + 1 : stop - 1] - a  # (M,R,3): poses strictly inside some window
+            w = np.einsum("mri,eri->emr", mid, ab) / np.maximum((ab * ab).sum(-1), 1e-12)[
+                :, None, :
+            ]
+            off = mid[None] - np.clip(w, 0.0, 1.0)[..., None] * ab[:, None]
+            d = np.sqrt((off * off).sum(-1)).max(axis=-1)  # (E,M)
+            # only the poses before each end count: mid index m ↔ pose j0+1+m < e
+            d[np.arange(len(mid))[None, :] >= (ends - j0 - 1)[:, None]] = 0.0
+            dev = d.max(axis=1)
+            lim = np.minimum.accumulate(tol[j0 : stop])[ends - j0]  # min tol[j0..e]
+            bad = np.nonzero(dev > lim)[0]
+            if len(bad):
+                j1 = int(ends[bad[0]]) - 1
                 break
-            j1 += 1
+            j1 = stop - 1
+            block *= 2
         out.append((j0, j1))
         j = j1
     return out
@@ -1150,6 +1168,8 @@ def carve_cutter(
     ≤ `carve_fine_mm` where the piece carries a designed contact (contact_piece[i, j])
     and ≤ `carve_coarse_mm` elsewhere. Near = the piece's bounding sphere comes within
     1 mm (> half the fill spacing) of a point filling the uncarved driver (KD-tree)."""
+    from scipy.spatial import ConvexHull
+
     nposes = prm.carve_poses
     rel = relative_poses(mech, np.arange(nposes + 1) / nposes)
     tree = cKDTree(driver_fill)
@@ -1172,12 +1192,15 @@ def carve_cutter(
         rep = np.concatenate([cen[i][None], p[far]])
         pos = np.einsum("jab,rb->jra", rel[:, :3, :3], rep) + rel[:, None, :3, 3]
         tol = np.where(fine[i], prm.carve_fine_mm, prm.carve_coarse_mm)
+        # the hull over a window is the hull of the piece's own hull vertices at each pose:
+        # the other points only cost time (3-6× fewer points to pose and hull)
+        ext = p[ConvexHull(p).vertices]
         for w, (j0, j1) in enumerate(_windows(pos, near[i], tol)):
             r = rel[j0 : j1 + 1]
             # scaled by 1 + 3e-4·((i + 2w) mod 4) about its centre (< 0.003 mm): neighbours
             # in space or time never share a face exactly (see plan_follower)
-            q = cen[i] + (1.0 + 3e-4 * ((i + 2 * w) % 4)) * (p - cen[i])
-            hulls.append(hull(np.einsum("jab,pb->jpa", r[:, :3, :3], q) + r[:, None, :3, 3]))
+            q = cen[i] + (1.0 + 3e-4 * ((i + 2 * w) % 4)) * (ext - cen[i])
+            hulls.append(hull(np.matmul(q, r[:, :3, :3].transpose(0, 2, 1)) + r[:, None, :3, 3]))
             f = carve.feature[i].rstrip("0123456789")
             per_feature[f] = per_feature.get(f, 0) + 1
     info = {
