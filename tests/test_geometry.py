@@ -356,3 +356,51 @@ def test_plate_keeps_off_the_crests_and_its_grown_copy_holds_it_dilated(monkeypa
         mp.setattr(parts, "crest_keepout", lambda prm: (0.0, 0.0))
         bare, _, _ = parts.plate_solid(ps, prm)
     assert _inside(bare, outside).mean() > 0.1
+
+
+def _greedy_windows_reference(pos, near, tol):
+    """The plain definition of the carve windows: grow one pose at a time."""
+    out, npos, j = [], len(near), 0
+    while j < npos - 1:
+        if not (near[j] or near[j + 1]):
+            j += 1
+            continue
+        j0, j1 = j, j + 1
+        while j1 + 1 < npos and (near[j1] or near[j1 + 1]):
+            a, b, mid = pos[j0], pos[j1 + 1], pos[j0 + 1 : j1 + 1]
+            ab = b - a
+            w = np.clip(np.einsum("mri,ri->mr", mid - a, ab) / (ab * ab).sum(-1), 0, 1)
+            dev = np.linalg.norm(mid - (a + w[..., None] * ab), axis=-1).max()
+            if dev > tol[j0 : j1 + 2].min():
+                break
+            j1 += 1
+        out.append((j0, j1))
+        j = j1
+    return out
+
+
+def test_carve_windows_are_the_greedy_windows_and_keep_the_bound():
+    from synth.geometry.parts import _windows
+
+    rng = np.random.default_rng(1)
+    for _ in range(300):
+        n = int(rng.integers(3, 120))
+        t = np.cumsum(rng.uniform(0.0, 0.2, n))
+        pos = np.stack(
+            [
+                np.stack([(5 + k) * np.cos(t + k), 5 * np.sin(t + k), 0.3 * k * t], -1)
+                for k in range(4)
+            ],
+            axis=1,
+        )
+        near = rng.random(n) < rng.uniform(0.3, 1.0)
+        tol = np.where(rng.random(n) < 0.5, 0.01, 0.15)
+        got = _windows(pos, near, tol)
+        assert got == _greedy_windows_reference(pos, near, tol)
+        for j0, j1 in got:  # every pose inside a window lies within tol of its chord
+            a, ab = pos[j0], pos[j1] - pos[j0]
+            mid = pos[j0 + 1 : j1]
+            if len(mid):
+                w = np.clip(np.einsum("mri,ri->mr", mid - a, ab) / (ab * ab).sum(-1), 0, 1)
+                dev = np.linalg.norm(mid - (a + w[..., None] * ab), axis=-1).max()
+                assert dev <= tol[j0 : j1 + 1].min() + 1e-12
