@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 import click
+import numpy as np
 
 from mpcmech.errors import CheckFailed, InputError
 from synth.mechanism_io import load_mechanism
@@ -32,7 +33,7 @@ def build_geometry(
 ) -> dict:
     """Build and write the parts of OUT/mechanism.json; returns timings and triangle counts."""
     from synth.geometry import export
-    from synth.geometry.parts import GeometryParams, build_parts
+    from synth.geometry.parts import GeometryParams, build_parts, pair_samples
 
     mech = load_mechanism(out)
     prm = GeometryParams(
@@ -51,6 +52,9 @@ def build_geometry(
         mesh, n_flat = export.drop_flat_shells(export.to_trimesh(man))
         meshes[name], voids[name] = export.fill_cavities(mesh)
         dropped[name] = n_shells + n_flat
+    # the driver's surface must lie within clearance + 0.05 mm of c1 (the check's bound)
+    c1 = np.concatenate([ps.c1 for ps in pair_samples(mech, samples)])
+    meshes["driver"], shreds = export.drop_free_shreds(meshes["driver"], c1, clearance + 0.05)
     t1 = time.perf_counter()
     rel = export.write_parts(out, meshes, mech)
     if preview:
@@ -60,6 +64,7 @@ def build_geometry(
     geometry["triangles"] = {k: len(m.faces) for k, m in meshes.items()}
     geometry["dropped_zero_volume_shells"] = dropped
     geometry["filled_cavities_mm3"] = voids
+    geometry["driver_shreds_dropped_mm3"] = shreds
     geometry["timings_s"] = {**parts.timings, "build_s": t1 - t0, "export_s": t2 - t1}
     geometry["assembly"] = {
         "3mf": "parts/assembly.3mf" if (out / "parts" / "assembly.3mf").exists() else None,

@@ -275,6 +275,26 @@ def test_closed_void_is_filled_and_not_counted_as_a_body():
     assert rep.results["integrity"]["part"]["bodies"] == 2 and rep.failures
 
 
+def test_free_shreds_without_a_contact_are_dropped_and_others_kept():
+    from synth.geometry import export
+
+    body = trimesh.creation.box((20.0, 20.0, 20.0))
+    shred = trimesh.creation.box((1.0, 1.0, 1.0)).apply_translation((15.0, 0.0, 0.0))
+    carrier = trimesh.creation.box((1.0, 1.0, 1.0)).apply_translation((0.0, 15.0, 0.0))
+    mesh = trimesh.util.concatenate([body, shred, carrier])
+    contacts = np.array([[0.0, 15.6, 0.0], [0.0, 0.0, 10.1]])  # 0.1 mm off the carrier
+    out, dropped = export.drop_free_shreds(mesh, contacts, reach_mm=0.25)
+    assert dropped == pytest.approx([1.0])
+    assert len(out.split(only_watertight=False)) == 2
+    assert out.volume == pytest.approx(8001.0)
+    # out of reach, the carrier goes too; a large detached piece stays
+    big = trimesh.creation.box((8.0, 8.0, 8.0)).apply_translation((30.0, 0.0, 0.0))
+    mesh = trimesh.util.concatenate([body, carrier, big])
+    out, dropped = export.drop_free_shreds(mesh, contacts, reach_mm=0.05)
+    assert dropped == pytest.approx([1.0])
+    assert out.volume == pytest.approx(8512.0)
+
+
 def _crown_band(n: int = 180, r_mm: float = 15.0, h_mm: float = 5.0, tilt_deg: float = 45.0):
     """A band far from planar: a circle of radius r_mm whose height swings ±h_mm twice a
     turn, n2 towards the axis tilted tilt_deg up (as on fig11 at 20 mm/unit, whose ridges

@@ -103,6 +103,46 @@ def fill_cavities(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, list[float]]:
     return out, [float(-v) for v in shell_vol[void]]
 
 
+def drop_free_shreds(
+    mesh: trimesh.Trimesh,
+    contacts: np.ndarray,
+    reach_mm: float,
+    max_mm3: float = 50.0,
+    max_share: float = 0.01,
+) -> tuple[trimesh.Trimesh, list[float]]:
+    """Drop the small shells, apart from the largest, that carry no designed contact
+    (no point of `contacts` within `reach_mm` of them): shreds the carve cut off the
+    driver, which would print as loose bits and touch nothing they were made for
+    (figure_eight_3r: four of 0.09-40 mm³, the nearest 0.85 mm from any c1). A shell that
+    carries a contact, or a large one, is kept, so the integrity check reports it.
+    Returns the mesh and the dropped shells' volumes (mm³)."""
+    labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, len(mesh.faces))
+    n = int(labels.max()) + 1 if len(labels) else 0
+    if n <= 1:
+        return mesh, []
+    tri = mesh.triangles
+    vol = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])) / 6.0
+    shell_vol = np.bincount(labels, weights=vol, minlength=n)
+    main = int(np.argmax(shell_vol))
+    drop = np.zeros(n, bool)
+    for s in range(n):
+        if s == main or not 0 < shell_vol[s] <= min(max_mm3, max_share * shell_vol.sum()):
+            continue
+        shell = trimesh.Trimesh(mesh.vertices, mesh.faces[labels == s], process=False)
+        lo, hi = shell.bounds[0] - reach_mm, shell.bounds[1] + reach_mm
+        cand = contacts[((contacts >= lo) & (contacts <= hi)).all(axis=1)]
+        if len(cand):
+            _, dist, _ = trimesh.proximity.closest_point(shell, cand)
+            if dist.min() <= reach_mm:
+                continue
+        drop[s] = True
+    if not drop.any():
+        return mesh, []
+    out = trimesh.Trimesh(mesh.vertices, mesh.faces[~drop[labels]], process=False)
+    out.remove_unreferenced_vertices()
+    return out, [float(v) for v in shell_vol[drop]]
+
+
 def assembly_scene(
     meshes: dict[str, trimesh.Trimesh], mech: dict[str, Any], t: float = 0.0
 ) -> trimesh.Scene:
