@@ -293,6 +293,12 @@ def test_free_shreds_without_a_contact_are_dropped_and_others_kept():
     out, dropped = export.drop_free_shreds(mesh, contacts, reach_mm=0.05)
     assert dropped == pytest.approx([1.0])
     assert out.volume == pytest.approx(8512.0)
+    # a chip too small to print goes even where it touches a contact
+    chip = trimesh.creation.box((0.2, 0.2, 0.2)).apply_translation((0.0, 0.0, 10.2))
+    out, dropped = export.drop_free_shreds(
+        trimesh.util.concatenate([body, chip]), contacts, reach_mm=0.25
+    )
+    assert dropped == pytest.approx([0.008])
 
 
 def _crown_band(n: int = 180, r_mm: float = 15.0, h_mm: float = 5.0, tilt_deg: float = 45.0):

@@ -109,12 +109,16 @@ def drop_free_shreds(
     reach_mm: float,
     max_mm3: float = 50.0,
     max_share: float = 0.01,
+    unprintable_mm3: float = 0.1,
 ) -> tuple[trimesh.Trimesh, list[float]]:
     """Drop the small shells, apart from the largest, that carry no designed contact
     (no point of `contacts` within `reach_mm` of them): shreds the carve cut off the
     driver, which would print as loose bits and touch nothing they were made for
     (figure_eight_3r: four of 0.09-40 mm³, the nearest 0.85 mm from any c1). A shell that
     carries a contact, or a large one, is kept, so the integrity check reports it.
+    Shells under `unprintable_mm3` go whatever they touch: less than one 0.4 × 0.2 × 1 mm
+    bead of an FDM printer, a slicer prints nothing of them (rocker_slide_1r1t: a
+    0.0067 mm³ chip of a groove wall 0.244 mm from a contact).
     Returns the mesh and the dropped shells' volumes (mm³)."""
     labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, len(mesh.faces))
     n = int(labels.max()) + 1 if len(labels) else 0
@@ -126,7 +130,12 @@ def drop_free_shreds(
     main = int(np.argmax(shell_vol))
     drop = np.zeros(n, bool)
     for s in range(n):
-        if s == main or not 0 < shell_vol[s] <= min(max_mm3, max_share * shell_vol.sum()):
+        if s == main:
+            continue
+        if 0 < shell_vol[s] < unprintable_mm3:
+            drop[s] = True
+            continue
+        if not 0 < shell_vol[s] <= min(max_mm3, max_share * shell_vol.sum()):
             continue
         shell = trimesh.Trimesh(mesh.vertices, mesh.faces[labels == s], process=False)
         lo, hi = shell.bounds[0] - reach_mm, shell.bounds[1] + reach_mm
