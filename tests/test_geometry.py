@@ -287,7 +287,7 @@ def test_free_shreds_without_a_contact_are_dropped_and_others_kept():
     assert dropped == pytest.approx([1.0])
     assert len(out.split(only_watertight=False)) == 2
     assert out.volume == pytest.approx(8001.0)
-    # out of reach, the carrier goes too; a large detached piece stays
+    # out of reach, the carrier goes too; a detached piece over 1 % of the part stays
     big = trimesh.creation.box((8.0, 8.0, 8.0)).apply_translation((30.0, 0.0, 0.0))
     mesh = trimesh.util.concatenate([body, carrier, big])
     out, dropped = export.drop_free_shreds(mesh, contacts, reach_mm=0.05)

@@ -107,15 +107,18 @@ def drop_free_shreds(
     mesh: trimesh.Trimesh,
     contacts: np.ndarray,
     reach_mm: float,
-    max_mm3: float = 50.0,
+    max_mm3: float = float("inf"),
     max_share: float = 0.01,
     unprintable_mm3: float = 0.1,
 ) -> tuple[trimesh.Trimesh, list[float]]:
     """Drop the small shells, apart from the largest, that carry no designed contact
     (no point of `contacts` within `reach_mm` of them): shreds the carve cut off the
     driver, which would print as loose bits and touch nothing they were made for
-    (figure_eight_3r: four of 0.09-40 mm³, the nearest 0.85 mm from any c1). A shell that
-    carries a contact, or a large one, is kept, so the integrity check reports it.
+    (figure_eight_3r: four of 0.09-40 mm³, the nearest 0.85 mm from any c1;
+    fig11_nonuniform_1r: a 69.2 mm³ band fragment, 1.3 mm from the nearest c1). A shell
+    that carries a contact, or one over `max_share` of the part (or `max_mm3`), is kept,
+    so the integrity check reports it; a band that lost all its contacts shows in the
+    contact checks either way.
     Shells under `unprintable_mm3` go whatever they touch: less than one 0.4 × 0.2 × 1 mm
     bead of an FDM printer, a slicer prints nothing of them (rocker_slide_1r1t: a
     0.0067 mm³ chip of a groove wall 0.244 mm from a contact).
