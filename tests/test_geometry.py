@@ -430,3 +430,31 @@ def test_carve_windows_are_the_greedy_windows_and_keep_the_bound():
                 w = np.clip(np.einsum("mri,ri->mr", mid - a, ab) / (ab * ab).sum(-1), 0, 1)
                 dev = np.linalg.norm(mid - (a + w[..., None] * ab), axis=-1).max()
                 assert dev <= tol[j0 : j1 + 1].min() + 1e-12
+
+
+def test_post_access_finds_where_the_driver_sweeps_across_the_post():
+    """A ring on the driver axis (25 mm from the pivot) sweeps a washer; the vertical
+    post through the pivot is blocked only where the washer reaches its radius."""
+    import manifold3d as m3
+
+    from synth.geometry.parts import post_access, swept_envelope
+
+    mech = {"driver": {"axis_point": [25.0, 0.0, 0.0]}}
+
+    def ring(r0: float, r1: float, z0: float, z1: float) -> m3.Manifold:
+        tube = m3.Manifold.cylinder(z1 - z0, r1, r1, 96) - m3.Manifold.cylinder(
+            z1 - z0, r0, r0, 96
+        )
+        return tube.translate((0.0, 0.0, z0))
+
+    wide = ring(10.0, 40.0, -12.0, -10.0)  # crosses r = 25 ± 2.2: the post is blocked
+    occ, r, z = swept_envelope(wide)
+    at = occ[np.argmin(np.abs(z + 11.0))]
+    assert at[(r > 10.5) & (r < 39.5)].all() and not at[(r < 9.5) | (r > 40.5)].any()
+    acc = post_access(wide, mech, -40.0, 2.2)
+    assert acc["vertical_post_blocked"]
+    lo, hi = acc["vertical_post_blocked_z_mm"]
+    assert -14.5 < lo < -13.5 and -8.5 < hi < -7.5  # the washer's z ± the post radius
+    narrow = ring(5.0, 20.0, -12.0, -10.0)  # inside r = 25 - 2.2: the vertical post is clear
+    acc = post_access(narrow, mech, -40.0, 2.2)
+    assert not acc["vertical_post_blocked"] and acc["free_leaning_posts_deg"]

@@ -546,13 +546,25 @@ def run_checks(out: Path, mech: dict[str, Any], st: CheckSettings) -> Report:
         res[f"{key}_angles_over"] = int((v > st.max_interference_mm3).sum())
         j = int(np.argmax(v))
         if v[j] > st.max_interference_mm3:
+            why = ""
+            access = (mech.get("geometry") or {}).get("support", {}).get("post_access")
+            if name == "support/driver" and access and access["vertical_post_blocked"]:
+                z0, z1 = access["vertical_post_blocked_z_mm"]
+                why = (
+                    f"; the driver sweeps across the ball post at z {z0:.1f} to {z1:.1f} mm"
+                    + (
+                        " and no straight post leaning up to 60° reaches the pivot"
+                        if not access["free_leaning_posts_deg"]
+                        else f" ({len(access['free_leaning_posts_deg'])} leaning posts clear)"
+                    )
+                )
             rep.fail(
                 "interference",
                 name,
                 _angle(j, n, 0.5),
                 loc[j],
                 f"{v[j]:.2f} mm³ overlap > {st.max_interference_mm3} mm³ "
-                f"({int((v > st.max_interference_mm3).sum())} of {n} angles)",
+                f"({int((v > st.max_interference_mm3).sum())} of {n} angles){why}",
             )
     rep.results["interference"] = res
     rep.timings["interference_s"] = time.perf_counter() - t0

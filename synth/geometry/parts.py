@@ -19,6 +19,7 @@ from scipy.spatial import cKDTree
 from synth.geometry import sweeps
 from synth.mechanism_io import (
     PairSamples,
+    driver_poses,
     follower_poses,
     pair_samples,
     relative_poses,
@@ -1306,6 +1307,11 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     support, sup_info, tags = build_support(
         cls, plan, prm, d_x, z_flange, pairs, tag_f_pose, side_f, mech
     )
+    if cls == "3R":
+        # the ball post runs from the base to the pivot; can it get there at all?
+        sup_info["post_access"] = post_access(
+            driver, mech, sup_info["base_z_mm"][1], prm.joint_pin_d_mm / 2 + prm.clearance_mm
+        )
     timings["support_s"] = time.perf_counter() - t3
 
     geometry = {
@@ -1370,6 +1376,89 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
         },
     }
     return Parts(follower, driver, support, tags, geometry, timings)
+
+
+def swept_envelope(
+    driver: m3.Manifold, step_mm: float = 0.25, pad_mm: float = 5.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The space the driver sweeps turning about its axis (driver-frame z through the
+    origin), as a raster over (r, z): (occupied[z, r], r cell centres, z cell centres),
+    with `pad_mm` of empty border (distances to the envelope are taken on the raster).
+    Each slice's connected regions cover an interval of radii, from the region's nearest
+    point to the axis (0 if it holds the axis) to its farthest vertex."""
+    bb = np.array(driver.bounding_box()).reshape(2, 3)
+    z = np.arange(bb[0, 2] - pad_mm, bb[1, 2] + pad_mm, step_mm)
+    r_max = float(np.linalg.norm(np.abs(bb[:, :2]).max(axis=0)))
+    r = np.arange(step_mm / 2, r_max + pad_mm, step_mm)
+    occ = np.zeros((len(z), len(r)), bool)
+    for i, zi in enumerate(z):
+        if not bb[0, 2] < zi < bb[1, 2]:
+            continue
+        for comp in driver.slice(float(zi)).decompose():
+            loops = [np.asarray(p, float) for p in comp.to_polygons()]
+            if not loops:
+                continue
+            far = max(float(np.linalg.norm(p, axis=1).max()) for p in loops)
+            holds_axis = (comp ^ m3.CrossSection.circle(1e-3, 8)).area() > 0
+            near = 0.0 if holds_axis else min(_nearest_on_loop(p) for p in loops)
+            occ[i, (r >= near - step_mm / 2) & (r <= far + step_mm / 2)] = True
+    return occ, r, z
+
+
+def _nearest_on_loop(p: np.ndarray) -> float:
+    """Distance from the origin to a closed polygon's edges."""
+    a, b = p, np.roll(p, -1, axis=0)
+    ab = b - a
+    t = np.clip(-(a * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-12), 0.0, 1.0)
+    return float(np.linalg.norm(a + t[:, None] * ab, axis=1).min())
+
+
+def post_access(
+    driver: m3.Manifold, mech: dict[str, Any], z_base: float, radius_mm: float
+) -> dict[str, Any]:
+    """Can a straight post of `radius_mm` (post + clearance) run from the base plane up to
+    the 3R pivot (W origin) without entering the driver's swept envelope? Tests the
+    vertical post and straight posts leaning up to 60° from it (every 5° of azimuth and
+    10° of lean). The (r, z) map is 1-Lipschitz, so the post's material stays within
+    `radius_mm` of its axis's image: an axis point farther than that from every occupied
+    cell is clear."""
+    from scipy.ndimage import distance_transform_edt
+
+    occ, r, z = swept_envelope(driver)
+    step = float(r[1] - r[0])
+    clear = distance_transform_edt(~occ) * step  # mm from the nearest swept cell
+    w2d = np.linalg.inv(driver_poses(mech, np.array([0.0]))[0])
+
+    def blocked(u: np.ndarray) -> np.ndarray:
+        """z (W) of the post axis points that are too near the envelope."""
+        s = np.arange(0.0, (0.0 - z_base) / max(-u[2], 1e-6), 0.25)
+        p = s[:, None] * u[None, :]
+        q = p @ w2d[:3, :3].T + w2d[:3, 3]
+        ir = np.clip(np.round((np.linalg.norm(q[:, :2], axis=1) - r[0]) / step).astype(int),
+                     0, len(r) - 1)
+        iz = np.round((q[:, 2] - z[0]) / step).astype(int)
+        inside = (iz >= 0) & (iz < len(z))
+        near = np.zeros(len(s), bool)
+        near[inside] = clear[iz[inside], ir[inside]] < radius_mm
+        return p[near, 2]
+
+    vertical = blocked(np.array([0.0, 0.0, -1.0]))
+    free = []
+    for lean in range(10, 61, 10):
+        for az in range(0, 360, 5):
+            a, b = np.radians(lean), np.radians(az)
+            u = np.array([np.sin(a) * np.cos(b), np.sin(a) * np.sin(b), -np.cos(a)])
+            if not len(blocked(u)):
+                free.append([lean, az])
+    return {
+        "post_radius_with_clearance_mm": radius_mm,
+        "vertical_post_blocked": bool(len(vertical)),
+        "vertical_post_blocked_z_mm": (
+            [float(vertical.min()), float(vertical.max())] if len(vertical) else None
+        ),
+        "free_leaning_posts_deg": free,  # [lean from vertical, azimuth] of clear posts
+        "directions_tested": 1 + 6 * 72,
+    }
 
 
 def build_support(
