@@ -455,6 +455,15 @@ def test_post_access_finds_where_the_driver_sweeps_across_the_post():
     assert acc["vertical_post_blocked"]
     lo, hi = acc["vertical_post_blocked_z_mm"]
     assert -14.5 < lo < -13.5 and -8.5 < hi < -7.5  # the washer's z ± the post radius
+    assert not acc["pivot_enclosed"]  # a bent post gets round the washer's rim
     narrow = ring(5.0, 20.0, -12.0, -10.0)  # inside r = 25 - 2.2: the vertical post is clear
     acc = post_access(narrow, mech, -40.0, 2.2)
     assert not acc["vertical_post_blocked"] and acc["free_leaning_posts_deg"]
+    # a closed can around the pivot (floor, wall and lid sweep a closed shell): no way out
+    can = (
+        m3.Manifold.cylinder(30.0, 40.0, 40.0, 96) - m3.Manifold.cylinder(26.0, 38.0, 38.0, 96)
+        .translate((0.0, 0.0, 2.0))
+    ).translate((0.0, 0.0, -15.0))
+    acc = post_access(can, mech, -40.0, 2.2)
+    assert acc["vertical_post_blocked"] and not acc["free_leaning_posts_deg"]
+    assert acc["pivot_enclosed"]

@@ -557,6 +557,11 @@ def run_checks(out: Path, mech: dict[str, Any], st: CheckSettings) -> Report:
                         if not access["free_leaning_posts_deg"]
                         else f" ({len(access['free_leaning_posts_deg'])} leaning posts clear)"
                     )
+                    + (
+                        "; the swept driver encloses the pivot: no support of any shape reaches it"
+                        if access.get("pivot_enclosed")
+                        else ""
+                    )
                 )
             rep.fail(
                 "interference",

@@ -1419,10 +1419,10 @@ def post_access(
     """Can a straight post of `radius_mm` (post + clearance) run from the base plane up to
     the 3R pivot (W origin) without entering the driver's swept envelope? Tests the
     vertical post and straight posts leaning up to 60° from it (every 5° of azimuth and
-    10° of lean). The (r, z) map is 1-Lipschitz, so the post's material stays within
-    `radius_mm` of its axis's image: an axis point farther than that from every occupied
-    cell is clear."""
-    from scipy.ndimage import distance_transform_edt
+    10° of lean), and whether any post, bent too, could get out (`pivot_enclosed`).
+    The (r, z) map is 1-Lipschitz, so the post's material stays within `radius_mm` of its
+    axis's image: an axis point farther than that from every occupied cell is clear."""
+    from scipy.ndimage import distance_transform_edt, label
 
     occ, r, z = swept_envelope(driver)
     step = float(r[1] - r[0])
@@ -1442,6 +1442,20 @@ def post_access(
         near[inside] = clear[iz[inside], ir[inside]] < radius_mm
         return p[near, 2]
 
+    # any post at all, bent too: in the half-plane through the driver axis and the pivot
+    # (r, z) are Cartesian, so a free path on the raster is a buildable planar post. Free
+    # cells = those ≥ radius from the envelope; is the pivot's region open to the border?
+    pivot = w2d[:3, 3]
+    ip = (
+        int(np.clip(np.round((pivot[2] - z[0]) / step), 0, len(z) - 1)),
+        int(np.clip(np.round((np.linalg.norm(pivot[:2]) - r[0]) / step), 0, len(r) - 1)),
+    )
+    regions, _ = label(clear >= radius_mm)
+    own = regions == regions[ip] if regions[ip] else np.zeros_like(occ)
+    border = np.zeros_like(occ)
+    border[[0, -1], :] = True
+    border[:, -1] = True
+    enclosed = not bool((own & border).any())
     vertical = blocked(np.array([0.0, 0.0, -1.0]))
     free = []
     for lean in range(10, 61, 10):
@@ -1458,6 +1472,18 @@ def post_access(
         ),
         "free_leaning_posts_deg": free,  # [lean from vertical, azimuth] of clear posts
         "directions_tested": 1 + 6 * 72,
+        # no path of any shape from the pivot out of the envelope (flood fill over (r, z))
+        "pivot_enclosed": enclosed,
+        "pivot_pocket_mm": (
+            {
+                "r": [float(r[np.nonzero(own.any(axis=0))[0]].min()),
+                      float(r[np.nonzero(own.any(axis=0))[0]].max())],
+                "z": [float(z[np.nonzero(own.any(axis=1))[0]].min()),
+                      float(z[np.nonzero(own.any(axis=1))[0]].max())],
+            }
+            if own.any()
+            else None
+        ),
     }
 
 
