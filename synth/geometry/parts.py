@@ -1106,6 +1106,105 @@ def plan_driver(
     return pieces, np.concatenate(fill), {"z": (zmin, zmax), "z_flange": z_flange}
 
 
+def _contact_samples(
+    piece: m3.Manifold, pairs: list[PairSamples], reach_mm: float
+) -> list[tuple[int, np.ndarray]]:
+    """(pair, sample indices) of the c1 samples within `reach_mm` of a solid."""
+    import trimesh
+
+    mesh = piece.to_mesh()
+    tm = trimesh.Trimesh(np.asarray(mesh.vert_properties)[:, :3], mesh.tri_verts, process=False)
+    lo, hi = tm.bounds[0] - reach_mm, tm.bounds[1] + reach_mm
+    out = []
+    for k, ps in enumerate(pairs):
+        cand = np.nonzero(((ps.c1 >= lo) & (ps.c1 <= hi)).all(axis=1))[0]
+        if len(cand):
+            _, d, _ = trimesh.proximity.closest_point(tm, ps.c1[cand])
+            if (d <= reach_mm).any():
+                out.append((k, cand[d <= reach_mm]))
+    return out
+
+
+def reattach_pieces(
+    driver: m3.Manifold,
+    mech: dict[str, Any],
+    pairs: list[PairSamples],
+    carve: Pieces,
+    prm: GeometryParams,
+    cup: Cup | None,
+    poses: int = 90,
+    attempts: int = 4,
+) -> tuple[m3.Manifold, list[dict[str, Any]]]:
+    """Join the band pieces the carve cut off, where they carry designed contacts, back to
+    the body with one more link each. `choose_links` decides where bands are cut from a
+    sampled test (band sections against the swept follower at 90 poses); the printed carve
+    can cut elsewhere too (rocker_slide_1r1t: three pieces of 20-654 mm³ carrying 19-37
+    contact samples each, one behind an arm the carve cut). For each such piece, spokes
+    (three heights) and arms (with a cup) from its contact samples are scored against the
+    swept follower as in `choose_links`; the least hit one is built, carved on its own by
+    the follower's sweep near it (`carve_cutter` on the link's fill points), and kept if
+    the piece is then part of the main body (else the next of `attempts` is tried).
+    Pieces without contacts are left to `export.drop_free_shreds`. Returns the driver and
+    a report per piece."""
+    comps = driver.decompose()
+    if len(comps) <= 1:
+        return driver, []
+    vols = np.array([c.volume() for c in comps])
+    main = int(np.argmax(vols))
+    reach = prm.clearance_mm + 0.05
+    swept = None
+    zmin, zmax = hub_z_range(pairs, prm)
+    w = prm.spoke_width_mm / 2
+    out, report = driver, []
+    for ic, comp in enumerate(comps):
+        if ic == main or vols[ic] <= 0:
+            continue
+        carried = _contact_samples(comp, pairs, reach)
+        if not carried or vols[ic] < 0.1:  # chips under one FDM bead: drop_free_shreds
+            continue
+        swept = swept or SweptBody(mech, carve, poses)
+        cands = []
+        for k, idx in carried:
+            heights = np.linspace(zmin + w + 0.5, zmax - w - 0.5, 7)
+            for i in idx[:: max(1, len(idx) // 12)]:
+                i = int(i)
+                for z_axis in (float(pairs[k].c1[i, 2]), *heights):
+                    cands.append(("spoke", k, i, z_axis, spoke_points(pairs[k], i, z_axis, prm)))
+                if cup is not None:
+                    cands.append(("arm", k, i, float("nan"), arm_points(pairs[k], i, cup, prm)))
+        fills = [_spoke_fill(c[4][:2], c[4][2:4], c[4][4:6], step=1.5) for c in cands]
+        hits = swept.inside(np.concatenate(fills)).sum(axis=0)
+        per = [int(h.sum()) for h in np.split(hits, np.cumsum([len(f) for f in fills])[:-1])]
+        entry: dict[str, Any] = {
+            "piece_mm3": float(vols[ic]),
+            "contact_samples": int(sum(len(idx) for _, idx in carried)),
+            "pairs": [k for k, _ in carried],
+            "candidates": len(cands),
+            "tried": [],
+            "joined": False,
+        }
+        # the least hit first; a link the carve cuts through does not join: try the next
+        for best in np.argsort(per, kind="stable")[:attempts]:
+            kind, k, i, z_axis, pts = cands[int(best)]
+            fill = _spoke_fill(pts[:2], pts[2:4], pts[4:6])
+            cutters, _ = carve_cutter(mech, carve, fill, prm)
+            link = m3.Manifold.batch_boolean([hull(pts), *cutters], m3.OpType.Subtract)
+            trial = union([out, link])
+            parts = trial.decompose()
+            body = parts[int(np.argmax([c.volume() for c in parts]))]
+            joined = (comp ^ body).volume() > 0.5 * vols[ic]
+            entry["tried"].append({
+                "kind": kind, "band": k, "sample": i,
+                "z_axis_mm": None if kind == "arm" else float(z_axis),
+                "swept_hits": per[int(best)], "joined": bool(joined),
+            })
+            if joined:
+                out, entry["joined"] = trial, True
+                break
+        report.append(entry)
+    return out, report
+
+
 def _windows(pos: np.ndarray, near: np.ndarray, tol: np.ndarray) -> list[tuple[int, int]]:
     """Pose windows [j0, j1] for one piece: maximal runs of poses where the piece is near,
     split so that its representative points (pos: (P+1,R,3)) stay within tol[j] of the
@@ -1301,6 +1400,9 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
         driver.num_tri()  # evaluate (manifold is lazy) batch by batch
     timings["carve_s"] = time.perf_counter() - t2
     timings["carve_pieces"] = carve_info["pieces"]
+    t4 = time.perf_counter()
+    driver, reattached = reattach_pieces(driver, mech, pairs, plan.carve, prm, cup)
+    timings["reattach_s"] = time.perf_counter() - t4
 
     # support: base plate, follower pillar with pin / post+ball, driver pillar + servo mount
     t3 = time.perf_counter()
@@ -1341,6 +1443,7 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
         },
         "hub": {"radius_mm": prm.hub_radius_mm, "z_mm": [zmin, zmax], "flange_z_mm": z_flange},
         "links": link_report,
+        "reattached": reattached,
         "cup": None if cup is None else asdict(cup),
         "horn": {"preset": prm.horn, **hp},
         "joint": plan.info,
