@@ -175,6 +175,26 @@ def test_spokes_only_leave_the_round_loop_bands_cut_off(round_loops_1r, tmp_path
     assert rep["results"]["integrity"]["driver"]["bodies"] > 1
 
 
+def test_driver_pieces_apart_carry_contacts_and_were_tried(built):
+    """Every driver body apart from the main one carries a designed contact (loose shreds
+    are dropped) and is one that `reattach_pieces` tried and could not join."""
+    from synth.geometry.parts import pair_samples
+
+    out, _ = built
+    mech = json.loads((out / "mechanism.json").read_text())
+    g = mech["geometry"]
+    mesh = trimesh.load_mesh(out / mech["parts"]["driver"])
+    shells = sorted(mesh.split(only_watertight=False), key=lambda m: -m.volume)
+    c1 = np.concatenate([ps.c1 for ps in pair_samples(mech, g["params"]["samples"])])
+    for shell in shells[1:]:
+        _, d, _ = trimesh.proximity.closest_point(shell, c1)
+        assert d.min() <= g["clearance_mm"] + 0.05 + 1e-6
+    not_joined = [r for r in g["reattached"] if not r["joined"]]
+    assert len(shells) - 1 <= len(not_joined)
+    for r in g["reattached"]:
+        assert r["tried"] and r["joined"] == r["tried"][-1]["joined"]
+
+
 def test_wall_thickness_is_measured_with_places(built):
     _, rep = built
     for name, w in rep["results"]["wall"].items():
