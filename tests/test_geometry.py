@@ -180,7 +180,7 @@ def test_driver_pieces_apart_carry_contacts_and_were_tried(built):
     are dropped) and is one that `reattach_pieces` tried and could not join."""
     from synth.geometry.parts import pair_samples
 
-    out, _ = built
+    out, rep = built
     mech = json.loads((out / "mechanism.json").read_text())
     g = mech["geometry"]
     mesh = trimesh.load_mesh(out / mech["parts"]["driver"])
@@ -193,6 +193,13 @@ def test_driver_pieces_apart_carry_contacts_and_were_tried(built):
     assert len(shells) - 1 <= len(not_joined)
     for r in g["reattached"]:
         assert r["tried"] and r["joined"] == r["tried"][-1]["joined"]
+    if len(shells) > 1:  # the check says why they are apart
+        msg = [
+            f["message"]
+            for f in rep["failures"]
+            if f["check"] == "integrity" and f["part"] == "driver"
+        ]
+        assert msg and "geometry.reattached" in msg[0]
 
 
 def test_wall_thickness_is_measured_with_places(built):

@@ -114,7 +114,7 @@ def _transform(man: m3.Manifold, mat: np.ndarray) -> m3.Manifold:
     return man.transform(np.asarray(mat, float)[:3, :4])
 
 
-def integrity(name: str, mesh: trimesh.Trimesh, rep: Report) -> None:
+def integrity(name: str, mesh: trimesh.Trimesh, rep: Report, why_apart: str = "") -> None:
     """Watertight, consistently wound, positive volume, one connected body. A shell wound
     inward (negative volume) is the wall of a closed void in a body, not a body: voids are
     counted and reported (`cavities`), and do not fail the check."""
@@ -148,8 +148,20 @@ def integrity(name: str, mesh: trimesh.Trimesh, rep: Report) -> None:
             name,
             None,
             where,
-            f"{bodies} separate bodies (smallest {abs(small.volume):.3g} mm³ here)",
+            f"{bodies} separate bodies (smallest {abs(small.volume):.3g} mm³ here){why_apart}",
         )
+
+
+def _why_apart(mech: dict[str, Any]) -> str:
+    """What geometry knows about driver pieces left apart (`parts.reattach_pieces`)."""
+    left = [r for r in (mech.get("geometry") or {}).get("reattached", []) if not r["joined"]]
+    if not left:
+        return ""
+    n = sum(r["contact_samples"] for r in left)
+    return (
+        f"; {len(left)} cut-off band piece(s) carry {n} contact samples and every link "
+        f"tried to them was cut by the follower's sweep (geometry.reattached)"
+    )
 
 
 def surface_normals(
@@ -348,7 +360,7 @@ def run_checks(out: Path, mech: dict[str, Any], st: CheckSettings) -> Report:
     meshes = {k: trimesh.load_mesh(out / v, process=True) for k, v in mech["parts"].items()}
     t0 = time.perf_counter()
     for k, m in meshes.items():
-        integrity(k, m, rep)
+        integrity(k, m, rep, _why_apart(mech) if k == "driver" else "")
     rep.timings["integrity_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     for k, m in meshes.items():
