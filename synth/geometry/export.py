@@ -12,6 +12,7 @@ import manifold3d as m3
 import numpy as np
 import trimesh
 
+from synth.geometry.parts import UNPRINTABLE_MM3
 from synth.mechanism_io import driver_poses, follower_poses
 
 
@@ -58,27 +59,33 @@ def clean(man: m3.Manifold, min_volume_mm3: float = 1e-3) -> tuple[m3.Manifold, 
     return m3.Manifold.batch_boolean(keep, m3.OpType.Add), len(comps) - len(keep)
 
 
+def _shell_volumes(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
+    """Edge-connected shells: (face → shell label, signed volume per shell in mm³, the sum
+    of the faces' origin tetrahedra; negative for an inward-wound shell)."""
+    labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, len(mesh.faces))
+    n = int(labels.max()) + 1 if len(labels) else 0
+    tri = mesh.triangles
+    vol = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])) / 6.0
+    return labels, np.bincount(labels, weights=vol, minlength=n)
+
+
+def _without_shells(mesh: trimesh.Trimesh, labels: np.ndarray, drop: np.ndarray) -> trimesh.Trimesh:
+    out = trimesh.Trimesh(mesh.vertices, mesh.faces[~drop[labels]], process=False)
+    out.remove_unreferenced_vertices()
+    return out
+
+
 def drop_flat_shells(
     mesh: trimesh.Trimesh, min_volume_mm3: float = 1e-3
 ) -> tuple[trimesh.Trimesh, int]:
     """Drop edge-connected shells of no volume (flat tetrahedra a boolean leaves pinched to
     the body at one vertex, which `clean` cannot see: manifold3d counts a shared vertex as
     connected, an STL's edge-adjacency does not); returns how many."""
-    labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, len(mesh.faces))
-    n = int(labels.max()) + 1 if len(labels) else 0
-    if n <= 1:
-        return mesh, 0
-    # signed volume per shell: sum of the faces' origin tetrahedra
-    tri = mesh.triangles
-    vol = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])) / 6.0
-    shell_vol = np.bincount(labels, weights=vol, minlength=n)
+    labels, shell_vol = _shell_volumes(mesh)
     flat = np.abs(shell_vol) <= min_volume_mm3
-    if not flat.any():
+    if len(shell_vol) <= 1 or not flat.any():
         return mesh, 0
-    keep = ~flat[labels]
-    out = trimesh.Trimesh(mesh.vertices, mesh.faces[keep], process=False)
-    out.remove_unreferenced_vertices()
-    return out, int(flat.sum())
+    return _without_shells(mesh, labels, flat), int(flat.sum())
 
 
 def fill_cavities(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, list[float]]:
@@ -88,48 +95,36 @@ def fill_cavities(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, list[float]]:
     crest keep-outs cut into them and the webs over them enclosed two voids of 5.7 and
     8.1 mm³: sealed pockets that print as nothing useful and that an STL reader counts
     as separate shells. Returns the filled mesh and the voids' volumes (mm³)."""
-    labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, len(mesh.faces))
-    n = int(labels.max()) + 1 if len(labels) else 0
-    if n <= 1:
-        return mesh, []
-    tri = mesh.triangles
-    vol = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])) / 6.0
-    shell_vol = np.bincount(labels, weights=vol, minlength=n)
+    labels, shell_vol = _shell_volumes(mesh)
     void = shell_vol < 0
-    if not void.any():
+    if len(shell_vol) <= 1 or not void.any():
         return mesh, []
-    out = trimesh.Trimesh(mesh.vertices, mesh.faces[~void[labels]], process=False)
-    out.remove_unreferenced_vertices()
-    return out, [float(-v) for v in shell_vol[void]]
+    return _without_shells(mesh, labels, void), [float(-v) for v in shell_vol[void]]
 
 
 def drop_free_shreds(
     mesh: trimesh.Trimesh,
     contacts: np.ndarray,
     reach_mm: float,
-    max_mm3: float = float("inf"),
     max_share: float = 0.01,
-    unprintable_mm3: float = 0.1,
+    unprintable_mm3: float = UNPRINTABLE_MM3,
 ) -> tuple[trimesh.Trimesh, list[float]]:
     """Drop the small shells, apart from the largest, that carry no designed contact
     (no point of `contacts` within `reach_mm` of them): shreds the carve cut off the
     driver, which would print as loose bits and touch nothing they were made for
     (figure_eight_3r: four of 0.09-40 mm³, the nearest 0.85 mm from any c1;
     fig11_nonuniform_1r: a 69.2 mm³ band fragment, 1.3 mm from the nearest c1). A shell
-    that carries a contact, or one over `max_share` of the part (or `max_mm3`), is kept,
+    that carries a contact, or one over `max_share` of the part, is kept,
     so the integrity check reports it; a band that lost all its contacts shows in the
     contact checks either way.
     Shells under `unprintable_mm3` go whatever they touch: less than one 0.4 × 0.2 × 1 mm
     bead of an FDM printer, a slicer prints nothing of them (rocker_slide_1r1t: a
     0.0067 mm³ chip of a groove wall 0.244 mm from a contact).
     Returns the mesh and the dropped shells' volumes (mm³)."""
-    labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, len(mesh.faces))
-    n = int(labels.max()) + 1 if len(labels) else 0
+    labels, shell_vol = _shell_volumes(mesh)
+    n = len(shell_vol)
     if n <= 1:
         return mesh, []
-    tri = mesh.triangles
-    vol = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])) / 6.0
-    shell_vol = np.bincount(labels, weights=vol, minlength=n)
     main = int(np.argmax(shell_vol))
     drop = np.zeros(n, bool)
     for s in range(n):
@@ -138,7 +133,7 @@ def drop_free_shreds(
         if 0 < shell_vol[s] < unprintable_mm3:
             drop[s] = True
             continue
-        if not 0 < shell_vol[s] <= min(max_mm3, max_share * shell_vol.sum()):
+        if not 0 < shell_vol[s] <= max_share * shell_vol.sum():
             continue
         shell = trimesh.Trimesh(mesh.vertices, mesh.faces[labels == s], process=False)
         lo, hi = shell.bounds[0] - reach_mm, shell.bounds[1] + reach_mm
@@ -150,9 +145,7 @@ def drop_free_shreds(
         drop[s] = True
     if not drop.any():
         return mesh, []
-    out = trimesh.Trimesh(mesh.vertices, mesh.faces[~drop[labels]], process=False)
-    out.remove_unreferenced_vertices()
-    return out, [float(v) for v in shell_vol[drop]]
+    return _without_shells(mesh, labels, drop), [float(v) for v in shell_vol[drop]]
 
 
 def assembly_scene(

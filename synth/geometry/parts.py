@@ -337,6 +337,7 @@ def web_past_crest_mask(
     return out
 
 
+UNPRINTABLE_MM3 = 0.1  # less than one 0.4 × 0.2 × 1 mm FDM bead: a slicer prints nothing
 ISLAND_MAX_MM3 = 50.0  # a floating piece up to this big (and < 1 % of the follower)
 ISLAND_MAX_SHARE = 0.01
 
@@ -908,6 +909,19 @@ class SweptBody:
         return inside.reshape(len(self.rel), len(pts))
 
 
+def link_hits(swept: SweptBody, links: list[np.ndarray]) -> list[int]:
+    """Per link (7 points, `spoke_points` / `arm_points`): how many (fill point, pose)
+    pairs the swept follower holds. Tested in batches of 64 links (one KD-tree per batch:
+    the per-piece queries, not the points, are the cost)."""
+    out: list[int] = []
+    for b in range(0, len(links), 64):
+        fills = [_spoke_fill(p[:2], p[2:4], p[4:6], step=1.5) for p in links[b : b + 64]]
+        inside = swept.inside(np.concatenate(fills)).sum(axis=0)
+        ends = np.cumsum([len(f) for f in fills])
+        out += [int(h.sum()) for h in np.split(inside, ends[:-1])]
+    return out
+
+
 def _band_section_fill(ps: PairSamples, prm: GeometryParams) -> np.ndarray:
     """(N, 35, 3): a 5 × 7 grid over each band section (driver frame)."""
     nn, bb = sweeps.driver_frames(ps)
@@ -973,17 +987,9 @@ def choose_links(
     report: list[dict[str, Any]] = []
 
     def score(links: list[np.ndarray]) -> list[tuple[int, float]]:
-        """(hits, length) per link; the links' fill points tested in batches of 64 (one
-        KD-tree per batch: the per-piece queries, not the points, are the cost)."""
-        out = []
-        for b in range(0, len(links), 64):
-            fills = [_spoke_fill(p[:2], p[2:4], p[4:6], step=1.5) for p in links[b : b + 64]]
-            inside = swept.inside(np.concatenate(fills)).sum(axis=0)
-            ends = np.cumsum([len(f) for f in fills])
-            for p, hits in zip(links[b : b + 64], np.split(inside, ends[:-1]), strict=True):
-                length = float(np.linalg.norm(p[4:6].mean(0) - p[:4].mean(0)))
-                out.append((int(hits.sum()), length))
-        return out
+        """(hits, length) per link."""
+        lengths = [float(np.linalg.norm(p[4:6].mean(0) - p[:4].mean(0))) for p in links]
+        return list(zip(link_hits(swept, links), lengths, strict=True))
 
     for k, ps in enumerate(pairs):
         n = len(ps.c1)
@@ -1155,26 +1161,24 @@ def reattach_pieces(
     swept = None
     zmin, zmax = hub_z_range(pairs, prm)
     w = prm.spoke_width_mm / 2
+    heights = np.linspace(zmin + w + 0.5, zmax - w - 0.5, 7)  # spoke ends on the hub
     out, report = driver, []
     for ic, comp in enumerate(comps):
         if ic == main or vols[ic] <= 0:
             continue
         carried = _contact_samples(comp, pairs, reach)
-        if not carried or vols[ic] < 0.1:  # chips under one FDM bead: drop_free_shreds
+        if not carried or vols[ic] < UNPRINTABLE_MM3:  # left to drop_free_shreds
             continue
         swept = swept or SweptBody(mech, carve, poses)
         cands = []
         for k, idx in carried:
-            heights = np.linspace(zmin + w + 0.5, zmax - w - 0.5, 7)
             for i in idx[:: max(1, len(idx) // 12)]:
                 i = int(i)
                 for z_axis in (float(pairs[k].c1[i, 2]), *heights):
                     cands.append(("spoke", k, i, z_axis, spoke_points(pairs[k], i, z_axis, prm)))
                 if cup is not None:
                     cands.append(("arm", k, i, float("nan"), arm_points(pairs[k], i, cup, prm)))
-        fills = [_spoke_fill(c[4][:2], c[4][2:4], c[4][4:6], step=1.5) for c in cands]
-        hits = swept.inside(np.concatenate(fills)).sum(axis=0)
-        per = [int(h.sum()) for h in np.split(hits, np.cumsum([len(f) for f in fills])[:-1])]
+        per = link_hits(swept, [c[4] for c in cands])
         entry: dict[str, Any] = {
             "piece_mm3": float(vols[ic]),
             "contact_samples": int(sum(len(idx) for _, idx in carried)),
@@ -1579,10 +1583,8 @@ def post_access(
         "pivot_enclosed": enclosed,
         "pivot_pocket_mm": (
             {
-                "r": [float(r[np.nonzero(own.any(axis=0))[0]].min()),
-                      float(r[np.nonzero(own.any(axis=0))[0]].max())],
-                "z": [float(z[np.nonzero(own.any(axis=1))[0]].min()),
-                      float(z[np.nonzero(own.any(axis=1))[0]].max())],
+                "r": [float(r[own.any(axis=0)].min()), float(r[own.any(axis=0)].max())],
+                "z": [float(z[own.any(axis=1)].min()), float(z[own.any(axis=1)].max())],
             }
             if own.any()
             else None
