@@ -164,6 +164,41 @@ def test_round_loops_driver_is_one_body_held_by_a_cup(round_loops_1r):
     assert not [f for f in rep["failures"] if f["check"] == "interference"]
 
 
+def test_links_hold_their_bands_with_full_walls(round_loops_1r):
+    # every arm enters its band as a prism as wide as the link: no surface point within
+    # 3 mm of where a link takes hold of a band is thinner than the wall (a band end in
+    # the section's plane tapered the arms to 0.03-0.6 mm there, on this mechanism)
+    import trimesh
+
+    from synth.geometry.checks import ray_wall_thickness
+    from synth.geometry.parts import Cup, GeometryParams, arm_points, spoke_points
+    from synth.mechanism_io import pair_samples
+
+    out, _ = round_loops_1r
+    mech = json.loads((out / "mechanism.json").read_text())
+    geo = mech["geometry"]
+    fields = GeometryParams.__dataclass_fields__
+    prm = GeometryParams(**{k: v for k, v in geo["params"].items() if k in fields})
+    pairs = pair_samples(mech, prm.samples)
+    cup = Cup(**geo["cup"]) if geo.get("cup") else None
+    ends = []
+    for band in geo["links"]:
+        for lk in band["spokes"]:
+            k, i = band["band"], lk["sample"]
+            if lk["kind"] == "arm":
+                pts = arm_points(pairs[k], i, cup, prm)
+            else:
+                pts = spoke_points(pairs[k], i, lk["z_axis_mm"], prm)
+            ends.append(pts[4:])
+    ends = np.concatenate(ends)
+    points, thick = ray_wall_thickness(
+        trimesh.load(out / mech["parts"]["driver"]), 20000, 0.2, seed=3
+    )
+    near = np.linalg.norm(points[:, None] - ends[None], axis=2).min(axis=1) < 3.0
+    assert near.sum() > 100  # the junctions are sampled
+    assert thick[near].min() >= prm.wall_mm
+
+
 def test_spokes_only_leave_the_round_loop_bands_cut_off(round_loops_1r, tmp_path):
     # the same mechanism with radial spokes only: the driver falls apart (the reason for
     # the cup), and the check says so

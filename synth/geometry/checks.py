@@ -211,9 +211,12 @@ def _first_run(
     return runs[0][0], runs[0][1]
 
 
-def wall_thickness(name: str, mesh: trimesh.Trimesh, st: CheckSettings, rep: Report) -> None:
-    """Wall thickness at area-sampled surface points: the length of the material run along
-    the inward surface normal.
+def ray_wall_thickness(
+    mesh: trimesh.Trimesh, rays: int, normal_radius_mm: float, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Wall thickness at `rays` area-sampled surface points: the length of the material run
+    along the inward surface normal. Returns (points (n, 3), thickness (n,) mm; inf where
+    no run was found).
 
     Where the surface has no acute edge within `normal_radius_mm` (coherence > 0.75:
     facets less than ~80° apart, so any edge there is obtuse), the line runs along the
@@ -227,8 +230,8 @@ def wall_thickness(name: str, mesh: trimesh.Trimesh, st: CheckSettings, rep: Rep
     man = _manifold(mesh)
     # points uniformly on the surface (not face centres: a coarse facet's centre lies far
     # from its edges, where walls are thinnest)
-    centre, fi = trimesh.sample.sample_surface(mesh, st.wall_rays, seed=0)
-    nrm, coherence = surface_normals(mesh, centre, fi, st.normal_radius_mm)
+    centre, fi = trimesh.sample.sample_surface(mesh, rays, seed=seed)
+    nrm, coherence = surface_normals(mesh, centre, fi, normal_radius_mm)
     smooth = coherence > 0.75
     facet = mesh.face_normals[fi]
     thick = np.full(len(fi), np.inf)
@@ -247,6 +250,13 @@ def wall_thickness(name: str, mesh: trimesh.Trimesh, st: CheckSettings, rep: Rep
         run = _first_run(man.ray_cast(tuple(a), tuple(a + length * d)), d, length, True)
         if run is not None:
             thick[j] = run[1] - run[0]
+    return centre, thick
+
+
+def wall_thickness(name: str, mesh: trimesh.Trimesh, st: CheckSettings, rep: Report) -> None:
+    """Minimum wall thickness of a part by `ray_wall_thickness` at `st.wall_rays` points,
+    with the five thinnest places; fails below `st.min_wall_mm`."""
+    centre, thick = ray_wall_thickness(mesh, st.wall_rays, st.normal_radius_mm)
     order = np.argsort(thick)
     worst = [
         {"thickness_mm": float(thick[k]), "location": centre[k].round(3).tolist()}
@@ -254,7 +264,7 @@ def wall_thickness(name: str, mesh: trimesh.Trimesh, st: CheckSettings, rep: Rep
     ]
     rep.results.setdefault("wall", {})[name] = {
         "min_mm": float(thick[order[0]]),
-        "rays": int(len(fi)),
+        "rays": int(len(thick)),
         "thinnest": worst,
     }
     if thick[order[0]] < st.min_wall_mm:
@@ -264,7 +274,7 @@ def wall_thickness(name: str, mesh: trimesh.Trimesh, st: CheckSettings, rep: Rep
             name,
             None,
             centre[order[0]],
-            f"wall {thick[order[0]]:.2f} mm < {st.min_wall_mm} mm ({n_bad} of {len(fi)} rays)",
+            f"wall {thick[order[0]]:.2f} mm < {st.min_wall_mm} mm ({n_bad} of {len(thick)} rays)",
         )
 
 

@@ -727,15 +727,15 @@ def pad_points(pose: np.ndarray, side: float, thick: float) -> np.ndarray:
 
 
 def _spoke_fill(a: np.ndarray, b: np.ndarray, inner: np.ndarray, step: float = 0.5) -> np.ndarray:
-    """Points filling a spoke (hull of the axis quad a ∪ b and the band's two deep corners)
-    at ≤ `step` mm along it and ≤ 1 mm across: the carve's prefilter looks for follower
-    pieces within 1 mm of a fill point, so sparse fill let pieces over a long spoke go
-    uncarved (measured: 5.5 mm³ of interference on a 45 mm spoke with 64 random points)."""
+    """Points filling a link (hull of the axis or wall quad a ∪ b and the band end's four
+    corners `inner`, `_band_end`'s order) at ≤ `step` mm along it and ≤ 1 mm across: the
+    carve's prefilter looks for follower pieces within 1 mm of a fill point, so sparse fill
+    let pieces over a long spoke go uncarved (measured: 5.5 mm³ of interference on a 45 mm
+    spoke with 64 random points)."""
     start = np.concatenate([a, b])  # (4, 3)
     length = float(np.linalg.norm(inner.mean(axis=0) - start.mean(axis=0)))
     s = np.linspace(0.0, 1.0, max(2, int(np.ceil(length / step)) + 1))[:, None, None]
-    ends = np.stack([inner[0], inner[1], inner[0], inner[1]])  # corner i ↦ a band corner
-    corners = (1.0 - s) * start[None] + s * ends[None]  # (S, 4, 3)
+    corners = (1.0 - s) * start[None] + s * inner[None]  # (S, 4, 3): corner i ↦ band corner i
     mids = 0.5 * (corners + np.roll(corners, 1, axis=1))
     centre = corners.mean(axis=1, keepdims=True)
     return np.concatenate([corners, mids, centre], axis=1).reshape(-1, 3)
@@ -749,15 +749,26 @@ def hub_z_range(pairs: list[PairSamples], prm: GeometryParams) -> tuple[float, f
     return zmin, zmax
 
 
-def _band_end(sec: np.ndarray, corners: np.ndarray) -> np.ndarray:
-    """Where a spoke or arm takes hold of the band: the two section corners it comes from,
-    each moved 1 mm towards the section's centre, and the centre. (Taking the corners
-    themselves joined the piece to the band along one edge only: a knife-edge joint,
-    measured as 0.02 mm walls on the band's face.)"""
+def _band_end(
+    ps: PairSamples, i: int, sec: np.ndarray, corners: np.ndarray, v: np.ndarray
+) -> np.ndarray:
+    """Where a spoke or arm takes hold of band sample i (6 points): the two section corners
+    it comes from, each moved 1 mm towards the section's centre, and the centre, each
+    ±|v| along c1's tangent (the sign that goes with +v, so the link is a prism, not
+    twisted). Order: corner0 +, corner1 +, corner0 −, corner1 −, centre +, centre −.
+
+    (Taking the corners themselves joined the piece to the band along one edge only: a
+    knife-edge joint, 0.02 mm walls on the band's face. Without the offsets along the
+    tangent the link tapered to the section's plane, zero thickness where it met the
+    band: on a carve-aware 1R the arms measured 0.03–0.6 mm where they enter the bands,
+    and a morphological opening by 0.65 mm cut both bands off.)"""
     centre = sec.mean(axis=0)
     d = centre - corners
     inner = corners + d / np.linalg.norm(d, axis=1, keepdims=True)
-    return np.concatenate([inner, centre[None]])
+    t = ps.t1[i] * float(np.linalg.norm(v))
+    if float(np.dot(t, v)) < 0:
+        t = -t
+    return np.concatenate([inner + t, inner - t, [centre + t, centre - t]])
 
 
 def _radial_frame(c: np.ndarray, half_width: float) -> tuple[np.ndarray, np.ndarray]:
@@ -768,17 +779,17 @@ def _radial_frame(c: np.ndarray, half_width: float) -> tuple[np.ndarray, np.ndar
 
 
 def spoke_points(ps: PairSamples, i: int, z_axis: float, prm: GeometryParams) -> np.ndarray:
-    """One spoke (7 points, one convex piece): a `spoke_width_mm` square on the driver
+    """One spoke (10 points, one convex piece): a `spoke_width_mm` square on the driver
     axis at height `z_axis` (its two ends on either side of the radial plane through c1[i],
     first the +v pair, then the −v pair) joined to the band section's two deep corners
-    (`_band_end`)."""
+    (`_band_end`, 6 points)."""
     sec = sweeps.driver_section_points(
         ps, i, prm.band_depth_mm, prm.band_over_mm, prm.band_width_mm
     )
     w = prm.spoke_width_mm / 2
     axis = np.array([[0, 0, z_axis - w], [0, 0, z_axis + w]])
     _, v = _radial_frame(ps.c1[i], w)
-    return np.concatenate([axis + v, axis - v, _band_end(sec, sec[:2])])
+    return np.concatenate([axis + v, axis - v, _band_end(ps, i, sec, sec[:2], v)])
 
 
 @dataclass
@@ -816,18 +827,21 @@ def plan_cup(
 
 
 def arm_points(ps: PairSamples, i: int, cup: Cup, prm: GeometryParams) -> np.ndarray:
-    """One arm from the cup's wall to band k at sample i (7 points, one convex piece, in
-    `spoke_points`' order): a `spoke_width_mm`-wide end in the middle of the wall at the
-    heights of the band section's two corners farthest from the axis, joined to the band
-    there (`_band_end`)."""
+    """One arm from the cup's wall to band k at sample i (10 points, one convex piece, in
+    `spoke_points`' order): a `spoke_width_mm`-wide end in the middle of the wall joined
+    to the band at its section's two corners farthest from the axis (`_band_end`). The
+    wall end is level with the band end (the corners 1 mm inside), so the arm's faces
+    enter the band's face across it; at the corners' own heights the arm's top and
+    bottom crossed the band's faces at a shallow angle, a wedge 0.5 mm thin."""
     sec = sweeps.driver_section_points(
         ps, i, prm.band_depth_mm, prm.band_over_mm, prm.band_width_mm
     )
     outer = sec[np.argsort(np.linalg.norm(sec[:, :2], axis=1))[-2:]]
     u, v = _radial_frame(ps.c1[i], prm.spoke_width_mm / 2)
+    end = _band_end(ps, i, sec, outer, v)
     rm = 0.5 * (cup.r_in + cup.r_out)
-    wall = np.array([rm * u + [0, 0, p[2]] for p in outer])
-    return np.concatenate([wall + v, wall - v, _band_end(sec, outer)])
+    wall = np.array([rm * u + [0, 0, 0.5 * (end[j, 2] + end[j + 2, 2])] for j in (0, 1)])
+    return np.concatenate([wall + v, wall - v, end])
 
 
 def cup_wall(cup: Cup) -> m3.Manifold:
@@ -910,12 +924,12 @@ class SweptBody:
 
 
 def link_hits(swept: SweptBody, links: list[np.ndarray]) -> list[int]:
-    """Per link (7 points, `spoke_points` / `arm_points`): how many (fill point, pose)
+    """Per link (10 points, `spoke_points` / `arm_points`): how many (fill point, pose)
     pairs the swept follower holds. Tested in batches of 64 links (one KD-tree per batch:
     the per-piece queries, not the points, are the cost)."""
     out: list[int] = []
     for b in range(0, len(links), 64):
-        fills = [_spoke_fill(p[:2], p[2:4], p[4:6], step=1.5) for p in links[b : b + 64]]
+        fills = [_spoke_fill(p[:2], p[2:4], p[4:8], step=1.5) for p in links[b : b + 64]]
         inside = swept.inside(np.concatenate(fills)).sum(axis=0)
         ends = np.cumsum([len(f) for f in fills])
         out += [int(h.sum()) for h in np.split(inside, ends[:-1])]
@@ -988,7 +1002,7 @@ def choose_links(
 
     def score(links: list[np.ndarray]) -> list[tuple[int, float]]:
         """(hits, length) per link."""
-        lengths = [float(np.linalg.norm(p[4:6].mean(0) - p[:4].mean(0))) for p in links]
+        lengths = [float(np.linalg.norm(p[4:8].mean(0) - p[:4].mean(0))) for p in links]
         return list(zip(link_hits(swept, links), lengths, strict=True))
 
     for k, ps in enumerate(pairs):
@@ -1089,7 +1103,7 @@ def plan_driver(
         else:
             link = spoke_points(pairs[k], i, z_axis, prm)
         pieces.add(link, kind)
-        fill.append(_spoke_fill(link[:2], link[2:4], link[4:6]))
+        fill.append(_spoke_fill(link[:2], link[2:4], link[4:8]))
     if cup is not None:
         zmax = max(zmax, cup.z_top + cup.web)
         pieces.add(cup_web(cup, prm), "web")
@@ -1190,7 +1204,7 @@ def reattach_pieces(
         # the least hit first; a link the carve cuts through does not join: try the next
         for best in np.argsort(per, kind="stable")[:attempts]:
             kind, k, i, z_axis, pts = cands[int(best)]
-            fill = _spoke_fill(pts[:2], pts[2:4], pts[4:6])
+            fill = _spoke_fill(pts[:2], pts[2:4], pts[4:8])
             cutters, _ = carve_cutter(mech, carve, fill, prm)
             link = m3.Manifold.batch_boolean([hull(pts), *cutters], m3.OpType.Subtract)
             trial = union([out, link])
