@@ -40,6 +40,7 @@ def run(src: Path) -> dict:
         "check_stages_s": {k: round(v, 2) for k, v in rep["timings_s"].items()},
         "status": status,
         "summary": summary(rep["results"]),
+        "failures": [f"{f['check']} ({f['part']}): {f['message']}" for f in rep["failures"]],
         "results": rep["results"],
     }
 
