@@ -164,6 +164,25 @@ def _why_apart(mech: dict[str, Any]) -> str:
     )
 
 
+def _why_post_blocked(mech: dict[str, Any]) -> str:
+    """What geometry found about the 3R ball post and the swept driver
+    (`parts.post_access`), for the support/driver interference message."""
+    access = (mech.get("geometry") or {}).get("support", {}).get("post_access")
+    if not access or not access["vertical_post_blocked"]:
+        return ""
+    z0, z1 = access["vertical_post_blocked_z_mm"]
+    free = access["free_leaning_posts_deg"]
+    why = f"; the driver sweeps across the ball post at z {z0:.1f} to {z1:.1f} mm"
+    why += (
+        f" ({len(free)} leaning posts clear)"
+        if free
+        else " and no straight post leaning up to 60° reaches the pivot"
+    )
+    if access.get("pivot_enclosed"):
+        why += "; the swept driver encloses the pivot: no support of any shape reaches it"
+    return why
+
+
 def surface_normals(
     mesh: trimesh.Trimesh, points: np.ndarray, fi: np.ndarray, radius_mm: float
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -568,23 +587,7 @@ def run_checks(out: Path, mech: dict[str, Any], st: CheckSettings) -> Report:
         res[f"{key}_angles_over"] = int((v > st.max_interference_mm3).sum())
         j = int(np.argmax(v))
         if v[j] > st.max_interference_mm3:
-            why = ""
-            access = (mech.get("geometry") or {}).get("support", {}).get("post_access")
-            if name == "support/driver" and access and access["vertical_post_blocked"]:
-                z0, z1 = access["vertical_post_blocked_z_mm"]
-                why = (
-                    f"; the driver sweeps across the ball post at z {z0:.1f} to {z1:.1f} mm"
-                    + (
-                        " and no straight post leaning up to 60° reaches the pivot"
-                        if not access["free_leaning_posts_deg"]
-                        else f" ({len(access['free_leaning_posts_deg'])} leaning posts clear)"
-                    )
-                    + (
-                        "; the swept driver encloses the pivot: no support of any shape reaches it"
-                        if access.get("pivot_enclosed")
-                        else ""
-                    )
-                )
+            why = _why_post_blocked(mech) if name == "support/driver" else ""
             rep.fail(
                 "interference",
                 name,

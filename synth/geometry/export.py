@@ -12,7 +12,7 @@ import manifold3d as m3
 import numpy as np
 import trimesh
 
-from synth.geometry.parts import UNPRINTABLE_MM3
+from synth.geometry.parts import UNPRINTABLE_MM3, points_near
 from synth.mechanism_io import driver_poses, follower_poses
 
 
@@ -136,13 +136,7 @@ def drop_free_shreds(
         if not 0 < shell_vol[s] <= max_share * shell_vol.sum():
             continue
         shell = trimesh.Trimesh(mesh.vertices, mesh.faces[labels == s], process=False)
-        lo, hi = shell.bounds[0] - reach_mm, shell.bounds[1] + reach_mm
-        cand = contacts[((contacts >= lo) & (contacts <= hi)).all(axis=1)]
-        if len(cand):
-            _, dist, _ = trimesh.proximity.closest_point(shell, cand)
-            if dist.min() <= reach_mm:
-                continue
-        drop[s] = True
+        drop[s] = not points_near(shell, contacts, reach_mm).any()
     if not drop.any():
         return mesh, []
     return _without_shells(mesh, labels, drop), [float(v) for v in shell_vol[drop]]

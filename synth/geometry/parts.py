@@ -14,7 +14,7 @@ from typing import Any
 
 import manifold3d as m3
 import numpy as np
-from scipy.spatial import cKDTree
+from scipy.spatial import ConvexHull, cKDTree
 
 from synth.geometry import sweeps
 from synth.mechanism_io import (
@@ -315,8 +315,6 @@ def web_past_crest_mask(
     the crest is covered where it lies inside that hull by more than `tol_mm`. A band far
     from planar (its ridge several mm off its plate's plane, with n2 tilted out of it)
     shows this; synthesis does not count the webs (`synth.undercut`)."""
-    from scipy.spatial import ConvexHull
-
     a, b, hh = prm.ridge_along_mm, prm.ridge_across_mm, 0.5 * prm.plate_thickness_mm
     n2, proj = _ridge_on_plate(ps, a, pn, core)
     b2 = sweeps.ridge_frames(ps)[1]
@@ -886,8 +884,6 @@ class SweptBody:
     against the pieces whose bounding spheres hold it (half-space test of the hull)."""
 
     def __init__(self, mech: dict[str, Any], carve: Pieces, poses: int) -> None:
-        from scipy.spatial import ConvexHull
-
         self.rel = relative_poses(mech, np.arange(poses) / poses)
         self.cen, self.rad = carve.bounds()
         eq = [ConvexHull(p).equations for p in carve.points]
@@ -1126,6 +1122,20 @@ def plan_driver(
     return pieces, np.concatenate(fill), {"z": (zmin, zmax), "z_flange": z_flange}
 
 
+def points_near(mesh: Any, points: np.ndarray, reach_mm: float) -> np.ndarray:
+    """Which of `points` lie within `reach_mm` of a trimesh's surface (bool mask; the
+    closest-point query only for the points inside its grown bounding box)."""
+    import trimesh
+
+    lo, hi = mesh.bounds[0] - reach_mm, mesh.bounds[1] + reach_mm
+    cand = np.nonzero(((points >= lo) & (points <= hi)).all(axis=1))[0]
+    out = np.zeros(len(points), bool)
+    if len(cand):
+        _, d, _ = trimesh.proximity.closest_point(mesh, points[cand])
+        out[cand[d <= reach_mm]] = True
+    return out
+
+
 def _contact_samples(
     piece: m3.Manifold, pairs: list[PairSamples], reach_mm: float
 ) -> list[tuple[int, np.ndarray]]:
@@ -1134,14 +1144,11 @@ def _contact_samples(
 
     mesh = piece.to_mesh()
     tm = trimesh.Trimesh(np.asarray(mesh.vert_properties)[:, :3], mesh.tri_verts, process=False)
-    lo, hi = tm.bounds[0] - reach_mm, tm.bounds[1] + reach_mm
     out = []
     for k, ps in enumerate(pairs):
-        cand = np.nonzero(((ps.c1 >= lo) & (ps.c1 <= hi)).all(axis=1))[0]
-        if len(cand):
-            _, d, _ = trimesh.proximity.closest_point(tm, ps.c1[cand])
-            if (d <= reach_mm).any():
-                out.append((k, cand[d <= reach_mm]))
+        idx = np.nonzero(points_near(tm, ps.c1, reach_mm))[0]
+        if len(idx):
+            out.append((k, idx))
     return out
 
 
@@ -1286,8 +1293,6 @@ def carve_cutter(
     ≤ `carve_fine_mm` where the piece carries a designed contact (contact_piece[i, j])
     and ≤ `carve_coarse_mm` elsewhere. Near = the piece's bounding sphere comes within
     1 mm (> half the fill spacing) of a point filling the uncarved driver (KD-tree)."""
-    from scipy.spatial import ConvexHull
-
     nposes = prm.carve_poses
     rel = relative_poses(mech, np.arange(nposes + 1) / nposes)
     tree = cKDTree(driver_fill)
