@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import manifold3d as m3
 import numpy as np
+import trimesh
 
 from synth.geometry import checks
 from synth.geometry.export import to_trimesh
@@ -35,3 +36,16 @@ def test_a_thin_fin_on_a_block_fails_the_check() -> None:
     checks.wall_thickness("p", to_trimesh(part), checks.CheckSettings(wall_rays=3000), rep)
     assert abs(rep.results["wall"]["p"]["min_mm"] - 0.4) < 0.02
     assert rep.failures and rep.failures[0].check == "wall"
+
+
+def test_a_step_facet_takes_the_normal_of_the_surface_around_it() -> None:
+    # two plates fused with a 0.01 mm step, as the jittered convex pieces leave them: the
+    # step is one long sliver facet whose corners are 10 mm from its middle, and the large
+    # faces either side of it are the surface there
+    part = m3.Manifold.cube((10, 20, 3)) + m3.Manifold.cube((10, 20, 3.01)).translate((10, 0, 0))
+    mesh = to_trimesh(part)
+    p = np.array([[10.0, 10.0, 3.005]])
+    fi = trimesh.proximity.closest_point(mesh, p)[2]
+    assert abs(mesh.face_normals[fi[0]][0]) > 0.99  # the sliver itself faces sideways
+    normal, coherence = checks.surface_normals(mesh, p, fi, 0.2)
+    assert normal[0][2] > np.cos(np.radians(30)) and coherence[0] > 0.75

@@ -11,10 +11,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import fcl
 import manifold3d as m3
 import numpy as np
 import trimesh
-from scipy.spatial import cKDTree
 
 from synth.mechanism_io import follower_poses, pair_samples, relative_poses
 from synth.play import clearance_play
@@ -186,24 +186,40 @@ def _why_post_blocked(mech: dict[str, Any]) -> str:
 def surface_normals(
     mesh: trimesh.Trimesh, points: np.ndarray, fi: np.ndarray, radius_mm: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Outward normals at surface `points` on faces `fi`, averaged (by area) over the
-    faces with a vertex within `radius_mm` of the point (a face's weight capped at
-    π·radius², the most of it that can lie that near), and their coherence |Σ a·n| / Σ a (1 on a
-    smooth surface, near 0 across a thin fin, where the two sides cancel)."""
-    vtree = cKDTree(mesh.vertices)
-    vf = mesh.vertex_faces
-    area = np.minimum(mesh.area_faces, np.pi * radius_mm**2)
-    weighted = mesh.face_normals * area[:, None]
+    """Outward normals at surface `points` on faces `fi`, averaged over the faces that come
+    within `radius_mm` of the point, each weighted by the area it can have inside that ball
+    (at most its area, the disc π(r² − d²) its plane cuts from the ball, d its distance from
+    the point, and a strip of its width across that disc), and their coherence
+    |Σ w·n| / Σ w (1 on a smooth surface, near 0 across a thin fin, where the sides cancel).
+
+    Faces are found by their distance, not by their vertices: a large facet passing the
+    point with all its corners far away is the surface there (counted only by vertices, a
+    booleans' 0.04 mm² step facet between two large ones was alone in its ball, coherence
+    1, and its own normal, 90° off the surface, measured a 2.8 mm band as 0.26 mm)."""
+    pts = np.asarray(points, dtype=float)
+    lo, hi = pts - radius_mm, pts + radius_mm
+    ids, counts = mesh.triangles_tree.intersection_v(lo, hi)
+    owner = np.repeat(np.arange(len(pts)), np.asarray(counts, dtype=np.int64))
+    ids = np.asarray(ids, dtype=np.int64)
+    closest = trimesh.triangles.closest_point(mesh.triangles[ids], pts[owner])
+    d2 = ((closest - pts[owner]) ** 2).sum(axis=1)
+    near = d2 <= radius_mm**2
+    owner, ids, d2 = owner[near], ids[near], d2[near]
+    # a face's area inside the ball is at most the disc it cuts from its plane, and for a
+    # sliver at most a strip of its width across that disc
+    rho = np.sqrt(np.maximum(radius_mm**2 - d2, 0.0))
+    area = mesh.area_faces[ids]
+    longest = mesh.edges_unique_length[mesh.faces_unique_edges[ids]].max(axis=1)
+    strip = 2.0 * rho * 2.0 * area / np.maximum(longest, 1e-12)
+    w = np.maximum(np.minimum(np.minimum(area, np.pi * rho**2), strip), 1e-12)
+    acc = np.zeros((len(pts), 3))
+    np.add.at(acc, owner, mesh.face_normals[ids] * w[:, None])
+    tot = np.bincount(owner, weights=w, minlength=len(pts))
+    norm = np.linalg.norm(acc, axis=1)
     out = mesh.face_normals[fi].copy()
-    coherence = np.zeros(len(fi))
-    for j, nb in enumerate(vtree.query_ball_point(points, radius_mm)):
-        faces = np.unique(vf[nb].ravel())
-        faces = np.union1d(faces[faces >= 0], [fi[j]])
-        v = weighted[faces].sum(axis=0)
-        norm = float(np.linalg.norm(v))
-        coherence[j] = norm / max(float(area[faces].sum()), 1e-300)
-        if norm > 0:
-            out[j] = v / norm
+    ok = norm > 0
+    out[ok] = acc[ok] / norm[ok, None]
+    coherence = np.where(tot > 0, norm / np.maximum(tot, 1e-300), 0.0)
     return out, coherence
 
 
@@ -342,15 +358,75 @@ def _posed_bounds(verts: np.ndarray, mats: np.ndarray) -> np.ndarray:
     return np.stack([x.min(axis=1), x.max(axis=1)], axis=1)
 
 
+def _bvh(mesh: trimesh.Trimesh) -> fcl.BVHModel:
+    model = fcl.BVHModel()
+    model.beginModel(len(mesh.vertices), len(mesh.faces))
+    model.addSubModel(np.asarray(mesh.vertices, float), np.asarray(mesh.faces, np.int32))
+    model.endModel()
+    return model
+
+
+def _shell_vertices(mesh: trimesh.Trimesh) -> list[np.ndarray]:
+    comps = trimesh.graph.connected_components(
+        mesh.face_adjacency, nodes=np.arange(len(mesh.faces))
+    )
+    return [mesh.vertices[mesh.faces[c[0], 0]] for c in comps]
+
+
+def _inside(man: m3.Manifold, point: np.ndarray, far_mm: float) -> bool:
+    """Is `point` inside the closed solid? Parity of the surface crossings of a ray (an
+    oblique direction, so it does not run along the parts' axis-aligned faces)."""
+    d = np.array([0.5377, 0.3119, 0.7834])
+    return len(man.ray_cast(tuple(point), tuple(point + far_mm * d))) % 2 == 1
+
+
+def may_overlap(
+    a: trimesh.Trimesh,
+    b: trimesh.Trimesh,
+    poses: np.ndarray,
+    solids: tuple[m3.Manifold, m3.Manifold] | None = None,
+    bvhs: tuple[fcl.BVHModel, fcl.BVHModel] | None = None,
+) -> np.ndarray:
+    """(P,) bool: poses (B frame → A frame) at which solids A and B can overlap. Two closed
+    solids share volume only where their surfaces cross (FCL's triangle BVH, exact
+    triangle-triangle tests) or one holds a whole shell of the other: then one vertex of
+    that shell lies inside (ray parity). Elsewhere the overlap is exactly empty, so the
+    volume need not be computed: on figure_eight_3r the driver/follower volumes at 360
+    angles took 55 s, this test 2.5 s. `solids`, `bvhs`: A and B as manifolds and as
+    FCL models (`_bvh`), if at hand (each part is in two of the check's pairs)."""
+    bvh_a, bvh_b = bvhs if bvhs is not None else (_bvh(a), _bvh(b))
+    oa = fcl.CollisionObject(bvh_a, fcl.Transform())
+    man_a, man_b = solids if solids is not None else (_manifold(a), _manifold(b))
+    far = 2.0 * float(np.linalg.norm(a.extents) + np.linalg.norm(b.extents)) + 1.0
+    far += 2.0 * float(np.abs(poses[:, :3, 3]).max()) if len(poses) else 0.0
+    # one vertex of each shell (a part's body and any leftover shell)
+    reps_a, reps_b = _shell_vertices(a), _shell_vertices(b)
+    out = np.zeros(len(poses), bool)
+    for j, mat in enumerate(poses):
+        ob = fcl.CollisionObject(bvh_b, fcl.Transform(mat[:3, :3], mat[:3, 3]))
+        if fcl.collide(oa, ob, fcl.CollisionRequest(), fcl.CollisionResult()):
+            out[j] = True
+            continue
+        inv = np.linalg.inv(mat)
+        out[j] = any(_inside(man_a, mat[:3, :3] @ q + mat[:3, 3], far) for q in reps_b) or any(
+            _inside(man_b, inv[:3, :3] @ q + inv[:3, 3], far) for q in reps_a
+        )
+    return out
+
+
 def interference(
     a_tiles: list[tuple[m3.Manifold, np.ndarray]],
     b_tiles: list[tuple[m3.Manifold, np.ndarray]],
     poses: np.ndarray,
+    only: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Overlap volume of A (fixed) with B posed by each of `poses` (B frame → A frame):
-    (P,) volumes and (P,3) the centre of the largest overlapping piece at each pose."""
+    (P,) volumes and (P,3) the centre of the largest overlapping piece at each pose.
+    `only` (P,) bool: compute at those poses, the others are 0 (see `may_overlap`)."""
     vol = np.zeros(len(poses))
     loc = np.full((len(poses), 3), np.nan)
+    if only is not None and not only.any():
+        return vol, loc
     a_bounds = (
         np.array([[v.min(axis=0), v.max(axis=0)] for _, v in a_tiles])
         if a_tiles
@@ -358,6 +434,8 @@ def interference(
     )
     posed = [_posed_bounds(b, poses) for _, b in b_tiles]
     for j, mat in enumerate(poses):
+        if only is not None and not only[j]:
+            continue
         best = 0.0
         for (tb, _), pb in zip(b_tiles, posed, strict=True):
             lo, hi = pb[j]
@@ -567,22 +645,29 @@ def run_checks(out: Path, mech: dict[str, Any], st: CheckSettings) -> Report:
     from synth.mechanism_io import driver_poses
 
     md = driver_poses(mech, t)  # driver → W
-    ft = _tiles(mfol, st.tile_mm)
-    dt = _tiles(mdrv, st.tile_mm)
-    stl = _tiles(_manifold(meshes["support"]), st.tile_mm)
-    rep.timings["tiles_s"] = time.perf_counter() - t0
-    res = {
-        "angles": n,
-        "allowed_mm3": st.max_interference_mm3,
-        "tiles": {"follower": len(ft), "driver": len(dt), "support": len(stl)},
-    }
-    for name, a_t, b_t, poses in (
-        ("driver/follower", dt, ft, rel),
-        ("support/follower", stl, ft, m2),
-        ("support/driver", stl, dt, md),
+    solids = {"follower": mfol, "driver": mdrv, "support": _manifold(meshes["support"])}
+    bvhs = {k: _bvh(meshes[k]) for k in solids}
+    tiles: dict[str, list[tuple[m3.Manifold, np.ndarray]]] = {}
+    res: dict[str, Any] = {"angles": n, "allowed_mm3": st.max_interference_mm3}
+    tiling_s = 0.0
+    for name, poses in (
+        ("driver/follower", rel),
+        ("support/follower", m2),
+        ("support/driver", md),
     ):
-        v, loc = interference(a_t, b_t, poses)
+        a, b = name.split("/")
+        # volumes only at the angles where the surfaces cross (elsewhere exactly 0)
+        crossing = may_overlap(
+            meshes[a], meshes[b], poses, (solids[a], solids[b]), (bvhs[a], bvhs[b])
+        )
+        for part in (a, b) if crossing.any() else ():
+            if part not in tiles:
+                t1 = time.perf_counter()
+                tiles[part] = _tiles(solids[part], st.tile_mm)
+                tiling_s += time.perf_counter() - t1
+        v, loc = interference(tiles.get(a, []), tiles.get(b, []), poses, crossing)
         key = name.replace("/", "_")
+        res[f"{key}_angles_surfaces_cross"] = int(crossing.sum())
         res[f"{key}_max_mm3"] = float(v.max())
         res[f"{key}_angles_over"] = int((v > st.max_interference_mm3).sum())
         j = int(np.argmax(v))
@@ -596,6 +681,8 @@ def run_checks(out: Path, mech: dict[str, Any], st: CheckSettings) -> Report:
                 f"{v[j]:.2f} mm³ overlap > {st.max_interference_mm3} mm³ "
                 f"({int((v > st.max_interference_mm3).sum())} of {n} angles){why}",
             )
+    res["tiles"] = {k: len(v) for k, v in tiles.items()}
     rep.results["interference"] = res
+    rep.timings["tiles_s"] = tiling_s
     rep.timings["interference_s"] = time.perf_counter() - t0
     return rep

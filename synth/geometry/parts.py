@@ -91,6 +91,11 @@ class GeometryParams:
     joint_pin_d_mm: float = 4.0  # 1R pin / 1R1T rod / 3R post diameter
     joint_ball_d_mm: float = 8.0  # 3R ball
     joint_boss_d_mm: float = 10.0
+    # 1R/1R1T: the bore is blind, with this much boss above it, so the last connector can
+    # come down the joint axis into the boss (a segment on the axis sweeps nothing while
+    # the follower turns and slides; one slanted into the boss wall swept a cone that
+    # shaved a 0.18 mm wedge off a driver band on the carve-aware 1R)
+    joint_roof_mm: float = 1.5
     horn: str = "x-series"
     horn_params: dict[str, float] = field(default_factory=dict)
     tag_follower_mm: float = 16.0
@@ -629,16 +634,22 @@ def plan_follower(
         z1 = zlo - 1.0
         z0 = z1 - boss_len
         joint.append(np.concatenate([_circle_pts(rb, z0, 40), _circle_pts(rb, z1, 40)]))
-        # the last segment ends in the boss wall (not on the axis, which the bore removes)
-        u = bottom[:2] / max(float(np.linalg.norm(bottom[:2])), 1e-9)
-        rw = 0.5 * (rb + 0.5 * prm.joint_pin_d_mm + prm.clearance_mm)
-        conn += thick_polyline(
-            np.array([bottom, anchors[order[0]], [rw * u[0], rw * u[1], z1 - 1.0]]), r
-        )
+        bore_top = z1 - prm.joint_roof_mm
+        foot = anchors[order[0]]
+        if foot[0] == 0.0 and foot[1] == 0.0 and foot[2] > z1:
+            # down the axis into the boss's roof above the blind bore
+            end = np.array([0.0, 0.0, z1 - 0.5 * prm.joint_roof_mm])
+        else:
+            # the anchor is off the axis (a steep plate): end in the boss wall, off the bore
+            u = bottom[:2] / max(float(np.linalg.norm(bottom[:2])), 1e-9)
+            rw = 0.5 * (rb + 0.5 * prm.joint_pin_d_mm + prm.clearance_mm)
+            end = np.array([rw * u[0], rw * u[1], z1 - 1.0])
+        conn += thick_polyline(np.array([bottom, foot, end]), r)
         info.update(
             {
                 "axis": [0, 0, 1],
                 "boss_z_mm": [z0, z1],
+                "bore_top_z_mm": bore_top,
                 "boss_d_mm": prm.joint_boss_d_mm,
                 "bore_d_mm": prm.joint_pin_d_mm + 2 * prm.clearance_mm,
                 "pin_d_mm": prm.joint_pin_d_mm,
@@ -676,8 +687,8 @@ def follower_joint_cut(
     largest tilt in the follower frame (`tilt_deg`) + 5°, and whose radius at the ball
     centre already clears the post (radius + clearance + 0.5 mm)."""
     if cls in ("1R", "1R1T"):
-        z0, z1 = plan.info["boss_z_mm"]
-        return cylinder_z(plan.info["bore_d_mm"] / 2, z0 - 1, z1 + 0.01)
+        z0 = plan.info["boss_z_mm"][0]
+        return cylinder_z(plan.info["bore_d_mm"] / 2, z0 - 1, plan.info["bore_top_z_mm"])
     rsock = plan.info["socket_d_mm"] / 2
     half = np.deg2rad(min(tilt_deg + 5.0, 80.0))
     r0 = (0.5 * prm.joint_pin_d_mm + prm.clearance_mm) / np.cos(half) + 0.5
@@ -1634,9 +1645,10 @@ def build_support(
     parts = [box((x0, y0, z_base_top - base_t), (x1, y1, z_base_top))]
     info: dict[str, Any] = {"base_z_mm": [z_base_top - base_t, z_base_top]}
     if cls in ("1R", "1R1T"):
-        zb0, zb1 = plan.info["boss_z_mm"]
+        zb0 = plan.info["boss_z_mm"][0]
         t_lo = plan.info["translation_range_mm"][0]
-        pin_top = zb1 + t_lo - 1.0
+        # 0.5 mm under the blind bore's top at the follower's lowest translation
+        pin_top = plan.info["bore_top_z_mm"] + t_lo - 0.5
         parts.append(
             cylinder_z(
                 prm.joint_boss_d_mm / 2,
