@@ -374,10 +374,15 @@ def _shell_vertices(mesh: trimesh.Trimesh) -> list[np.ndarray]:
 
 
 def _inside(man: m3.Manifold, point: np.ndarray, far_mm: float) -> bool:
-    """Is `point` inside the closed solid? Parity of the surface crossings of a ray (an
-    oblique direction, so it does not run along the parts' axis-aligned faces)."""
-    d = np.array([0.5377, 0.3119, 0.7834])
-    return len(man.ray_cast(tuple(point), tuple(point + far_mm * d))) % 2 == 1
+    """May `point` be inside the closed solid? Parity of the surface crossings of two rays
+    (oblique, so they do not run along the parts' axis-aligned faces); inside if either is
+    odd. A ray through an edge or a vertex can count a crossing twice or not at all; one
+    wrong parity then only costs a volume computation, never a missed overlap."""
+    for d in ((0.5377, 0.3119, 0.7834), (-0.6712, 0.5523, -0.4944)):
+        end = point + far_mm * np.asarray(d)
+        if len(man.ray_cast(tuple(point), tuple(end))) % 2 == 1:
+            return True
+    return False
 
 
 def may_overlap(
