@@ -47,7 +47,11 @@ CI_SYNTH_BUDGET = {"pool_size": 8, "max_attempts": 16, "dx_values": (5.0,), "wor
 # 30 mm only: each (d_x, K) step draws its own random stream there, so this is the
 # mechanism the full carve-aware search returns there. Since the plates count in the
 # carve (2026-12-16) K = 6 misses (carved E_valiTime 0.956) and K = 7 is ok (377 s).
-CARVE_AWARE_BUDGET = {"dx_values": (6.0,), "k_max": 8, "workers": 2, "seed": 0}
+# On the AMD EPYC machine of 2026-12-19 the same code and seed miss at K = 7 and 8 (carved
+# E_valiTime 0.994): at this margin the search's outcome depends on the machine's
+# floating point (SLSQP paths diverge); K = 9 is ok there (carved 1.000, E_maxDist
+# -0.026, 281 s), so the budget allows K <= 9.
+CARVE_AWARE_BUDGET = {"dx_values": (6.0,), "k_max": 9, "workers": 2, "seed": 0}
 
 
 def synthesize_example(example: str, settings, out):
