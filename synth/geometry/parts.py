@@ -104,6 +104,10 @@ class GeometryParams:
     carve_stride: int = 6  # ridge samples per convex carve piece
     carve_fine_mm: float = 0.01  # over-carve bound of a window near a designed contact
     carve_coarse_mm: float = 0.15  # ... elsewhere
+    # a window's hull is taken over key poses only: the others lie within this of the
+    # path through the key poses (mm; near a designed contact / elsewhere), see carve_cutter
+    carve_key_fine_mm: float = 0.003
+    carve_key_coarse_mm: float = 0.02
     samples: int = 360
 
     def __post_init__(self) -> None:
@@ -1288,6 +1292,29 @@ def _windows(pos: np.ndarray, near: np.ndarray, tol: np.ndarray) -> list[tuple[i
     return out
 
 
+def _key_poses(pos: np.ndarray, tol: float) -> np.ndarray:
+    """Indices of the poses of a window (pos: (W,R,3), its representative points) whose
+    polyline keeps every other pose's points within `tol` (Douglas-Peucker on the path;
+    the ends always). The hull over the key poses then misses the piece at a left-out
+    pose by at most `tol`."""
+    keep = np.zeros(len(pos), bool)
+    keep[[0, -1]] = True
+    stack = [(0, len(pos) - 1)]
+    while stack:
+        a, b = stack.pop()
+        if b - a < 2:
+            continue
+        ab = pos[b] - pos[a]  # (R,3)
+        mid = pos[a + 1 : b] - pos[a]  # (M,R,3)
+        w = np.clip((mid * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
+        d = np.linalg.norm(mid - w[..., None] * ab, axis=-1).max(axis=1)  # (M,)
+        m = int(np.argmax(d))
+        if d[m] > tol:
+            keep[a + 1 + m] = True
+            stack += [(a, a + 1 + m), (a + 1 + m, b)]
+    return np.nonzero(keep)[0]
+
+
 def carve_cutter(
     mech: dict[str, Any],
     carve: Pieces,
@@ -1298,12 +1325,23 @@ def carve_cutter(
     """The follower grown by the clearance, *swept* over the whole period, in the driver
     frame, as a union of convex hulls: for each grown convex piece and each window of
     carve poses t_j0..t_j1 (P = `carve_poses` per turn) in which the piece comes near the
-    uncarved driver, hull(piece at every pose of the window). It contains the piece's
+    uncarved driver, hull(piece at every pose of the window; see below). It contains the piece's
     path up to the chord sag between poses, r·Δφ²/8 (≈ 0.002 mm at 1°, 40 mm); it
     over-carves by the path's deviation from a straight line over the window, kept
     ≤ `carve_fine_mm` where the piece carries a designed contact (contact_piece[i, j])
     and ≤ `carve_coarse_mm` elsewhere. Near = the piece's bounding sphere comes within
-    1 mm (> half the fill spacing) of a point filling the uncarved driver (KD-tree)."""
+    1 mm (> half the fill spacing) of a point filling the uncarved driver (KD-tree).
+
+    Each hull is taken over the window's *key poses* only (`_key_poses`): those whose
+    polyline keeps the piece's points at every other pose of the window within
+    `carve_key_fine_mm` (0.003 mm, a window with a designed contact) or
+    `carve_key_coarse_mm` (0.02 mm) of it. The hull of a piece's path is a finely faceted
+    curved surface, and the union of the hulls, not the subtraction, is the carve's cost:
+    on figure_eight_3r 17 927 hulls of 3.9 M triangles took 74 s to union and subtract,
+    over key poses 2.1 M triangles (the carve 31 s faster). A left-out pose can stick out
+    of the hull by that tolerance, which leaves the driver that much nearer the follower
+    than the clearance there (0.02 of 0.2 mm away from the contacts; 3.5 mm³ more driver
+    on the 3R); the check measures the gaps and the interference on the printed parts."""
     nposes = prm.carve_poses
     rel = relative_poses(mech, np.arange(nposes + 1) / nposes)
     tree = cKDTree(driver_fill)
@@ -1330,7 +1368,11 @@ def carve_cutter(
         # the other points only cost time (3-6× fewer points to pose and hull)
         ext = p[ConvexHull(p).vertices]
         for w, (j0, j1) in enumerate(_windows(pos, near[i], tol)):
-            r = rel[j0 : j1 + 1]
+            is_fine = bool(fine[i, j0 : j1 + 1].any())
+            key = _key_poses(
+                pos[j0 : j1 + 1], prm.carve_key_fine_mm if is_fine else prm.carve_key_coarse_mm
+            )
+            r = rel[j0 : j1 + 1][key]
             # scaled by 1 + 3e-4·((i + 2w) mod 4) about its centre (< 0.003 mm): neighbours
             # in space or time never share a face exactly (see plan_follower)
             q = cen[i] + (1.0 + 3e-4 * ((i + 2 * w) % 4)) * (ext - cen[i])
