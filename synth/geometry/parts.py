@@ -1356,6 +1356,7 @@ def carve_cutter(
         near[:, j] = d < rad + margin
     hulls: list[m3.Manifold] = []
     per_feature: dict[str, int] = {}
+    tris_feature: dict[str, int] = {}
     fine = np.zeros((m, nposes + 1), bool) if contact_piece is None else contact_piece
     for i in np.nonzero(near.any(axis=1))[0]:
         p = pts[i]
@@ -1379,10 +1380,12 @@ def carve_cutter(
             hulls.append(hull(np.matmul(q, r[:, :3, :3].transpose(0, 2, 1)) + r[:, None, :3, 3]))
             f = carve.feature[i].rstrip("0123456789")
             per_feature[f] = per_feature.get(f, 0) + 1
+            tris_feature[f] = tris_feature.get(f, 0) + hulls[-1].num_tri()
     info = {
         "poses": nposes,
         "pieces": len(hulls),
         "pieces_by_feature": per_feature,
+        "triangles_by_feature": tris_feature,
         "fine_mm": prm.carve_fine_mm,
         "coarse_mm": prm.carve_coarse_mm,
     }
