@@ -85,7 +85,9 @@ def build_geometry(
     return geometry
 
 
-def check_parts(out: Path, min_wall: float = 1.2, angles: int = 360) -> dict:
+def check_parts(
+    out: Path, min_wall: float = 1.2, angles: int = 360, wall_rays: int = 4000
+) -> dict:
     """Run the checks, write OUT/check.json; raise CheckFailed (exit 3) naming the place."""
     from synth.geometry.checks import CheckSettings, run_checks
 
@@ -95,7 +97,7 @@ def check_parts(out: Path, min_wall: float = 1.2, angles: int = 360) -> dict:
     for v in mech["parts"].values():
         if not (out / v).is_file():
             raise InputError(str(out / v), None, "part file not found")
-    st = CheckSettings(min_wall_mm=min_wall, angles=angles)
+    st = CheckSettings(min_wall_mm=min_wall, angles=angles, wall_rays=wall_rays)
     t0 = time.perf_counter()
     rep = run_checks(out, mech, st)
     report = {
@@ -176,12 +178,21 @@ def geometry_command(
 @click.argument("out", type=click.Path(file_okay=False))
 @click.option("--wall", default=1.2, show_default=True, type=click.FloatRange(min=0.0))
 @click.option("--angles", default=360, show_default=True, type=click.IntRange(min=36))
+@click.option(
+    "--wall-rays",
+    default=4000,
+    show_default=True,
+    type=click.IntRange(min=100),
+    help="Surface points whose wall is measured, per part. A random sample: a thin place "
+    "covering less than about 1/N of a part's surface can be missed; use 40000 before "
+    "printing.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout.")
-def check_command(out: str, wall: float, angles: int, as_json: bool) -> None:
+def check_command(out: str, wall: float, angles: int, wall_rays: int, as_json: bool) -> None:
     """Check OUT/parts: integrity, walls, interference, contact gaps, curves → OUT/check.json."""
     p = _out_dir(out)
     try:
-        rep = check_parts(p, wall, angles)
+        rep = check_parts(p, wall, angles, wall_rays)
     except CheckFailed:
         if as_json:
             click.echo((p / "check.json").read_text())

@@ -266,7 +266,7 @@ def test_shifted_follower_fails_with_location(built, tmp_path, capsys):
     mesh.apply_translation((1.0, 0.0, 0.0))
     mesh.export(out / "parts" / "follower.stl")
     with pytest.raises(SystemExit) as exc:
-        main(["check", str(out), "--angles", str(ANGLES)])
+        main(["check", str(out), "--angles", str(ANGLES), "--wall-rays", "500"])
     assert exc.value.code == 3
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("mpcmech: check ")
@@ -279,6 +279,40 @@ def test_shifted_follower_fails_with_location(built, tmp_path, capsys):
     assert inter["driver/follower"]["angle_deg"] is not None
     assert len(inter["driver/follower"]["location"]) == 3
     assert rep["results"]["curves"]["c2_fraction_within_mm"] < 0.2
+    assert rep["settings"]["wall_rays"] == 500
+    assert {w["rays"] for w in rep["results"]["wall"].values()} == {500}
+
+
+def test_carve_key_poses_keep_every_left_out_pose_within_the_bound():
+    """The carve's hull over a window's key poses: ends always kept, and the piece's
+    points at every other pose lie within the tolerance of the key poses' polyline."""
+    from synth.geometry.parts import _key_poses
+
+    rng = np.random.default_rng(3)
+    line = np.linspace(0.0, 1.0, 9)[:, None, None] * np.ones((1, 4, 3))
+    assert _key_poses(line, 1e-6).tolist() == [0, 8]  # a straight path needs its ends only
+    for _ in range(300):
+        n = int(rng.integers(2, 40))
+        t = np.cumsum(rng.uniform(0.0, 0.3, n))
+        pos = np.stack(
+            [np.stack([(5 + k) * np.cos(t + k), 5 * np.sin(t), 0.2 * k * t], -1) for k in range(4)],
+            axis=1,
+        )
+        tol = float(rng.choice([0.003, 0.02, 0.2]))
+        key = _key_poses(pos, tol)
+        assert key[0] == 0 and key[-1] == n - 1 and np.all(np.diff(key) > 0)
+        for a, b in zip(key[:-1], key[1:], strict=True):
+            ab = pos[b] - pos[a]
+            mid = pos[a + 1 : b]
+            if len(mid):
+                w = np.clip(np.einsum("mri,ri->mr", mid - pos[a], ab) / (ab * ab).sum(-1), 0, 1)
+                dev = np.linalg.norm(mid - (pos[a] + w[..., None] * ab), axis=-1).max()
+                assert dev <= tol + 1e-12
+        ab, mid = pos[-1] - pos[0], pos[1:-1]
+        if len(mid):  # where the ends' chord misses a pose by more than tol, a pose between
+            w = np.clip(np.einsum("mri,ri->mr", mid - pos[0], ab) / (ab * ab).sum(-1), 0, 1)
+            if np.linalg.norm(mid - (pos[0] + w[..., None] * ab), axis=-1).max() > tol:
+                assert len(key) > 2
 
 
 def test_missing_mechanism_is_input_error(tmp_path, capsys):
