@@ -20,6 +20,7 @@ from conftest import build_and_check, synthesize_example
 from mpcmech.cli import main
 from mpcmech.errors import CheckFailed
 from synth.geometry_cli import build_geometry, check_parts
+from synth.mechanism_io import load_mechanism, pair_samples
 
 BROKEN = 60  # carve poses and check angles for the deliberately broken build
 
@@ -147,6 +148,31 @@ def test_round_loops_follower_passes_through_c2_and_driver_touches_every_contact
     assert g["fraction_ok"] == 1.0
     assert 0.05 <= g["min_mm"] and g["max_finite_mm"] <= 0.25
     assert rep["results"]["engaged_closure"]["E_valiTime"] == 1.0
+
+
+def test_round_loops_follower_has_no_thin_wall_at_the_ridge_base_corners(round_loops_1r):
+    """The ridge's base corners sit inside the plate: 0.2 mm proud of it they fanned out into
+    slivers on tight turns (this mechanism, 40 000 rays: 3 of the follower's 12 thin places
+    at along 2.40, across ±1.40 mm in the ridge's frame, the corners exactly)."""
+    from synth.geometry.checks import ray_wall_thickness
+    from synth.geometry.sweeps import ridge_frames
+
+    out, _ = round_loops_1r
+    mech = load_mechanism(out)
+    ridge = mech["geometry"]["ridge"]
+    a, b = ridge["along_minus_n_mm"], ridge["across_mm"]
+    assert ridge["base_across_mm"] < mech["geometry"]["plate_thickness_mm"] / 2
+    mesh = trimesh.load_mesh(out / "parts" / "follower.stl")
+    pts, th = ray_wall_thickness(mesh, 40000, 0.2, seed=0)
+    thin = pts[th < 1.2]
+    at_corner = 0
+    for ps in pair_samples(mech, 720):
+        n, bb = ridge_frames(ps)
+        i = np.linalg.norm(thin[:, None] - ps.c2[None], axis=2).argmin(axis=1)
+        d = thin - ps.c2[i]
+        along, across = np.einsum("ij,ij->i", d, n[i]), np.einsum("ij,ij->i", d, bb[i])
+        at_corner += int((np.hypot(along - a, np.abs(across) - b) < 0.15).sum())
+    assert at_corner == 0, f"{at_corner} of {len(thin)} thin places at the base corners"
 
 
 def test_round_loops_driver_is_one_body_held_by_a_cup(round_loops_1r):

@@ -250,6 +250,16 @@ def crest_keepout(prm: GeometryParams) -> tuple[float, float]:
     return (0.5 * prm.plate_thickness_mm, prm.ridge_across_mm)
 
 
+def ridge_base_across(prm: GeometryParams) -> float:
+    """Where the printed ridge's base corners sit across the ridge (mm): 0.05 mm inside the
+    plate's faces (not on them: coincident faces, see plan_follower). At the across
+    semi-axis they were 0.2 mm proud of the faces (ridge 2.8 mm across, plate 2.4 mm),
+    and on a tight loop the sections' corners fanned out into slivers 0.01-0.07 mm thick
+    (carve-aware 1R: thin walls at along 2.40, across ±1.40 mm, the corners exactly; 12
+    of 40 000 rays → 3)."""
+    return min(prm.ridge_across_mm, 0.5 * prm.plate_thickness_mm - 0.05)
+
+
 def plate_web(prm: GeometryParams, ribs_deg: tuple[float, ...] = ()) -> sweeps.PlateWeb:
     """The plate opening of `prm` with ribs at `ribs_deg`."""
     return sweeps.PlateWeb(prm.plate_web_mm, prm.plate_hub_mm, prm.plate_rib_mm, ribs_deg)
@@ -565,7 +575,8 @@ def plan_follower(
     s = max(1, prm.carve_stride)
     for k, ps in enumerate(pairs):
         n = len(ps.c2)
-        sec = sweeps.ridge_section_points(ps, slice(None), a, b)
+        bw = ridge_base_across(prm)
+        sec = sweeps.ridge_section_points(ps, slice(None), a, b, base_across_mm=bw)
         rb_k = ribs[k] if ribs is not None else ()
         ring = ring_web(cls)
         plate, _, outline = plate_solid(ps, prm, ribs_deg=rb_k, ring=ring)
@@ -580,7 +591,7 @@ def plan_follower(
         # Every other piece is grown by 0.01 mm (its slab 0.01 mm thinner), so that no two
         # pieces share a face exactly: exactly coincident faces leave coincident vertices
         # and zero-area triangles, which an STL cannot keep manifold.
-        sec_odd = sweeps.ridge_section_points(ps, slice(None), a, b, _JITTER)
+        sec_odd = sweeps.ridge_section_points(ps, slice(None), a, b, _JITTER, base_across_mm=bw)
         slab_odd = np.stack([proj + hh - _JITTER * pn, proj - hh + _JITTER * pn], axis=1)
         slab_even = np.stack([proj + hh - 2 * _JITTER * pn, proj - hh + 2 * _JITTER * pn], axis=1)
         web = (
@@ -593,7 +604,9 @@ def plan_follower(
             idx = np.arange(i, i + 4) % n
             sc, sl = (sec, slab_even) if (i // 2) % 2 == 0 else (sec_odd, slab_odd)
             if n % 4 and i == n - 2:  # odd count of pieces: the last differs from both
-                sc = sweeps.ridge_section_points(ps, slice(None), a, b, 2 * _JITTER)
+                sc = sweeps.ridge_section_points(
+                    ps, slice(None), a, b, 2 * _JITTER, base_across_mm=bw
+                )
             pieces.add(
                 np.concatenate([sc[idx].reshape(-1, 3), sl[idx[web[idx]]].reshape(-1, 3)]),
                 f"ridge{k}",
@@ -1505,6 +1518,8 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
             "height_mm": prm.ridge_along_mm,  # the names sim/collision.py reads
             "half_width_mm": prm.ridge_across_mm,
             "theta_deg": sweeps._THETA_DEG.tolist(),
+            # the base's corners (θ = ±90°) at ± this, inside the plate's faces
+            "base_across_mm": ridge_base_across(prm),
         },
         "plate_thickness_mm": prm.plate_thickness_mm,
         "follower_islands_dropped": islands,

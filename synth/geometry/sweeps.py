@@ -48,6 +48,7 @@ def ridge_section_points(
     across_mm: float,
     offset_mm: float = 0.0,
     theta_deg: np.ndarray | None = None,
+    base_across_mm: float | None = None,
 ) -> np.ndarray:
     """Half-ellipse sections of the follower ridge at sample(s) `i`, follower frame.
 
@@ -56,7 +57,9 @@ def ridge_section_points(
     is the segment centre ± across·b, along·n2 inside the follower. `offset_mm` grows both
     semi-axes with the same centre (the crest moves to c2 − offset·n2): the dilated ridge
     used to carve the driver with a clearance. `theta_deg`: other section angles (default
-    `_THETA_DEG`, dense near the crest). Returns (P,3) for one i, (len(i),P,3) else.
+    `_THETA_DEG`, dense near the crest). `base_across_mm`: the base's corners (θ = ±90°)
+    at ± that instead of ± the across semi-axis (the flanks then run into the base in a
+    short chamfer). Returns (P,3) for one i, (len(i),P,3) else.
     """
     n, b = ridge_frames(ps)
     th = np.deg2rad(_THETA_DEG if theta_deg is None else np.asarray(theta_deg, float))
@@ -64,6 +67,9 @@ def ridge_section_points(
     centre = ps.c2[i] + along_mm * n[i]
     cn = -a * np.cos(th)
     cb = w * np.sin(th)
+    if base_across_mm is not None:
+        base = np.isclose(np.abs(th), 0.5 * np.pi)
+        cb = np.where(base, np.sign(cb) * (base_across_mm + offset_mm), cb)
     return (
         centre[..., None, :] + cn[:, None] * n[i][..., None, :] + cb[:, None] * b[i][..., None, :]
     )
