@@ -841,10 +841,14 @@ def plan_cup(
     (as low as the hub)."""
     rel = relative_poses(mech, np.arange(360) / 360)
     pts = np.concatenate(carve.points)
-    pts = pts[np.unique(np.round(pts, 2), axis=0, return_index=True)[1]]
+    # a pose maps the points affinely, and the distance from the axis and the height are
+    # convex functions, so their largest values over the pieces are at vertices of the
+    # hull of all points, at every pose (exact; figure_eight_3r: 3.5 s → 0.1 s)
+    pts = pts[ConvexHull(pts).vertices]
     r_max, z_max = 0.0, -np.inf
     for c in range(0, len(rel), 30):
-        q = np.einsum("pij,nj->pni", rel[c : c + 30, :3, :3], pts) + rel[c : c + 30, None, :3, 3]
+        q = np.matmul(pts[None], rel[c : c + 30, :3, :3].transpose(0, 2, 1))
+        q += rel[c : c + 30, None, :3, 3]
         r_max = max(r_max, float(np.linalg.norm(q[..., :2], axis=-1).max()))
         z_max = max(z_max, float(q[..., 2].max()))
     r_in = r_max + 1.0
