@@ -328,17 +328,9 @@ def test_carve_key_poses_keep_every_left_out_pose_within_the_bound():
         key = _key_poses(pos, tol)
         assert key[0] == 0 and key[-1] == n - 1 and np.all(np.diff(key) > 0)
         for a, b in zip(key[:-1], key[1:], strict=True):
-            ab = pos[b] - pos[a]
-            mid = pos[a + 1 : b]
-            if len(mid):
-                w = np.clip(np.einsum("mri,ri->mr", mid - pos[a], ab) / (ab * ab).sum(-1), 0, 1)
-                dev = np.linalg.norm(mid - (pos[a] + w[..., None] * ab), axis=-1).max()
-                assert dev <= tol + 1e-12
-        ab, mid = pos[-1] - pos[0], pos[1:-1]
-        if len(mid):  # where the ends' chord misses a pose by more than tol, a pose between
-            w = np.clip(np.einsum("mri,ri->mr", mid - pos[0], ab) / (ab * ab).sum(-1), 0, 1)
-            if np.linalg.norm(mid - (pos[0] + w[..., None] * ab), axis=-1).max() > tol:
-                assert len(key) > 2
+            assert _chord_deviation(pos, int(a), int(b)) <= tol + 1e-12
+        if _chord_deviation(pos, 0, n - 1) > tol:  # the ends' chord misses: a pose between
+            assert len(key) > 2
 
 
 def test_missing_mechanism_is_input_error(tmp_path, capsys):
@@ -527,6 +519,15 @@ def _greedy_windows_reference(pos, near, tol):
     return out
 
 
+def _chord_deviation(pos: np.ndarray, a: int, b: int) -> float:
+    """Largest distance of the points at poses a+1..b-1 from their chords a → b (0 if none)."""
+    ab, mid = pos[b] - pos[a], pos[a + 1 : b]
+    if not len(mid):
+        return 0.0
+    w = np.clip(np.einsum("mri,ri->mr", mid - pos[a], ab) / (ab * ab).sum(-1), 0, 1)
+    return float(np.linalg.norm(mid - (pos[a] + w[..., None] * ab), axis=-1).max())
+
+
 def test_carve_windows_are_the_greedy_windows_and_keep_the_bound():
     from synth.geometry.parts import _windows
 
@@ -546,12 +547,7 @@ def test_carve_windows_are_the_greedy_windows_and_keep_the_bound():
         got = _windows(pos, near, tol)
         assert got == _greedy_windows_reference(pos, near, tol)
         for j0, j1 in got:  # every pose inside a window lies within tol of its chord
-            a, ab = pos[j0], pos[j1] - pos[j0]
-            mid = pos[j0 + 1 : j1]
-            if len(mid):
-                w = np.clip(np.einsum("mri,ri->mr", mid - a, ab) / (ab * ab).sum(-1), 0, 1)
-                dev = np.linalg.norm(mid - (a + w[..., None] * ab), axis=-1).max()
-                assert dev <= tol[j0 : j1 + 1].min() + 1e-12
+            assert _chord_deviation(pos, j0, j1) <= tol[j0 : j1 + 1].min() + 1e-12
 
 
 def test_post_access_finds_where_the_driver_sweeps_across_the_post():

@@ -573,9 +573,9 @@ def plan_follower(
     web_fraction: list[float] = []  # per band, the samples whose web is built
     spans: list[tuple[int, int, int, int, int]] = []
     s = max(1, prm.carve_stride)
+    bw = ridge_base_across(prm)
     for k, ps in enumerate(pairs):
         n = len(ps.c2)
-        bw = ridge_base_across(prm)
         sec = sweeps.ridge_section_points(ps, slice(None), a, b, base_across_mm=bw)
         rb_k = ribs[k] if ribs is not None else ()
         ring = ring_web(cls)
@@ -843,7 +843,7 @@ def plan_cup(
     pts = np.concatenate(carve.points)
     # a pose maps the points affinely, and the distance from the axis and the height are
     # convex functions, so their largest values over the pieces are at vertices of the
-    # hull of all points, at every pose (exact; figure_eight_3r: 3.5 s → 0.1 s)
+    # hull of all points, at every pose (exact; figure_eight_3r: 2.71 s → 0.03 s)
     pts = pts[ConvexHull(pts).vertices]
     r_max, z_max = 0.0, -np.inf
     for c in range(0, len(rel), 30):
@@ -1342,7 +1342,7 @@ def carve_cutter(
     """The follower grown by the clearance, *swept* over the whole period, in the driver
     frame, as a union of convex hulls: for each grown convex piece and each window of
     carve poses t_j0..t_j1 (P = `carve_poses` per turn) in which the piece comes near the
-    uncarved driver, hull(piece at every pose of the window; see below). It contains the piece's
+    uncarved driver, hull(piece at the window's key poses, below). It contains the piece's
     path up to the chord sag between poses, r·Δφ²/8 (≈ 0.002 mm at 1°, 40 mm); it
     over-carves by the path's deviation from a straight line over the window, kept
     ≤ `carve_fine_mm` where the piece carries a designed contact (contact_piece[i, j])
