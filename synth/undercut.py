@@ -69,8 +69,10 @@ class Plate:
             steps = np.maximum(1, np.ceil(np.linalg.norm(seg, axis=1) / _BOUNDARY_STEP_MM))
             for a, d, m in zip(q[:-1], seg, steps.astype(int), strict=True):
                 pts.append(a + np.outer(np.arange(m) / m, d))
-        self.rim = cKDTree(np.concatenate(pts))
-        allp = np.concatenate(outline.polygons)
+        # A loop too small for a plate inside its ridge (short loops at 5 mm/unit) has
+        # an empty outline: then the plate holds no point.
+        self.rim = cKDTree(np.concatenate(pts)) if pts else None
+        allp = np.concatenate(outline.polygons) if pts else np.zeros((1, 2))
         # bounding sphere, for a cheap rejection
         self.radius = float(np.hypot(np.linalg.norm(allp, axis=1).max(), self.half))
 
@@ -84,7 +86,7 @@ class Plate:
         u = rel @ o.normal
         out = np.full(len(z), -np.inf)
         cand = np.flatnonzero(np.abs(u) < self.half)
-        if cand.size:
+        if cand.size and self.rim is not None:
             xy = np.stack([rel[cand] @ o.e1, rel[cand] @ o.e2], -1)
             odd = np.zeros(len(cand), dtype=bool)
             for path in self.paths:

@@ -304,3 +304,18 @@ def test_ribs_keep_every_engaged_contact_the_ring_keeps(wide_loops_1r):
         assert a[0] == a[1] == 0.0
         assert abs((a - ring.outline.core) @ ring.outline.normal) < 1e-9
     assert opened >= 1  # at least one plate is a ring, not a filled slab
+
+
+def test_a_plate_the_crest_keepouts_empty_holds_no_point():
+    """A short, strongly tilted loop (carve-aware fig11 at 5 mm/unit) can leave its plate
+    no area outside the crest keep-outs; the survival test must then count no plate there
+    instead of failing (it raised in cKDTree before 2026-12-19, third session)."""
+    import manifold3d as m3
+
+    from synth.geometry.sweeps import PlateOutline
+    from synth.undercut import Plate
+
+    e = np.eye(3)
+    plate = Plate(PlateOutline(np.zeros(3), e[2], e[0], e[1], m3.CrossSection(), []))
+    z = np.random.default_rng(0).uniform(-3, 3, (50, 3))
+    assert np.all(np.isneginf(plate.depth(z)))
