@@ -585,3 +585,36 @@ def test_post_access_finds_where_the_driver_sweeps_across_the_post():
     acc = post_access(can, mech, -40.0, 2.2)
     assert acc["vertical_post_blocked"] and not acc["free_leaning_posts_deg"]
     assert acc["pivot_enclosed"]
+
+
+def test_swept_body_voxel_classes_give_the_half_space_answer(synth_1r1t_dir):
+    """SweptBody answers from its voxel classes where they are certain and tests only the
+    boundary voxels' points: on a real follower its answer is the plain half-space test of
+    every piece at every pose, for points around the follower's bands and far from it."""
+    from scipy.spatial import ConvexHull
+
+    from synth.geometry.parts import GeometryParams, SweptBody, choose_ribs, plan_follower
+
+    mech = load_mechanism(synth_1r1t_dir)
+    prm = GeometryParams(samples=120)
+    pairs = pair_samples(mech, prm.samples)
+    tr = mech["motion"]["translation_mm"]
+    ribs, _ = choose_ribs(mech, pairs, prm)
+    plan = plan_follower(pairs, mech["class"], prm, (min(tr), max(tr)), ribs)
+    swept = SweptBody(mech, plan.carve, poses=12)
+    rng = np.random.default_rng(5)
+    c1 = np.concatenate([p.c1 for p in pairs])
+    pts = np.concatenate(
+        [c1[rng.integers(len(c1), size=1500)] + rng.normal(0, 2.0, (1500, 3)),
+         rng.uniform(-60, 60, (300, 3))]
+    )
+    got = swept.inside(pts)
+    r, t = swept.rel[:, :3, :3], swept.rel[:, :3, 3]
+    q = np.matmul(pts[None] - t[:, None], r)  # (poses, points, 3), follower frame
+    want = np.zeros(q.shape[:2], bool)
+    for p in plan.carve.points:
+        eq = ConvexHull(p).equations
+        want |= (q @ eq[:, :3].T + eq[:, 3] <= 0).all(axis=-1)
+    assert 0.02 < want.mean() < 0.98  # both answers occur
+    assert (swept.state == 1).mean() < 0.5  # most voxels are decided without a test
+    np.testing.assert_array_equal(got, want)

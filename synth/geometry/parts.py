@@ -911,16 +911,57 @@ def default_spokes(pairs: list[PairSamples], prm: GeometryParams) -> list[tuple[
 
 class SweptBody:
     """Is a driver-frame point ever inside the follower (grown by the clearance) during
-    the motion? Tests points against the follower's grown convex pieces at `poses`
-    driver angles: each point is taken into the follower frame at each pose and tested
-    against the pieces whose bounding spheres hold it (half-space test of the hull)."""
+    the motion? Each point is taken into the follower frame at each of `poses` driver
+    angles and tested against the follower's grown convex pieces.
 
-    def __init__(self, mech: dict[str, Any], carve: Pieces, poses: int) -> None:
+    The test is exact (the half-space test of the hulls) but made cheap by a voxel
+    classification of the follower frame, built once: a voxel whose circumscribed ball
+    lies inside a piece is *in*, one whose ball misses every piece is *out*, and only the
+    points in the remaining *boundary* voxels get the half-space test (against the pieces
+    whose bounding spheres hold them). For a convex piece, max over its faces of the
+    signed plane distance m(x) bounds the distance to it: m ≥ r means the ball of radius
+    r at x misses it, m ≤ −r that the ball is inside. figure_eight_3r, 90 poses:
+    `choose_links` 12.8 → 6.1 s with the same links chosen."""
+
+    def __init__(
+        self, mech: dict[str, Any], carve: Pieces, poses: int, voxel_mm: float = 0.4
+    ) -> None:
         self.rel = relative_poses(mech, np.arange(poses) / poses)
         self.cen, self.rad = carve.bounds()
         eq = [ConvexHull(p).equations for p in carve.points]
         self.normals = [np.ascontiguousarray(e[:, :3].T) for e in eq]  # (3, F) per piece
         self.offsets = [np.ascontiguousarray(e[:, 3]) for e in eq]
+        self._classify(carve, voxel_mm)
+
+    def _classify(self, carve: Pieces, h: float) -> None:
+        """The voxel states (0 out, 1 boundary, 2 in) over the pieces' bounding box."""
+        r = 0.5 * np.sqrt(3.0) * h  # a voxel's circumscribed radius
+        lo = np.min([p.min(axis=0) for p in carve.points], axis=0) - 2 * h
+        hi = np.max([p.max(axis=0) for p in carve.points], axis=0) + 2 * h
+        shape = np.ceil((hi - lo) / h).astype(int) + 1
+        state = np.zeros(shape, np.uint8)
+        for pts, nrm, off in zip(carve.points, self.normals, self.offsets, strict=True):
+            i0 = np.maximum(np.floor((pts.min(axis=0) - r - lo) / h).astype(int), 0)
+            i1 = np.minimum(np.ceil((pts.max(axis=0) + r - lo) / h).astype(int) + 1, shape)
+            axes = [lo[a] + h * np.arange(i0[a], i1[a]) for a in range(3)]
+            g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+            g3 = g.reshape(-1, 3)
+            step = max(1, 2_000_000 // nrm.shape[1])  # rows per product: ≤ 16 MB temporaries
+            m = np.concatenate(
+                [(g3[a : a + step] @ nrm + off).max(axis=1) for a in range(0, len(g3), step)]
+            ).reshape(g.shape[:3])
+            box = state[i0[0] : i1[0], i0[1] : i1[1], i0[2] : i1[2]]
+            np.maximum(box, np.where(m <= -r, 2, np.where(m < r, 1, 0)).astype(np.uint8), out=box)
+        self.lo, self.h, self.state = lo, h, state
+
+    def _state(self, q: np.ndarray) -> np.ndarray:
+        """Voxel state of follower-frame points q (M,3); 0 outside the grid."""
+        idx = np.rint((q - self.lo) / self.h).astype(np.int64)
+        ok = ((idx >= 0) & (idx < self.state.shape)).all(axis=1)
+        out = np.zeros(len(q), np.uint8)
+        i = idx[ok]
+        out[ok] = self.state[i[:, 0], i[:, 1], i[:, 2]]
+        return out
 
     def _hits(self, q: np.ndarray, near: list[list[int]], pieces: range) -> list[np.ndarray]:
         out = []
@@ -932,10 +973,12 @@ class SweptBody:
                 out.append(idx[inner])
         return out
 
-    def inside(self, pts: np.ndarray) -> np.ndarray:
-        """(poses, len(pts)) bool: the point lies inside the follower at that pose."""
-        r, t = self.rel[:, :3, :3], self.rel[:, :3, 3]
-        q = np.matmul(pts[None, :, :] - t[:, None, :], r).reshape(-1, 3)  # qᵢ = Σⱼ rⱼᵢ xⱼ
+    def _exact(self, q: np.ndarray) -> np.ndarray:
+        """The half-space test of follower-frame points q (M,3) against every piece whose
+        bounding sphere holds them."""
+        inside = np.zeros(len(q), bool)
+        if not len(q):
+            return inside
         # an unbalanced tree builds 2× faster here and answers these queries as fast
         qtree = cKDTree(q, balanced_tree=False, compact_nodes=False)
         near = qtree.query_ball_point(self.cen, self.rad, workers=2)
@@ -945,9 +988,18 @@ class SweptBody:
         with ThreadPoolExecutor(2) as pool:
             hits = [h for part in pool.map(lambda ps: self._hits(q, near, ps), halves)
                     for h in part]
-        inside = np.zeros(len(q), bool)
         if hits:
             inside[np.concatenate(hits)] = True
+        return inside
+
+    def inside(self, pts: np.ndarray) -> np.ndarray:
+        """(poses, len(pts)) bool: the point lies inside the follower at that pose."""
+        r, t = self.rel[:, :3, :3], self.rel[:, :3, 3]
+        q = np.matmul(pts[None, :, :] - t[:, None, :], r).reshape(-1, 3)  # qᵢ = Σⱼ rⱼᵢ xⱼ
+        state = self._state(q)
+        inside = state == 2
+        edge = np.flatnonzero(state == 1)
+        inside[edge] = self._exact(q[edge])
         return inside.reshape(len(self.rel), len(pts))
 
 
