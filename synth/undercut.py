@@ -52,6 +52,7 @@ CLEARANCE_MM = 0.2  # geometry's default carve clearance (GeometryParams.clearan
 PLATE_WEB_MM = 2.0
 PLATE_HUB_MM = 3.5
 TOLERANCE_MM = 0.05  # deeper than this inside a ridge or plate counts as carved away
+_FAR_MM = 3.0  # depth_in_ridge: −inf this far beyond the section's reach
 _BOUNDARY_STEP_MM = 0.05  # outline resampling for the distance to the plate's rim
 
 
@@ -132,19 +133,29 @@ def depth_in_ridge(
     by `grow` (the section ellipse's semi-axes a + grow, b + grow about the same centre), mm.
 
     Distance along n2 to the nearer boundary of the section ellipse at the nearest crest
-    sample; −inf where the point is beside the section (|w| ≥ b + grow).
+    sample; −inf where the point is beside the section (|w| ≥ b + grow), and where it lies
+    more than `_FAR_MM` beyond the whole section's reach from the crest's bounding box
+    (there the measure is < −`_FAR_MM`; it is only ever compared with the tolerance).
     """
     shape = z.shape[:-1]
     z = z.reshape(-1, 3)
-    _, m = cKDTree(crest.c2).query(z)
-    d = z - crest.c2[m]
-    n2 = crest.n2[m]
-    b2 = np.cross(crest.t2[m], n2)
-    u = np.sum(d * n2, axis=1)
-    w = np.sum(d * b2, axis=1)
     a, b = along_mm + grow, across_mm + grow
-    half = a * np.sqrt(np.clip(1.0 - (w / b) ** 2, 0.0, None))
-    depth = np.where(np.abs(w) < b, half - np.abs(u - along_mm), -np.inf)
+    # A point with depth > −F has its nearest crest sample within 2a + b + F: the others
+    # skip the nearest-sample query (figure_eight_3r: 70 % of the probes; carve_depth 4.9 → 2.4 s).
+    reach = 2.0 * a + b + _FAR_MM
+    lo, hi = crest.c2.min(axis=0) - reach, crest.c2.max(axis=0) + reach
+    sel = np.flatnonzero(((z >= lo) & (z <= hi)).all(axis=1))
+    depth = np.full(len(z), -np.inf)
+    if sel.size:
+        zs = z[sel]
+        _, m = cKDTree(crest.c2).query(zs)
+        d = zs - crest.c2[m]
+        n2 = crest.n2[m]
+        b2 = np.cross(crest.t2[m], n2)
+        u = np.sum(d * n2, axis=1)
+        w = np.sum(d * b2, axis=1)
+        half = a * np.sqrt(np.clip(1.0 - (w / b) ** 2, 0.0, None))
+        depth[sel] = np.where(np.abs(w) < b, half - np.abs(u - along_mm), -np.inf)
     return depth.reshape(shape)
 
 
