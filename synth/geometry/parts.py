@@ -7,8 +7,9 @@ support in W (DESIGN.md). Millimetres throughout.
 
 from __future__ import annotations
 
+import multiprocessing
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -1384,6 +1385,39 @@ def _key_poses(pos: np.ndarray, tol: float) -> np.ndarray:
     return np.nonzero(keep)[0]
 
 
+def _carve_points(
+    todo: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
+    rel: np.ndarray,
+    tols: tuple[float, float, float, float],
+) -> list[list[np.ndarray]]:
+    """Per piece (index, points, centre, near[P+1], fine[P+1]): the points whose hull is
+    each of its carve windows' cutter (`carve_cutter`), (key poses × hull vertices, 3)."""
+    fine_mm, coarse_mm, key_fine_mm, key_coarse_mm = tols
+    out = []
+    for i, p, c, near_i, fine_i in todo:
+        # representative points: the centre and the three points farthest from it
+        far = np.argsort(np.linalg.norm(p - c, axis=1))[-3:]
+        rep = np.concatenate([c[None], p[far]])
+        pos = np.einsum("jab,rb->jra", rel[:, :3, :3], rep) + rel[:, None, :3, 3]
+        tol = np.where(fine_i, fine_mm, coarse_mm)
+        # the hull over a window is the hull of the piece's own hull vertices at each pose:
+        # the other points only cost time (3-6× fewer points to pose and hull)
+        ext = p[ConvexHull(p).vertices]
+        windows = []
+        for w, (j0, j1) in enumerate(_windows(pos, near_i, tol)):
+            is_fine = bool(fine_i[j0 : j1 + 1].any())
+            key = _key_poses(pos[j0 : j1 + 1], key_fine_mm if is_fine else key_coarse_mm)
+            r = rel[j0 : j1 + 1][key]
+            # scaled by 1 + 3e-4·((i + 2w) mod 4) about its centre (< 0.003 mm): neighbours
+            # in space or time never share a face exactly (see plan_follower)
+            q = c + (1.0 + 3e-4 * ((i + 2 * w) % 4)) * (ext - c)
+            windows.append(
+                (np.matmul(q, r[:, :3, :3].transpose(0, 2, 1)) + r[:, None, :3, 3]).reshape(-1, 3)
+            )
+        out.append(windows)
+    return out
+
+
 def carve_cutter(
     mech: dict[str, Any],
     carve: Pieces,
@@ -1427,27 +1461,27 @@ def carve_cutter(
     per_feature: dict[str, int] = {}
     tris_feature: dict[str, int] = {}
     fine = np.zeros((m, nposes + 1), bool) if contact_piece is None else contact_piece
-    for i in np.nonzero(near.any(axis=1))[0]:
-        p = pts[i]
-        # representative points: the centre and the three points farthest from it
-        far = np.argsort(np.linalg.norm(p - cen[i], axis=1))[-3:]
-        rep = np.concatenate([cen[i][None], p[far]])
-        pos = np.einsum("jab,rb->jra", rel[:, :3, :3], rep) + rel[:, None, :3, 3]
-        tol = np.where(fine[i], prm.carve_fine_mm, prm.carve_coarse_mm)
-        # the hull over a window is the hull of the piece's own hull vertices at each pose:
-        # the other points only cost time (3-6× fewer points to pose and hull)
-        ext = p[ConvexHull(p).vertices]
-        for w, (j0, j1) in enumerate(_windows(pos, near[i], tol)):
-            is_fine = bool(fine[i, j0 : j1 + 1].any())
-            key = _key_poses(
-                pos[j0 : j1 + 1], prm.carve_key_fine_mm if is_fine else prm.carve_key_coarse_mm
-            )
-            r = rel[j0 : j1 + 1][key]
-            # scaled by 1 + 3e-4·((i + 2w) mod 4) about its centre (< 0.003 mm): neighbours
-            # in space or time never share a face exactly (see plan_follower)
-            q = cen[i] + (1.0 + 3e-4 * ((i + 2 * w) % 4)) * (ext - cen[i])
-            hulls.append(hull(np.matmul(q, r[:, :3, :3].transpose(0, 2, 1)) + r[:, None, :3, 3]))
-            f = carve.feature[i].rstrip("0123456789")
+    tols = (prm.carve_fine_mm, prm.carve_coarse_mm, prm.carve_key_fine_mm, prm.carve_key_coarse_mm)
+    todo = [(int(i), pts[i], cen[i], near[i], fine[i]) for i in np.nonzero(near.any(axis=1))[0]]
+    # The windows and key poses are Python loops over thousands of pieces (figure_eight_3r:
+    # 6.3 s of the 12 s); they run in two processes, on interleaved pieces (their sizes
+    # vary along the list), and the hulls are built here, in piece order.
+    # Forked (the workers only run numpy and scipy, and a fork needs no re-import);
+    # where fork does not exist, in this process.
+    forks = "fork" in multiprocessing.get_all_start_methods()
+    chunks = [todo[0::2], todo[1::2]] if len(todo) > 200 and forks else [todo]
+    if len(chunks) > 1:
+        ctx = multiprocessing.get_context("fork")
+        with ProcessPoolExecutor(len(chunks), mp_context=ctx) as pool:
+            parts = list(pool.map(_carve_points, chunks, [rel] * 2, [tols] * 2))
+        posed = [None] * len(todo)
+        posed[0::2], posed[1::2] = parts
+    else:
+        posed = _carve_points(todo, rel, tols)
+    for (i, *_), windows in zip(todo, posed, strict=True):
+        f = carve.feature[i].rstrip("0123456789")
+        for q in windows:
+            hulls.append(hull(q))
             per_feature[f] = per_feature.get(f, 0) + 1
             tris_feature[f] = tris_feature.get(f, 0) + hulls[-1].num_tri()
     info = {
