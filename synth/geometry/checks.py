@@ -6,7 +6,9 @@ not from memory, so a tampered or stale part is judged as it is.
 
 from __future__ import annotations
 
+import multiprocessing
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -464,12 +466,77 @@ def _angle(j: int, n: int, offset: float = 0.0) -> float:
     return 360.0 * (j + offset) / n
 
 
+def interference_over_motion(
+    parts: dict[str, tuple[np.ndarray, np.ndarray]], mech: dict[str, Any], st: CheckSettings
+) -> tuple[dict[str, Any], list[tuple], float, float]:
+    """Interference volumes between driver, follower and support at `st.angles` driver
+    angles, half a step off the carve angles (the worst case). `parts`: (vertices, faces)
+    per part. Returns (results, failures as `Report.fail` arguments, tiling s, total s)."""
+    t0 = time.perf_counter()
+    meshes = {k: trimesh.Trimesh(v, f, process=False) for k, (v, f) in parts.items()}
+    n = st.angles
+    fails: list[tuple] = []
+    t = (np.arange(n) + 0.5) / n
+    rel = relative_poses(mech, t)  # follower → driver frame
+    m2 = follower_poses(mech, t)  # follower → W
+    from synth.mechanism_io import driver_poses
+
+    md = driver_poses(mech, t)  # driver → W
+    solids = {k: _manifold(meshes[k]) for k in ("follower", "driver", "support")}
+    bvhs = {k: _bvh(meshes[k]) for k in solids}
+    tiles: dict[str, list[tuple[m3.Manifold, np.ndarray]]] = {}
+    res: dict[str, Any] = {"angles": n, "allowed_mm3": st.max_interference_mm3}
+    tiling_s = 0.0
+    for name, poses in (
+        ("driver/follower", rel),
+        ("support/follower", m2),
+        ("support/driver", md),
+    ):
+        a, b = name.split("/")
+        # volumes only at the angles where the surfaces cross (elsewhere exactly 0)
+        crossing = may_overlap(
+            meshes[a], meshes[b], poses, (solids[a], solids[b]), (bvhs[a], bvhs[b])
+        )
+        for part in (a, b) if crossing.any() else ():
+            if part not in tiles:
+                t1 = time.perf_counter()
+                tiles[part] = _tiles(solids[part], st.tile_mm)
+                tiling_s += time.perf_counter() - t1
+        v, loc = interference(tiles.get(a, []), tiles.get(b, []), poses, crossing)
+        key = name.replace("/", "_")
+        res[f"{key}_angles_surfaces_cross"] = int(crossing.sum())
+        res[f"{key}_max_mm3"] = float(v.max())
+        res[f"{key}_angles_over"] = int((v > st.max_interference_mm3).sum())
+        j = int(np.argmax(v))
+        if v[j] > st.max_interference_mm3:
+            why = _why_post_blocked(mech) if name == "support/driver" else ""
+            fails.append(
+                (
+                    "interference",
+                    name,
+                    _angle(j, n, 0.5),
+                    loc[j],
+                    f"{v[j]:.2f} mm³ overlap > {st.max_interference_mm3} mm³ "
+                    f"({int((v > st.max_interference_mm3).sum())} of {n} angles){why}",
+                )
+            )
+    res["tiles"] = {k: len(v) for k, v in tiles.items()}
+    return res, fails, tiling_s, time.perf_counter() - t0
+
+
 def run_checks(out: Path, mech: dict[str, Any], st: CheckSettings) -> Report:
     """All checks on OUT/parts; returns the report (failures listed, nothing raised)."""
     rep = Report()
     geo = mech.get("geometry", {})
     clearance = float(geo.get("clearance_mm", 0.2))
     meshes = {k: trimesh.load_mesh(out / v, process=True) for k, v in mech["parts"].items()}
+    # The interference sweep (a third of the check's time on figure_eight_3r) needs only
+    # the meshes: it runs in a forked process while the other checks run here.
+    mesh_arrays = {k: (np.asarray(m.vertices), np.asarray(m.faces)) for k, m in meshes.items()}
+    pool, interference_job = None, None
+    if "fork" in multiprocessing.get_all_start_methods():
+        pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"))
+        interference_job = pool.submit(interference_over_motion, mesh_arrays, mech, st)
     t0 = time.perf_counter()
     for k, m in meshes.items():
         integrity(k, m, rep, _why_apart(mech) if k == "driver" else "")
@@ -642,52 +709,16 @@ def run_checks(out: Path, mech: dict[str, Any], st: CheckSettings) -> Report:
         )
     rep.timings["gap_s"] = time.perf_counter() - t0
 
-    # interference over the motion, half a step off the carve angles (the worst case)
-    t0 = time.perf_counter()
-    t = (np.arange(n) + 0.5) / n
-    rel = relative_poses(mech, t)  # follower → driver frame
-    m2 = follower_poses(mech, t)  # follower → W
-    from synth.mechanism_io import driver_poses
-
-    md = driver_poses(mech, t)  # driver → W
-    solids = {"follower": mfol, "driver": mdrv, "support": _manifold(meshes["support"])}
-    bvhs = {k: _bvh(meshes[k]) for k in solids}
-    tiles: dict[str, list[tuple[m3.Manifold, np.ndarray]]] = {}
-    res: dict[str, Any] = {"angles": n, "allowed_mm3": st.max_interference_mm3}
-    tiling_s = 0.0
-    for name, poses in (
-        ("driver/follower", rel),
-        ("support/follower", m2),
-        ("support/driver", md),
-    ):
-        a, b = name.split("/")
-        # volumes only at the angles where the surfaces cross (elsewhere exactly 0)
-        crossing = may_overlap(
-            meshes[a], meshes[b], poses, (solids[a], solids[b]), (bvhs[a], bvhs[b])
-        )
-        for part in (a, b) if crossing.any() else ():
-            if part not in tiles:
-                t1 = time.perf_counter()
-                tiles[part] = _tiles(solids[part], st.tile_mm)
-                tiling_s += time.perf_counter() - t1
-        v, loc = interference(tiles.get(a, []), tiles.get(b, []), poses, crossing)
-        key = name.replace("/", "_")
-        res[f"{key}_angles_surfaces_cross"] = int(crossing.sum())
-        res[f"{key}_max_mm3"] = float(v.max())
-        res[f"{key}_angles_over"] = int((v > st.max_interference_mm3).sum())
-        j = int(np.argmax(v))
-        if v[j] > st.max_interference_mm3:
-            why = _why_post_blocked(mech) if name == "support/driver" else ""
-            rep.fail(
-                "interference",
-                name,
-                _angle(j, n, 0.5),
-                loc[j],
-                f"{v[j]:.2f} mm³ overlap > {st.max_interference_mm3} mm³ "
-                f"({int((v > st.max_interference_mm3).sum())} of {n} angles){why}",
-            )
-    res["tiles"] = {k: len(v) for k, v in tiles.items()}
+    # interference over the motion: started in a forked process at the beginning
+    res, fails, tiling_s, inter_s = (
+        interference_job.result() if interference_job is not None else
+        interference_over_motion(mesh_arrays, mech, st)
+    )
+    for f in fails:
+        rep.fail(*f)
     rep.results["interference"] = res
     rep.timings["tiles_s"] = tiling_s
-    rep.timings["interference_s"] = time.perf_counter() - t0
+    rep.timings["interference_s"] = inter_s
+    if pool is not None:
+        pool.shutdown()
     return rep
