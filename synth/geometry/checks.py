@@ -6,9 +6,8 @@ not from memory, so a tampered or stale part is judged as it is.
 
 from __future__ import annotations
 
-import multiprocessing
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,6 +17,7 @@ import manifold3d as m3
 import numpy as np
 import trimesh
 
+from synth.geometry.forking import fork_context
 from synth.mechanism_io import follower_poses, pair_samples, relative_poses
 from synth.play import clearance_play
 from synth.undercut import carved_closure
@@ -526,17 +526,29 @@ def interference_over_motion(
 
 def run_checks(out: Path, mech: dict[str, Any], st: CheckSettings) -> Report:
     """All checks on OUT/parts; returns the report (failures listed, nothing raised)."""
-    rep = Report()
-    geo = mech.get("geometry", {})
-    clearance = float(geo.get("clearance_mm", 0.2))
     meshes = {k: trimesh.load_mesh(out / v, process=True) for k, v in mech["parts"].items()}
     # The interference sweep (a third of the check's time on figure_eight_3r) needs only
     # the meshes: it runs in a forked process while the other checks run here.
     mesh_arrays = {k: (np.asarray(m.vertices), np.asarray(m.faces)) for k, m in meshes.items()}
-    pool, interference_job = None, None
-    if "fork" in multiprocessing.get_all_start_methods():
-        pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"))
-        interference_job = pool.submit(interference_over_motion, mesh_arrays, mech, st)
+    ctx = fork_context()
+    if ctx is None:
+        return _run_checks(mech, st, meshes, None)
+    with ProcessPoolExecutor(1, mp_context=ctx) as pool:
+        job = pool.submit(interference_over_motion, mesh_arrays, mech, st)
+        return _run_checks(mech, st, meshes, job)
+
+
+def _run_checks(
+    mech: dict[str, Any],
+    st: CheckSettings,
+    meshes: dict[str, trimesh.Trimesh],
+    interference_job: Future | None,
+) -> Report:
+    """`run_checks` on loaded meshes; the interference sweep from `interference_job`, or
+    computed here if there is none."""
+    rep = Report()
+    geo = mech.get("geometry", {})
+    clearance = float(geo.get("clearance_mm", 0.2))
     t0 = time.perf_counter()
     for k, m in meshes.items():
         integrity(k, m, rep, _why_apart(mech) if k == "driver" else "")
@@ -710,15 +722,14 @@ def run_checks(out: Path, mech: dict[str, Any], st: CheckSettings) -> Report:
     rep.timings["gap_s"] = time.perf_counter() - t0
 
     # interference over the motion: started in a forked process at the beginning
-    res, fails, tiling_s, inter_s = (
-        interference_job.result() if interference_job is not None else
-        interference_over_motion(mesh_arrays, mech, st)
-    )
+    if interference_job is not None:
+        res, fails, tiling_s, inter_s = interference_job.result()
+    else:
+        arrays = {k: (np.asarray(m.vertices), np.asarray(m.faces)) for k, m in meshes.items()}
+        res, fails, tiling_s, inter_s = interference_over_motion(arrays, mech, st)
     for f in fails:
         rep.fail(*f)
     rep.results["interference"] = res
     rep.timings["tiles_s"] = tiling_s
     rep.timings["interference_s"] = inter_s
-    if pool is not None:
-        pool.shutdown()
     return rep

@@ -7,7 +7,6 @@ support in W (DESIGN.md). Millimetres throughout.
 
 from __future__ import annotations
 
-import multiprocessing
 import time
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
@@ -18,6 +17,7 @@ import numpy as np
 from scipy.spatial import ConvexHull, cKDTree
 
 from synth.geometry import sweeps
+from synth.geometry.forking import fork_context
 from synth.mechanism_io import (
     PairSamples,
     driver_poses,
@@ -1466,12 +1466,10 @@ def carve_cutter(
     # The windows and key poses are Python loops over thousands of pieces (figure_eight_3r:
     # 6.3 s of the 12 s); they run in two processes, on interleaved pieces (their sizes
     # vary along the list), and the hulls are built here, in piece order.
-    # Forked (the workers only run numpy and scipy, and a fork needs no re-import);
-    # where fork does not exist, in this process.
-    forks = "fork" in multiprocessing.get_all_start_methods()
-    chunks = [todo[0::2], todo[1::2]] if len(todo) > 200 and forks else [todo]
+    # forked (the workers only run numpy and scipy), or here (`forking.fork_context`)
+    ctx = fork_context()
+    chunks = [todo[0::2], todo[1::2]] if len(todo) > 200 and ctx is not None else [todo]
     if len(chunks) > 1:
-        ctx = multiprocessing.get_context("fork")
         with ProcessPoolExecutor(len(chunks), mp_context=ctx) as pool:
             parts = list(pool.map(_carve_points, chunks, [rel] * 2, [tols] * 2))
         posed = [None] * len(todo)
