@@ -618,3 +618,26 @@ def test_swept_body_voxel_classes_give_the_half_space_answer(synth_1r1t_dir):
     assert 0.02 < want.mean() < 0.98  # both answers occur
     assert (swept.state == 1).mean() < 0.5  # most voxels are decided without a test
     np.testing.assert_array_equal(got, want)
+
+
+def test_surface_distance_is_trimesh_closest_point_distance(built):
+    """The check's point-to-surface distance (python-fcl) against trimesh's closest point,
+    on the printed driver and follower, for the designed curves, points on the surface and
+    points far off."""
+    from synth.geometry.checks import surface_distance
+
+    out, _ = built
+    mech = load_mechanism(out)
+    pairs = pair_samples(mech, 120)
+    rng = np.random.default_rng(2)
+    for part, curve in (("driver", "c1"), ("follower", "c2")):
+        mesh = trimesh.load_mesh(out / mech["parts"][part], process=True)
+        pts = np.concatenate([getattr(p, curve) for p in pairs])
+        pts = np.concatenate(
+            [pts, mesh.vertices[rng.integers(len(mesh.vertices), size=30)],
+             pts[:30] + rng.normal(0, 20.0, (30, 3))]
+        )
+        _, want, _ = trimesh.proximity.closest_point(mesh, pts)
+        got = surface_distance(mesh, pts)
+        assert want.max() > 5.0  # far points are in the set
+        np.testing.assert_allclose(got, want, atol=1e-4)
