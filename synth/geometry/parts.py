@@ -1057,6 +1057,7 @@ def choose_links(
     prm: GeometryParams,
     cup: Cup | None = None,
     poses: int = 90,
+    swept: SweptBody | None = None,
 ) -> tuple[list[tuple[str, int, int, float]], list[dict[str, Any]]]:
     """Spokes (to the hub) or arms (to the cup's wall) where the carve leaves them and the
     band whole. Returns (kind, band, sample, z on the axis) per link, and a report.
@@ -1075,7 +1076,7 @@ def choose_links(
     axis, the post, the joint) sweeps a ring of radius d_x around the driver axis over the
     column's whole height; bands outside that ring cannot reach the hub (measured on all
     three examples: the hub side ended at d_x − 2 mm, the bands began at d_x + 1)."""
-    swept = SweptBody(mech, carve, poses)
+    swept = swept or SweptBody(mech, carve, poses)  # the caller's, if built (same carve)
     zmin, zmax = hub_z_range(pairs, prm)
     w = prm.spoke_width_mm / 2
     chosen: list[tuple[str, int, int, float]] = []
@@ -1246,6 +1247,7 @@ def reattach_pieces(
     cup: Cup | None,
     poses: int = 90,
     attempts: int = 4,
+    swept: SweptBody | None = None,
 ) -> tuple[m3.Manifold, list[dict[str, Any]]]:
     """Join the band pieces the carve cut off, where they carry designed contacts, back to
     the body with one more link each. `choose_links` decides where bands are cut from a
@@ -1264,7 +1266,6 @@ def reattach_pieces(
     vols = np.array([c.volume() for c in comps])
     main = int(np.argmax(vols))
     reach = prm.clearance_mm + 0.05
-    swept = None
     zmin, zmax = hub_z_range(pairs, prm)
     w = prm.spoke_width_mm / 2
     heights = np.linspace(zmin + w + 0.5, zmax - w - 0.5, 7)  # spoke ends on the hub
@@ -1537,7 +1538,9 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     # driver: bands along c1, spokes to the hub, hub + horn flange; then carved
     t1 = time.perf_counter()
     cup = None if prm.driver_connection == "spokes" else plan_cup(mech, pairs, plan.carve, prm)
-    links, link_report = choose_links(mech, pairs, plan.carve, prm, cup)
+    # the swept follower at 90 poses, for the link choice and the re-attachment
+    swept = SweptBody(mech, plan.carve, 90)
+    links, link_report = choose_links(mech, pairs, plan.carve, prm, cup, swept=swept)
     if prm.driver_connection == "auto" and not any(kind == "arm" for kind, *_ in links):
         cup = None
     timings["links_s"] = time.perf_counter() - t1
@@ -1581,7 +1584,7 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     timings["carve_s"] = time.perf_counter() - t2
     timings["carve_pieces"] = carve_info["pieces"]
     t4 = time.perf_counter()
-    driver, reattached = reattach_pieces(driver, mech, pairs, plan.carve, prm, cup)
+    driver, reattached = reattach_pieces(driver, mech, pairs, plan.carve, prm, cup, swept=swept)
     timings["reattach_s"] = time.perf_counter() - t4
 
     # support: base plate, follower pillar with pin / post+ball, driver pillar + servo mount
