@@ -18,7 +18,7 @@ import numpy as np
 import trimesh
 
 from synth.geometry.forking import fork_context
-from synth.mechanism_io import follower_poses, pair_samples, relative_poses
+from synth.mechanism_io import driver_poses, follower_poses, pair_samples, relative_poses
 from synth.play import clearance_play
 from synth.undercut import carved_closure
 
@@ -494,8 +494,6 @@ def interference_over_motion(
     t = (np.arange(n) + 0.5) / n
     rel = relative_poses(mech, t)  # follower → driver frame
     m2 = follower_poses(mech, t)  # follower → W
-    from synth.mechanism_io import driver_poses
-
     md = driver_poses(mech, t)  # driver → W
     solids = {k: _manifold(meshes[k]) for k in ("follower", "driver", "support")}
     bvhs = {k: _bvh(meshes[k]) for k in solids}
@@ -544,13 +542,17 @@ def run_checks(out: Path, mech: dict[str, Any], st: CheckSettings) -> Report:
     meshes = {k: trimesh.load_mesh(out / v, process=True) for k, v in mech["parts"].items()}
     # The interference sweep (a third of the check's time on figure_eight_3r) needs only
     # the meshes: it runs in a forked process while the other checks run here.
-    mesh_arrays = {k: (np.asarray(m.vertices), np.asarray(m.faces)) for k, m in meshes.items()}
     ctx = fork_context()
     if ctx is None:
         return _run_checks(mech, st, meshes, None)
     with ProcessPoolExecutor(1, mp_context=ctx) as pool:
-        job = pool.submit(interference_over_motion, mesh_arrays, mech, st)
+        job = pool.submit(interference_over_motion, _mesh_arrays(meshes), mech, st)
         return _run_checks(mech, st, meshes, job)
+
+
+def _mesh_arrays(meshes: dict[str, trimesh.Trimesh]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """(vertices, faces) per part, what `interference_over_motion` takes."""
+    return {k: (np.asarray(m.vertices), np.asarray(m.faces)) for k, m in meshes.items()}
 
 
 def _run_checks(
@@ -740,8 +742,7 @@ def _run_checks(
     if interference_job is not None:
         res, fails, tiling_s, inter_s = interference_job.result()
     else:
-        arrays = {k: (np.asarray(m.vertices), np.asarray(m.faces)) for k, m in meshes.items()}
-        res, fails, tiling_s, inter_s = interference_over_motion(arrays, mech, st)
+        res, fails, tiling_s, inter_s = interference_over_motion(_mesh_arrays(meshes), mech, st)
     for f in fails:
         rep.fail(*f)
     rep.results["interference"] = res

@@ -910,6 +910,9 @@ def default_spokes(pairs: list[PairSamples], prm: GeometryParams) -> list[tuple[
     return out
 
 
+SWEPT_POSES = 90  # driver angles at which the link choice tests the swept follower
+
+
 class SweptBody:
     """Is a driver-frame point ever inside the follower (grown by the clearance) during
     the motion? Each point is taken into the follower frame at each of `poses` driver
@@ -1056,7 +1059,7 @@ def choose_links(
     carve: Pieces,
     prm: GeometryParams,
     cup: Cup | None = None,
-    poses: int = 90,
+    poses: int = SWEPT_POSES,
     swept: SweptBody | None = None,
 ) -> tuple[list[tuple[str, int, int, float]], list[dict[str, Any]]]:
     """Spokes (to the hub) or arms (to the cup's wall) where the carve leaves them and the
@@ -1245,7 +1248,7 @@ def reattach_pieces(
     carve: Pieces,
     prm: GeometryParams,
     cup: Cup | None,
-    poses: int = 90,
+    poses: int = SWEPT_POSES,
     attempts: int = 4,
     swept: SweptBody | None = None,
 ) -> tuple[m3.Manifold, list[dict[str, Any]]]:
@@ -1465,9 +1468,9 @@ def carve_cutter(
     tols = (prm.carve_fine_mm, prm.carve_coarse_mm, prm.carve_key_fine_mm, prm.carve_key_coarse_mm)
     todo = [(int(i), pts[i], cen[i], near[i], fine[i]) for i in np.nonzero(near.any(axis=1))[0]]
     # The windows and key poses are Python loops over thousands of pieces (figure_eight_3r:
-    # 6.3 s of the 12 s); they run in two processes, on interleaved pieces (their sizes
-    # vary along the list), and the hulls are built here, in piece order.
-    # forked (the workers only run numpy and scipy), or here (`forking.fork_context`)
+    # 6.3 s of the 12 s); they run in two forked processes (the workers only run numpy and
+    # scipy; where there is no fork, here: `forking.fork_context`), on interleaved pieces
+    # (their sizes vary along the list), and the hulls are built here, in piece order.
     ctx = fork_context()
     chunks = [todo[0::2], todo[1::2]] if len(todo) > 200 and ctx is not None else [todo]
     if len(chunks) > 1:
@@ -1538,8 +1541,8 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     # driver: bands along c1, spokes to the hub, hub + horn flange; then carved
     t1 = time.perf_counter()
     cup = None if prm.driver_connection == "spokes" else plan_cup(mech, pairs, plan.carve, prm)
-    # the swept follower at 90 poses, for the link choice and the re-attachment
-    swept = SweptBody(mech, plan.carve, 90)
+    # the swept follower, for the link choice and the re-attachment
+    swept = SweptBody(mech, plan.carve, SWEPT_POSES)
     links, link_report = choose_links(mech, pairs, plan.carve, prm, cup, swept=swept)
     if prm.driver_connection == "auto" and not any(kind == "arm" for kind, *_ in links):
         cup = None
