@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -105,7 +106,7 @@ def check_parts(
         "results": rep.results,
         "failures": [f.__dict__ for f in rep.failures],
         "timings_s": {**rep.timings, "total_s": time.perf_counter() - t0},
-        "settings": st.__dict__,
+        "settings": dataclasses.asdict(st),
     }
     tmp = out / "check.json.tmp"
     tmp.write_text(json.dumps(report, indent=1, default=float))

@@ -18,6 +18,7 @@ import numpy as np
 import trimesh
 
 from synth.geometry.forking import fork_context
+from synth.geometry.printed_play import PlaySettings, printed_play
 from synth.mechanism_io import driver_poses, follower_poses, pair_samples, relative_poses
 from synth.play import clearance_play
 from synth.undercut import carved_closure
@@ -36,6 +37,7 @@ class CheckSettings:
     wall_rays: int = 4000
     normal_radius_mm: float = 0.2  # wall rays follow the surface normal averaged this far
     tile_mm: float = 12.0  # interference: parts cut into boxes this size (bounding-box prefilter)
+    play: PlaySettings = field(default_factory=PlaySettings)  # printed play (information)
 
 
 @dataclass
@@ -542,12 +544,25 @@ def run_checks(out: Path, mech: dict[str, Any], st: CheckSettings) -> Report:
     meshes = {k: trimesh.load_mesh(out / v, process=True) for k, v in mech["parts"].items()}
     # The interference sweep (a third of the check's time on figure_eight_3r) needs only
     # the meshes: it runs in a forked process while the other checks run here.
+    # The printed play (mesh collisions only) likewise.
     ctx = fork_context()
     if ctx is None:
         return _run_checks(mech, st, meshes, None)
-    with ProcessPoolExecutor(1, mp_context=ctx) as pool:
-        job = pool.submit(interference_over_motion, _mesh_arrays(meshes), mech, st)
-        return _run_checks(mech, st, meshes, job)
+    with ProcessPoolExecutor(2, mp_context=ctx) as pool:
+        arrays = _mesh_arrays(meshes)
+        job = pool.submit(interference_over_motion, arrays, mech, st)
+        play_job = pool.submit(printed_play_of_parts, arrays, mech, st.play)
+        return _run_checks(mech, st, meshes, job, play_job)
+
+
+def printed_play_of_parts(
+    parts: dict[str, tuple[np.ndarray, np.ndarray]], mech: dict[str, Any], st: PlaySettings
+) -> tuple[dict[str, Any], float]:
+    """`printed_play` of the follower in the driver from (vertices, faces) per part;
+    returns (result, seconds)."""
+    t0 = time.perf_counter()
+    fol, drv = (trimesh.Trimesh(*parts[k], process=False) for k in ("follower", "driver"))
+    return printed_play(fol, drv, mech, st), time.perf_counter() - t0
 
 
 def _mesh_arrays(meshes: dict[str, trimesh.Trimesh]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -560,9 +575,10 @@ def _run_checks(
     st: CheckSettings,
     meshes: dict[str, trimesh.Trimesh],
     interference_job: Future | None,
+    play_job: Future | None = None,
 ) -> Report:
-    """`run_checks` on loaded meshes; the interference sweep from `interference_job`, or
-    computed here if there is none."""
+    """`run_checks` on loaded meshes; the interference sweep from `interference_job` and
+    the printed play from `play_job`, or computed here if there are none."""
     rep = Report()
     geo = mech.get("geometry", {})
     clearance = float(geo.get("clearance_mm", 0.2))
@@ -748,4 +764,14 @@ def _run_checks(
     rep.results["interference"] = res
     rep.timings["tiles_s"] = tiling_s
     rep.timings["interference_s"] = inter_s
+
+    # how far the printed follower moves in the printed driver (information, no bound):
+    # the parts' own answer to what `play` estimates from the engaged contacts
+    if play_job is not None:
+        rep.results["printed_play"], rep.timings["printed_play_s"] = play_job.result()
+    else:
+        parts = _mesh_arrays({"follower": fol, "driver": drv})
+        rep.results["printed_play"], rep.timings["printed_play_s"] = printed_play_of_parts(
+            parts, mech, st.play
+        )
     return rep

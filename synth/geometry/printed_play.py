@@ -1,0 +1,249 @@
+"""Play of the printed follower in the printed driver, measured on the parts' meshes.
+
+`synth.play` gives the play to first order at the designed contacts (crest points and
+normals). The printed follower touches the driver wherever its surface meets the carved
+groove: the ridge's flanks, contacts the carve left deeper, plates and connectors. This
+module asks the printed parts directly: at a driver angle, with the driver at its pose and
+the follower at its target pose, how far can the follower move along its joint before
+its surface meets the driver's? Mesh against mesh (python-fcl BVH collision), bisection
+along a fixed set of joint-space directions:
+
+* 1R: rotation about the joint axis, both senses;
+* 1R1T: 12 directions in the plane (slide, rotation), rotation scaled so that
+  `slide_per_deg_mm` mm of slide is one step as large as 1° of rotation;
+* 3R: rotations about 14 axes (the faces and corners of a cube).
+
+The search marches out along each direction in steps that move no follower point more
+than `march_mm` (so that it does not jump over a wall), then bisects the first step that
+touches. A direction still free at the search limit (`limit_deg`, `limit_mm`) means the printed
+parts do not hold the follower there: no form closure from the geometry at that angle.
+The result is the largest rotation (and 1R1T slide) reached over the directions, per
+driver angle — what a printed mechanism can show with no load, whichever way gravity
+and friction push it (directions between the sampled ones can reach a little further).
+Lengths mm, angles degrees at the edges, radians inside.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import fcl
+import numpy as np
+import trimesh
+
+from synth.mechanism_io import driver_poses, follower_poses
+
+
+@dataclass(frozen=True)
+class PlaySettings:
+    """Sampling and search bounds of the printed-play measurement."""
+
+    angles: int = 36  # driver angles over the period
+    limit_deg: float = 20.0  # a rotation free this far: the follower is not held
+    limit_mm: float = 5.0  # the same for the 1R1T slide
+    slide_per_deg_mm: float = 0.2  # 1R1T: 0.2 mm of slide weighs as much as 1° of rotation
+    # The search marches out in steps that move no follower point more than this, so it
+    # cannot step over a wall thinner than the walls the check asks for (1.2 mm) ...
+    march_mm: float = 0.5
+    resolution_deg: float = 0.01  # ... then bisects the step that first touches
+
+
+def _bvh(mesh: trimesh.Trimesh) -> fcl.CollisionObject:
+    model = fcl.BVHModel()
+    model.beginModel(len(mesh.vertices), len(mesh.faces))
+    model.addSubModel(np.asarray(mesh.vertices, float), np.asarray(mesh.faces, np.int32))
+    model.endModel()
+    return fcl.CollisionObject(model, fcl.Transform())
+
+
+def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rotation matrix about the unit `axis` by `angle` (rad), Rodrigues."""
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * (k @ k)
+
+
+def joint_directions(cls: str, st: PlaySettings) -> np.ndarray:
+    """Unit search directions in joint coordinates: 1R (rot,), 1R1T (slide mm, rot deg)
+    with rotation in units of `slide_per_deg_mm`, 3R a rotation axis (3,)."""
+    if cls == "1R":
+        return np.array([[1.0], [-1.0]])
+    if cls == "1R1T":
+        a = np.arange(12) * (2 * math.pi / 12)
+        return np.stack([np.cos(a), np.sin(a)], axis=1)
+    # faces and corners of a cube (edges would add 12 more for little: the corners and
+    # faces already bracket them within 35°)
+    dirs = [v for v in itertools.product((-1.0, 0.0, 1.0), repeat=3) if sum(map(abs, v)) in (1, 3)]
+    d = np.asarray(dirs)
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def _displacement(
+    cls: str, joint: dict[str, Any], direction: np.ndarray, step: float, st: PlaySettings
+) -> tuple[np.ndarray, float, float]:
+    """4×4 follower displacement in W for `step` along `direction` (step in degrees of
+    rotation, or its 1R1T equivalent), with the rotation (deg) and slide (mm) it makes."""
+    center = np.asarray(joint["center"], float)
+    if cls == "3R":
+        axis, rot_deg, slide = direction, step, 0.0
+    else:
+        axis = np.asarray(joint["axis"], float)
+        axis = axis / np.linalg.norm(axis)
+        if cls == "1R":
+            rot_deg, slide = step * direction[0], 0.0
+        else:
+            slide = step * direction[0] * st.slide_per_deg_mm
+            rot_deg = step * direction[1]
+    r = _rotation(axis, math.radians(rot_deg))
+    m = np.eye(4)
+    m[:3, :3] = r
+    m[:3, 3] = center - r @ center
+    if cls == "1R1T":
+        m[:3, 3] += slide * axis
+    return m, rot_deg, slide
+
+
+def printed_play(
+    follower: trimesh.Trimesh,
+    driver: trimesh.Trimesh,
+    mech: dict[str, Any],
+    st: PlaySettings | None = None,
+) -> dict[str, Any]:
+    """Free motion of the printed follower in the printed driver at `st.angles` driver
+    angles over the period of `mech` (module doc). JSON-ready statistics and per-angle
+    values."""
+    st = st or PlaySettings()
+    t = np.arange(st.angles) / st.angles
+    return free_motion(
+        follower,
+        driver,
+        mech["class"],
+        mech["follower_joint"],
+        follower_poses(mech, t),
+        driver_poses(mech, t),
+        st,
+    )
+
+
+def free_motion(
+    follower: trimesh.Trimesh,
+    driver: trimesh.Trimesh,
+    cls: str,
+    joint: dict[str, Any],
+    m2: np.ndarray,
+    md: np.ndarray,
+    st: PlaySettings,
+) -> dict[str, Any]:
+    """`printed_play` at given poses: follower → W `m2` and driver → W `md`, (N,4,4) mm,
+    one per driver angle 360°·j/N; `joint` the follower joint (center, axis) in W."""
+    fo, do = _bvh(follower), _bvh(driver)
+    request = fcl.CollisionRequest()
+    n = len(m2)
+    t = np.arange(n) / n
+    dirs = joint_directions(cls, st)
+    # the search limit in step units: 20° of rotation, or 5 mm of 1R1T slide
+    limit = st.limit_deg
+    if cls == "1R1T":
+        limit = min(st.limit_deg, st.limit_mm / st.slide_per_deg_mm)
+
+    def touches(pose: np.ndarray) -> bool:
+        fo.setTransform(fcl.Transform(pose[:3, :3], pose[:3, 3]))
+        return fcl.collide(fo, do, request, fcl.CollisionResult()) > 0
+
+    # how far the farthest follower point moves per step unit along each direction
+    v = np.asarray(follower.vertices, float)
+    center = np.asarray(joint["center"], float)
+    if cls == "3R":
+        reach = float(np.linalg.norm(v - center, axis=1).max())
+    else:
+        axis = np.asarray(joint["axis"], float) / np.linalg.norm(joint["axis"])
+        rel = v - center
+        reach = float(np.linalg.norm(rel - np.outer(rel @ axis, axis), axis=1).max())
+    per_deg = math.radians(1.0) * reach
+    if cls == "1R1T":
+        mm_per_unit = np.abs(dirs[:, 0]) * st.slide_per_deg_mm + np.abs(dirs[:, 1]) * per_deg
+    else:
+        mm_per_unit = np.full(len(dirs), per_deg)
+    steps = np.minimum(st.march_mm / np.maximum(mm_per_unit, 1e-9), limit)
+
+    def first_touch(pose: np.ndarray, d: np.ndarray, step: float) -> float | None:
+        """Largest free step along d (step units), or None if free up to the limit."""
+        free, s = 0.0, 0.0
+        while s < limit:
+            s = min(s + step, limit)
+            if touches(_displacement(cls, joint, d, s, st)[0] @ pose):
+                lo, hi = free, s
+                while hi - lo > st.resolution_deg:
+                    mid = 0.5 * (lo + hi)
+                    if touches(_displacement(cls, joint, d, mid, st)[0] @ pose):
+                        hi = mid
+                    else:
+                        lo = mid
+                return lo
+            free = s
+        return None
+
+    rot = np.zeros(n)
+    slide = np.zeros(n)
+    held = np.ones(n, bool)
+    touching = np.zeros(n, bool)
+    escapes: list[dict[str, Any]] = []  # per angle not held: the first free direction
+    for j in range(n):
+        do.setTransform(fcl.Transform(md[j][:3, :3], md[j][:3, 3]))
+        if touches(m2[j]):  # parts already meet at the target pose (see interference)
+            touching[j] = True
+            continue
+        for d, step in zip(dirs, steps, strict=True):
+            s_free = first_touch(m2[j], d, float(step))
+            if s_free is None:
+                _, r_lim, s_lim = _displacement(cls, joint, d, limit, st)
+                if held[j]:
+                    escapes.append(_escape(cls, t[j], d, r_lim, s_lim))
+                held[j] = False
+                continue
+            _, r_free, sl_free = _displacement(cls, joint, d, s_free, st)
+            rot[j] = max(rot[j], abs(r_free))
+            slide[j] = max(slide[j], abs(sl_free))
+    ok = held & ~touching
+    out: dict[str, Any] = {
+        "angles": n,
+        "directions": len(dirs),
+        "held_fraction": float(held.mean()),
+        "not_held": escapes,
+        "touching_at_target_fraction": float(touching.mean()),
+        "limit_deg": st.limit_deg,
+        "rotation_deg": _stats(rot[ok]),
+        "worst_driver_angle_deg": round(360.0 * float(t[int(np.argmax(np.where(ok, rot, -1)))]), 2)
+        if ok.any()
+        else None,
+        "rotation_deg_per_angle": [
+            round(float(r), 4) if h else None for r, h in zip(rot, held, strict=True)
+        ],
+    }
+    if cls == "1R1T":
+        out["translation_mm"] = _stats(slide[ok])
+        out["limit_mm"] = st.limit_mm
+    return out
+
+
+def _escape(cls: str, t: float, d: np.ndarray, rot_deg: float, slide_mm: float) -> dict[str, Any]:
+    """Where and how the follower is free: driver angle and the free displacement."""
+    out: dict[str, Any] = {"driver_angle_deg": round(360.0 * float(t), 2)}
+    if cls == "3R":
+        out["axis"] = [round(float(x), 3) for x in d]
+    out["rotation_deg"] = round(float(rot_deg), 3)
+    if cls == "1R1T":
+        out["slide_mm"] = round(float(slide_mm), 3)
+    return out
+
+
+def _stats(x: np.ndarray) -> dict[str, float | None]:
+    if x.size == 0:
+        return {"max": None, "p95": None, "median": None}
+    return {
+        "max": float(x.max()),
+        "p95": float(np.percentile(x, 95)),
+        "median": float(np.median(x)),
+    }
