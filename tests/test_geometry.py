@@ -150,6 +150,26 @@ def test_round_loops_follower_passes_through_c2_and_driver_touches_every_contact
     assert rep["results"]["engaged_closure"]["E_valiTime"] == 1.0
 
 
+def test_round_loops_printed_play_is_held_and_within_the_first_order_play(round_loops_1r):
+    # Two independent answers to "how far can the follower turn": the printed meshes
+    # (collision) and the first-order play at the designed contacts (synth.play). Every
+    # designed contact touches here, and the printed groove also holds the ridge's flanks,
+    # so the printed play is at most the first-order one (plus its linearization error
+    # at ~15°), and never 0 (the carve left the clearance).
+    from synth.play import play_per_sample
+
+    out, rep = round_loops_1r
+    pp = rep["results"]["printed_play"]
+    assert pp["held_fraction"] == 1.0 and pp["not_held"] == []
+    assert pp["touching_at_target_fraction"] == 0.0
+    mech = load_mechanism(out)
+    first, _ = play_per_sample(mech, 0.2, np.ones((len(mech["pairs"]), 360), bool))
+    printed = np.asarray(pp["rotation_deg_per_angle"], float)
+    at = np.arange(pp["angles"]) * 360 // pp["angles"]
+    assert np.all(printed <= 1.1 * first[at])
+    assert printed.min() > 0.5
+
+
 def test_round_loops_follower_has_no_thin_wall_at_the_ridge_base_corners(round_loops_1r):
     """The ridge's base corners sit inside the plate: 0.2 mm proud of it they fanned out into
     slivers on tight turns (this mechanism, 40 000 rays: 3 of the follower's 12 thin places
