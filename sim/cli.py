@@ -123,11 +123,13 @@ def sim_command(
     geo_info = summary_dict(built.geometry)
     geo_fail = []
     err = built.geometry.errors
-    patches = err.get("driver_patches")
-    if patches and patches["bridge_p95_mm"] > GEOMETRY_TOL_MM:
+    phantom = err.get("phantom_at_targets")
+    if phantom and phantom["max_depth_mm"] > GEOMETRY_TOL_MM:
         geo_fail.append(
-            "collision geometry: driver pieces bridge over the printed groove by p95"
-            f" {patches['bridge_p95_mm']:.3f} mm (limit {GEOMETRY_TOL_MM} mm)"
+            "collision geometry: at the target poses, where the printed parts keep their"
+            f" clearance, the model's parts overlap by {phantom['max_depth_mm']:.3f} mm at"
+            f" driver angle {phantom['at_driver_angle_deg']:.1f}° ({phantom['angles_penetrating']}"
+            f" of {phantom['angles']} angles; limit {GEOMETRY_TOL_MM} mm)"
         )
     tiles = err.get("tiles_centerline", {})
     if tiles.get("p95_abs_mm", 0.0) > GEOMETRY_TOL_MM or tiles.get("max_phantom_mm", 0) > (

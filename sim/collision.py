@@ -73,6 +73,10 @@ class Capsule:
     p0: np.ndarray
     p1: np.ndarray
     radius: float
+    # crest normal n2 at the two ends (into the follower): the axis is crest + radius·n,
+    # so a smaller radius keeps the crest where it is (sim.printed_fit)
+    n0: np.ndarray | None = None
+    n1: np.ndarray | None = None
 
 
 @dataclass
@@ -184,7 +188,8 @@ def build_collision(
             ),
             settings.max_piece_mm,
         ):
-            capsules.append(Capsule(k, axis[i0 % len(axis)], axis[i1 % len(axis)], rho))
+            j0, j1 = i0 % len(axis), i1 % len(axis)
+            capsules.append(Capsule(k, axis[j0], axis[j1], rho, ps.n2[j0], ps.n2[j1]))
         wall = ps.c1 - params.clearance_mm * ps.n1  # groove wall points, driver frame
         n = len(wall)
 
@@ -405,8 +410,8 @@ def measure_errors(
     }
     if geo.driver_patches is not None:
         out["driver_patches"] = geo.driver_patches.stats | {
-            "reference": "the printed driver, parts/driver.stl: depth by which a piece's"
-            " hull bridges over the part's own surface"
+            "reference": "the printed driver, parts/driver.stl: every piece lies inside it"
+            " to fit_to_part_tol_mm (sim.driver_patches._PartTest)"
         }
     if carve is not None and carve.size:
         out["carve"] = {

@@ -14,12 +14,13 @@ geometry stage has written the part, the driver's collision geometry is built fr
   vertices moved `back_mm` into the part (MuJoCo collides convex hulls);
 * a group is split into its edge-connected parts, so two walls that share a cell (across
   a slot or a thin fin) never become one hull spanning the gap;
-* a piece whose hull bridges over a concave surface by more than `tol_mm` (the depth of
-  its own surface points below the hull) is split again with half the cell, down to
-  `min_cell_mm`.
+* a piece must lie inside the part to `tol_mm` (`_PartTest`, exact against the part);
+  one that does not is split again with half the cell, down to `min_cell_mm`, then made
+  thin, then cut into single triangles; a triangle that still stands out (a carve
+  sliver thinner than the tolerance) is left out.
 
 Whole triangles are kept in one group (by centroid), so neighbouring pieces share their
-edges: no seams. The bridging depth of every piece is measured and reported (`bridge_*`).
+edges: no seams. What the fit did is counted in the stats.
 Lengths mm.
 """
 
@@ -29,11 +30,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import fcl
+import manifold3d as m3
 import numpy as np
 import trimesh
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
-from scipy.spatial import ConvexHull, QhullError, cKDTree
+from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError, cKDTree
 
 from synth.geometry.sweeps import ridge_section_points
 from synth.mechanism_io import pair_samples, relative_poses
@@ -47,21 +50,24 @@ class PatchSettings:
 
     cell_mm: float = 2.4  # first grid cell
     min_cell_mm: float = 0.3
-    tol_mm: float = 0.03  # allowed bridging depth of a piece over the printed surface
+    tol_mm: float = 0.03  # a piece may stand out of the printed part this much
     back_mm: float = 0.5  # thickness of a piece behind the surface
     near_mm: float = 0.6  # faces this close to the swept (grown) ridges get pieces
     poses: int = 360
     ridge_samples: int = 180
+    thin_mm: float = 0.01  # a piece that does not fit at the smallest cell: this thick
 
 
 @dataclass
 class Patch:
     """One convex driver piece: hull vertices (driver frame, mm), its nearest pair and
-    how deep its hull bridges over the printed surface (mm)."""
+    the surface points, inward normals and depths it was made of."""
 
     pair: int
     vertices: np.ndarray
-    bridge_mm: float
+    front: np.ndarray  # the piece's points on the printed surface (mm)
+    inward: np.ndarray  # their faces' inward unit normals
+    depth: np.ndarray  # how far behind each front point the piece reaches (mm)
 
 
 @dataclass
@@ -135,14 +141,6 @@ def _hull(points: np.ndarray, normals: np.ndarray, back: np.ndarray) -> ConvexHu
         return ConvexHull(q + np.random.default_rng(0).normal(scale=1e-6, size=q.shape))
 
 
-def _bridge(h: ConvexHull, n_front: int) -> float:
-    """How deep the piece's own surface points (the first `n_front` hull input points)
-    lie below its hull boundary: the hull bridging a concave surface (0 when flat or
-    convex)."""
-    d = h.points[:n_front] @ h.equations[:, :3].T + h.equations[:, 3]  # ≤ 0 inside
-    return float(max(0.0, -np.max(d, axis=1).min()))
-
-
 def _components(groups: list[np.ndarray], adjacency: np.ndarray, n_faces: int) -> list:
     """Split each face group into its edge-connected parts: two walls that share a cell
     (across a slot or a thin fin) must not become one hull spanning the gap between."""
@@ -163,6 +161,80 @@ def _components(groups: list[np.ndarray], adjacency: np.ndarray, n_faces: int) -
     return out
 
 
+class _PartTest:
+    """Is a convex piece inside the printed part? Exact tests against the part itself:
+    the hull, eroded by `tol`, must not cross the part's surface
+    (python-fcl, the convex piece against the part's BVH: a hull bridging a concave
+    surface, or a back offset leaving the part beside its face) and must lie inside it
+    (ray parity of its centre with manifold3d: a piece on a fin thinner than tol is
+    outside). A vertex test cannot see either: a hull of points on a concave surface has
+    them all on its boundary while it spans the groove, and on a knife-edge fin of the
+    carve the inward normal leads out of the other side at once."""
+
+    _RAYS = ((0.5377, 0.3119, 0.7834), (-0.6712, 0.5523, -0.4944))
+
+    def __init__(self, mesh: trimesh.Trimesh, tol_mm: float) -> None:
+        model = fcl.BVHModel()
+        model.beginModel(len(mesh.vertices), len(mesh.faces))
+        model.addSubModel(np.asarray(mesh.vertices, float), np.asarray(mesh.faces, np.int32))
+        model.endModel()
+        self.surface = fcl.CollisionObject(model, fcl.Transform())
+        self.solid = m3.Manifold(
+            m3.Mesh(
+                vert_properties=np.asarray(mesh.vertices, np.float32),
+                tri_verts=np.asarray(mesh.faces, np.uint32),
+            )
+        )
+        self.far = float(np.ptp(mesh.vertices, axis=0).max()) * 2.0 + 10.0
+        self.tol = tol_mm
+
+    def inside(self, point: np.ndarray) -> bool:
+        """Both oblique rays cross the surface an odd number of times."""
+        for d in self._RAYS:
+            end = point + self.far * np.asarray(d)
+            if len(self.solid.ray_cast(tuple(point), tuple(end))) % 2 == 0:
+                return False
+        return True
+
+    def fits(self, front: np.ndarray, inward: np.ndarray, depth: np.ndarray) -> bool:
+        """The piece (front points and their copies `depth` behind), eroded by tol: every
+        face plane of its hull moved tol inwards. Eroded, a piece whose side face lies in
+        the plane of a neighbouring face (a box edge) no longer touches it; one that
+        reaches out of the part by more than tol still crosses the surface."""
+        pts = np.vstack([front, front + depth[:, None] * inward])
+        try:
+            h = ConvexHull(pts)
+        except QhullError:
+            return self.inside(pts.mean(axis=0))  # flat to rounding
+        eq = h.equations.copy()
+        eq[:, 3] += self.tol  # n·x + d ≤ −tol
+        centre = pts[h.vertices].mean(axis=0)
+        core = None
+        if np.max(eq[:, :3] @ centre + eq[:, 3]) < -1e-9:
+            try:
+                core = HalfspaceIntersection(eq, centre).intersections
+                hc = ConvexHull(core)
+            except QhullError:
+                core = None
+        if core is None:
+            # too thin to erode (a sliver triangle): sink it tol behind its surface and
+            # pull its points tol towards its centre, so that a side lying in the plane
+            # of a neighbouring face (a sliver along a box edge) does not touch it
+            core = np.vstack([front + self.tol * inward, pts[len(front) :] + self.tol * inward])
+            off = core - core.mean(axis=0)
+            r = np.linalg.norm(off, axis=1, keepdims=True)
+            core = core - off * np.minimum(self.tol, 0.5 * r) / np.maximum(r, 1e-12)
+            try:
+                hc = ConvexHull(core)
+            except QhullError:
+                return self.inside(core.mean(axis=0))
+        if not self.inside(core.mean(axis=0)):
+            return False
+        faces = np.hstack([np.full((len(hc.simplices), 1), 3), hc.simplices]).ravel()
+        piece = fcl.CollisionObject(fcl.Convex(core, len(hc.simplices), faces))
+        return fcl.collide(piece, self.surface, fcl.CollisionRequest(), fcl.CollisionResult()) == 0
+
+
 def build_driver_patches(
     mesh: trimesh.Trimesh,
     mech: dict[str, Any],
@@ -171,7 +243,11 @@ def build_driver_patches(
     clearance_mm: float,
     settings: PatchSettings | None = None,
 ) -> DriverPatches:
-    """Convex pieces of the printed driver where the follower can reach it."""
+    """Convex pieces of the printed driver where the follower can reach it, each inside
+    the part to `tol_mm` (`_PartTest`): a face group that does not fit is split with half
+    the cell; at the smallest cell it is made thin (`thin_mm` behind its surface), then
+    split into single triangles (a triangle cannot bridge), and a triangle piece that
+    still does not fit (a sliver thinner than the tolerance) is left out."""
     s = settings or PatchSettings()
     swept = swept_ridge_points(mech, along_mm, across_mm, clearance_mm, s.poses, s.ridge_samples)
     tree = cKDTree(swept)
@@ -197,10 +273,19 @@ def build_driver_patches(
             break
         todo_f = todo_f[bad]
         back[todo_f] = np.maximum(back[todo_f] * 0.5, 0.002)
+    test = _PartTest(mesh, s.tol_mm)
+
+    def piece(g: np.ndarray, thin: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        front = tri[g].reshape(-1, 3)
+        inward = -np.repeat(fn[g], 3, axis=0)
+        depth = np.full(len(front), s.thin_mm) if thin else np.repeat(back[g], 3)
+        return front, inward, depth
+
     c1 = np.concatenate([p.c1 for p in pair_samples(mech, 360)])
     c1_pair = np.repeat(np.arange(len(mech["pairs"])), 360)
     c1_tree = cKDTree(c1)
-    done: list[tuple[np.ndarray, ConvexHull, float]] = []
+    done: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    counts = {"split": 0, "thin": 0, "triangles": 0, "left_out_triangles": 0}
     level = [faces]
     cell = s.cell_mm
     while level:
@@ -216,42 +301,56 @@ def build_driver_patches(
             bounds = np.searchsorted(inv[order], np.arange(len(uk) + 1))
             groups += [fids[order[bounds[i] : bounds[i + 1]]] for i in range(len(uk))]
         groups = _components(groups, adjacency, len(mesh.faces))
-        hulls = [
-            _hull(tri[g].reshape(-1, 3), np.repeat(fn[g], 3, axis=0), np.repeat(back[g], 3))
-            for g in groups
-        ]
-        reach = np.array([_bridge(h, 3 * len(g)) for h, g in zip(hulls, groups, strict=True)])
-        split = (reach > s.tol_mm) & (np.array([len(g) for g in groups]) > 1)
         last = cell / 2 < s.min_cell_mm
         level = []
-        for g, h, r, sp in zip(groups, hulls, reach, split, strict=True):
-            if sp and not last:
+        for g in groups:
+            pc = piece(g)
+            if test.fits(*pc):
+                done.append(pc)
+            elif len(g) > 1 and not last:
+                counts["split"] += 1
                 level.append(g)
+            elif test.fits(*(pt := piece(g, thin=True))):
+                counts["thin"] += 1
+                done.append(pt)
             else:
-                done.append((g, h, float(r)))
+                for f in g:
+                    one = piece(np.array([f]), thin=True)
+                    if test.fits(*one):
+                        counts["triangles"] += 1
+                        done.append(one)
+                    else:
+                        counts["left_out_triangles"] += 1
         cell /= 2
     patches: list[Patch] = []
-    for g, h, r in done:
-        _, j = c1_tree.query(tri[g].reshape(-1, 3).mean(axis=0))
-        patches.append(Patch(pair=int(c1_pair[j]), vertices=h.points[h.vertices], bridge_mm=r))
-    reach = np.array([p.bridge_mm for p in patches]) if patches else np.zeros(1)
+    for front, inward, depth in done:
+        _, j = c1_tree.query(front.mean(axis=0))
+        h = _hull(front, -inward, depth)
+        patches.append(Patch(int(c1_pair[j]), h.points[h.vertices], front, inward, depth))
     stats = {
         "pieces": len(patches),
         "faces_covered": int(len(faces)),
         "faces_total": int(len(mesh.faces)),
-        "bridge_p95_mm": float(np.percentile(reach, 95)),
-        "bridge_max_mm": float(reach.max()),
-        "pieces_over_tol": int((reach > s.tol_mm).sum()),
+        "fit_to_part_tol_mm": s.tol_mm,
+        "groups_split": counts["split"],
+        "made_thin": counts["thin"],
+        "triangle_pieces": counts["triangles"],
+        "triangles_left_out": counts["left_out_triangles"],
         "settings": s.__dict__,
     }
     return DriverPatches(patches=patches, settings=s, stats=stats)
 
 
-def load_driver_mesh(out_dir: Path, mech: dict[str, Any]) -> trimesh.Trimesh | None:
-    """OUT/parts/driver.stl (driver frame, mm) when the geometry stage wrote it."""
-    rel = (mech.get("parts") or {}).get("driver")
-    path = out_dir / rel if rel else out_dir / "parts" / "driver.stl"
+def load_part_mesh(out_dir: Path, mech: dict[str, Any], part: str) -> trimesh.Trimesh | None:
+    """OUT/parts/<part>.stl (its own frame, mm) when the geometry stage wrote it."""
+    rel = (mech.get("parts") or {}).get(part)
+    path = out_dir / rel if rel else out_dir / "parts" / f"{part}.stl"
     if not path.is_file():
         return None
     mesh = trimesh.load(path, force="mesh")
     return mesh if isinstance(mesh, trimesh.Trimesh) and len(mesh.faces) else None
+
+
+def load_driver_mesh(out_dir: Path, mech: dict[str, Any]) -> trimesh.Trimesh | None:
+    """OUT/parts/driver.stl (driver frame, mm) when the geometry stage wrote it."""
+    return load_part_mesh(out_dir, mech, "driver")

@@ -36,7 +36,8 @@ from sim.collision import (
     measure_errors,
     ridge_params,
 )
-from sim.driver_patches import build_driver_patches, load_driver_mesh
+from sim.driver_patches import build_driver_patches, load_driver_mesh, load_part_mesh
+from sim.printed_fit import fit_capsules
 from synth.mechanism_io import follower_poses
 
 MM = 1e-3  # m per mm
@@ -253,10 +254,12 @@ def mjcf_xml(
     return "\n".join(lines) + "\n"
 
 
-def initial_qpos(mech: dict[str, Any], model: mujoco.MjModel) -> np.ndarray:
-    """Joint positions at t = 0: driver at φ = 0, follower at the target M2(0)."""
+def target_qpos(mech: dict[str, Any], model: mujoco.MjModel, t: float) -> np.ndarray:
+    """Joint positions of the target at t (fraction of a driver turn): driver at φ = 2πt,
+    follower at M2(t)."""
     q = model.qpos0.copy()
-    m2 = follower_poses(mech, np.array([0.0]))[0]
+    q[model.jnt_qposadr[model.joint("driver").id]] = 2 * math.pi * t
+    m2 = follower_poses(mech, np.array([t]))[0]
     cls = mech["class"]
     if cls in ("1R", "1R1T"):
         q[model.jnt_qposadr[model.joint("follower_hinge").id]] = math.atan2(m2[1, 0], m2[0, 0])
@@ -266,6 +269,41 @@ def initial_qpos(mech: dict[str, Any], model: mujoco.MjModel) -> np.ndarray:
         adr = model.jnt_qposadr[model.joint("follower_ball").id]
         q[adr : adr + 4] = _quat(m2[:3, :3])
     return q
+
+
+def initial_qpos(mech: dict[str, Any], model: mujoco.MjModel) -> np.ndarray:
+    """Joint positions at t = 0: driver at φ = 0, follower at the target M2(0)."""
+    return target_qpos(mech, model, 0.0)
+
+
+def phantom_contacts(
+    mech: dict[str, Any], model: mujoco.MjModel, n: int = 360
+) -> dict[str, Any]:
+    """Penetrating driver–follower contacts of the collision geometry with both parts at
+    their target poses, at n driver angles. The printed parts keep their clearance there
+    (`mpcmech check`: no interference, every contact gap ≥ 0.05 mm), so any penetration
+    is material the model has and the print has not: the collision geometry's error
+    where it matters, measured in MuJoCo itself (mm)."""
+    d = mujoco.MjData(model)
+    deepest = np.zeros(n)
+    geoms: set[str] = set()
+    for j in range(n):
+        d.qpos[:] = target_qpos(mech, model, j / n)
+        mujoco.mj_kinematics(model, d)
+        mujoco.mj_collision(model, d)
+        for i in range(d.ncon):
+            c = d.contact[i]
+            if c.dist < 0.0:
+                deepest[j] = max(deepest[j], -c.dist / MM)
+                geoms.update((model.geom(c.geom1).name, model.geom(c.geom2).name))
+    j = int(np.argmax(deepest))
+    return {
+        "angles": n,
+        "angles_penetrating": int((deepest > 1e-3).sum()),
+        "max_depth_mm": float(deepest.max()),
+        "at_driver_angle_deg": 360.0 * j / n if deepest[j] > 0 else None,
+        "geoms": sorted(geoms)[:20],
+    }
 
 
 def build_model(
@@ -291,6 +329,13 @@ def build_model(
     geo = build_collision(mech, params, collision)
     timings = {"collision_s": time.perf_counter() - t0}
     mesh = load_driver_mesh(out_dir, mech) if (carve and from_part and out_dir) else None
+    fol = load_part_mesh(out_dir, mech, "follower") if (from_part and out_dir) else None
+    capsule_fit = None
+    if fol is not None:
+        # the capsules' caps reach out of the printed ridge where c2 bends tightly
+        t1 = time.perf_counter()
+        geo.capsules, capsule_fit = fit_capsules(geo.capsules, fol)
+        timings["capsule_fit_s"] = time.perf_counter() - t1
     if mesh is not None:
         t1 = time.perf_counter()
         geo.driver_patches = build_driver_patches(
@@ -311,6 +356,12 @@ def build_model(
     xml = mjcf_xml(mech, geo, servo, physics, parts_dir)
     model = mujoco.MjModel.from_xml_string(xml)
     timings["compile_s"] = time.perf_counter() - t1
+    if capsule_fit is not None:
+        geo.errors["capsule_fit"] = capsule_fit
+    if measure:
+        t1 = time.perf_counter()
+        geo.errors["phantom_at_targets"] = phantom_contacts(mech, model)
+        timings["phantom_s"] = time.perf_counter() - t1
     geom_pair = np.full(model.ngeom, -1, dtype=int)
     geom_side = np.full(model.ngeom, -1, dtype=int)
     for g in range(model.ngeom):

@@ -201,33 +201,30 @@ def test_cli_bad_input(mech_dir: Path, args: list[str], needle: str) -> None:
     assert proc.stderr.count("\n") == 1
 
 
-def test_driver_pieces_from_the_printed_part_keep_the_clearance(geometry_1r1t):
-    """With OUT/parts/driver.stl the driver's contact pieces are cut from the printed part:
-    they bridge its surface by ≤ 0.05 mm (p95) and, with both parts at their target poses,
-    MuJoCo finds no penetrating driver–follower contact (the part keeps the clearance)."""
-    import mujoco
-
-    from sim.model import build_model
-    from synth.mechanism_io import follower_poses, load_mechanism
+def test_driver_pieces_from_the_printed_part_keep_the_clearance(geometry_1r1t, monkeypatch):
+    """With OUT/parts/*.stl the contact geometry is fitted to the printed parts: driver
+    pieces cut from the printed driver, capsules kept inside the printed follower. With
+    both parts at their target poses (where the printed parts keep their clearance),
+    MuJoCo then finds no driver–follower penetration deeper than 0.05 mm at any of 360
+    driver angles; the same model without the fit does (the check can fail)."""
+    import sim.model as sm
+    from synth.mechanism_io import load_mechanism
 
     out, _ = geometry_1r1t
     mech = load_mechanism(out)
-    built = build_model(mech, out, measure=False)
+    built = sm.build_model(mech, out)
     pieces = built.geometry.driver_patches
     assert pieces is not None and not built.geometry.tiles
     assert pieces.stats["pieces"] > 100
-    assert pieces.stats["bridge_p95_mm"] <= 0.05
-    m, d = built.model, mujoco.MjData(built.model)
-    hinge = m.jnt_qposadr[m.joint("follower_hinge").id]
-    slide = m.jnt_qposadr[m.joint("follower_slide").id]
-    driver = m.jnt_qposadr[m.joint("driver").id]
-    for t in np.linspace(0.0, 1.0, 12, endpoint=False):
-        m2 = follower_poses(mech, np.array([t]))[0]
-        d.qpos[:] = m.qpos0
-        d.qpos[driver] = 2 * np.pi * t
-        d.qpos[hinge] = np.arctan2(m2[1, 0], m2[0, 0])
-        d.qpos[slide] = m2[2, 3] * 1e-3
-        mujoco.mj_forward(m, d)
-        depth = [-d.contact[i].dist * 1e3 for i in range(d.ncon) if d.contact[i].dist < 0]
-        # 0.05 mm: the pieces' allowed bridging over the part, the test's tolerance
-        assert max(depth, default=0.0) <= 0.05, (t, max(depth))
+    phantom = built.geometry.errors["phantom_at_targets"]
+    assert phantom["angles"] == 360
+    assert phantom["max_depth_mm"] <= 0.05, phantom
+    assert built.geometry.errors["capsule_fit"]["shrunk"] > 0
+
+    # unfitted: every piece taken as it comes, capsules of the full crest radius
+    import sim.driver_patches as dp
+
+    monkeypatch.setattr(dp._PartTest, "fits", lambda self, *a: True)
+    monkeypatch.setattr(sm, "fit_capsules", lambda caps, mesh: (caps, None))
+    unfit = sm.build_model(mech, out)
+    assert unfit.geometry.errors["phantom_at_targets"]["max_depth_mm"] > 0.05
