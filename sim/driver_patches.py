@@ -26,6 +26,7 @@ Lengths mm.
 
 from __future__ import annotations
 
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -38,6 +39,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError, cKDTree
 
+from synth.geometry.forking import fork_context
 from synth.geometry.sweeps import ridge_section_points
 from synth.mechanism_io import pair_samples, relative_poses
 
@@ -196,6 +198,20 @@ class _PartTest:
                 return False
         return True
 
+    def near_or_inside(self, point: np.ndarray) -> bool:
+        """Inside the part, or outside it by at most tol."""
+        if self.inside(point):
+            return True
+        sphere = fcl.CollisionObject(fcl.Sphere(0.0), fcl.Transform(point))
+        return fcl.distance(sphere, self.surface, fcl.DistanceRequest()) <= self.tol
+
+    def triangle_fits(self, front: np.ndarray, inward: np.ndarray, depth: np.ndarray) -> bool:
+        """One triangle and its copy `depth` (thin) behind: a flat prism stands out of the
+        part farthest at a corner (beside an acute edge of the carve), so its corners
+        and centre must be inside or within tol of the part."""
+        pts = np.vstack([front, front + depth[:, None] * inward])
+        return all(self.near_or_inside(p) for p in np.vstack([pts, pts.mean(axis=0)]))
+
     def fits(self, front: np.ndarray, inward: np.ndarray, depth: np.ndarray) -> bool:
         """The piece (front points and their copies `depth` behind), eroded by tol: every
         face plane of its hull moved tol inwards. Eroded, a piece whose side face lies in
@@ -233,6 +249,30 @@ class _PartTest:
         faces = np.hstack([np.full((len(hc.simplices), 1), 3), hc.simplices]).ravel()
         piece = fcl.CollisionObject(fcl.Convex(core, len(hc.simplices), faces))
         return fcl.collide(piece, self.surface, fcl.CollisionRequest(), fcl.CollisionResult()) == 0
+
+
+_WORKER_TEST: _PartTest | None = None  # a forked worker's copy of the part test
+
+
+def _init_fit_worker(test: _PartTest) -> None:
+    global _WORKER_TEST
+    _WORKER_TEST = test
+
+
+def _fits_chunk(job: tuple[str, list]) -> list[bool]:
+    kind, items = job
+    assert _WORKER_TEST is not None
+    f = _WORKER_TEST.fits if kind == "piece" else _WORKER_TEST.triangle_fits
+    return [f(*it) for it in items]
+
+
+def _fit_pool(test: _PartTest) -> ProcessPoolExecutor | None:
+    """Two forked workers holding the part test (fcl and manifold objects are inherited by
+    the fork, never pickled); None where the platform does not fork."""
+    ctx = fork_context()
+    if ctx is None:
+        return None
+    return ProcessPoolExecutor(2, mp_context=ctx, initializer=_init_fit_worker, initargs=(test,))
 
 
 def build_driver_patches(
@@ -274,6 +314,17 @@ def build_driver_patches(
         todo_f = todo_f[bad]
         back[todo_f] = np.maximum(back[todo_f] * 0.5, 0.002)
     test = _PartTest(mesh, s.tol_mm)
+    pool = _fit_pool(test)
+
+    def fits_all(kind: str, items: list) -> list[bool]:
+        """test.fits (kind "piece") or test.triangle_fits on every item, on both cores
+        where the platform forks."""
+        if pool is None or len(items) < 64:
+            f = test.fits if kind == "piece" else test.triangle_fits
+            return [f(*it) for it in items]
+        half = (len(items) + 1) // 2
+        parts = pool.map(_fits_chunk, [(kind, items[:half]), (kind, items[half:])])
+        return [o for part in parts for o in part]
 
     def piece(g: np.ndarray, thin: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         front = tri[g].reshape(-1, 3)
@@ -303,25 +354,26 @@ def build_driver_patches(
         groups = _components(groups, adjacency, len(mesh.faces))
         last = cell / 2 < s.min_cell_mm
         level = []
-        for g in groups:
-            pc = piece(g)
-            if test.fits(*pc):
-                done.append(pc)
-            elif len(g) > 1 and not last:
-                counts["split"] += 1
-                level.append(g)
-            elif test.fits(*(pt := piece(g, thin=True))):
-                counts["thin"] += 1
-                done.append(pt)
-            else:
-                for f in g:
-                    one = piece(np.array([f]), thin=True)
-                    if test.fits(*one):
-                        counts["triangles"] += 1
-                        done.append(one)
-                    else:
-                        counts["left_out_triangles"] += 1
+        pcs = [piece(g) for g in groups]
+        ok = fits_all("piece", pcs)
+        failed = [g for g, o in zip(groups, ok, strict=True) if not o]
+        done += [pc for pc, o in zip(pcs, ok, strict=True) if o]
+        counts["split"] += sum(1 for g in failed if len(g) > 1 and not last)
+        level = [g for g in failed if len(g) > 1 and not last]
+        rest = [g for g in failed if not (len(g) > 1 and not last)]
+        thins = [piece(g, thin=True) for g in rest]
+        ok = fits_all("piece", thins)
+        counts["thin"] += int(sum(ok))
+        done += [pt for pt, o in zip(thins, ok, strict=True) if o]
+        still = [g for g, o in zip(rest, ok, strict=True) if not o]
+        ones = [piece(np.array([f]), thin=True) for g in still for f in g]
+        ok = fits_all("triangle", ones)
+        counts["triangles"] += int(sum(ok))
+        counts["left_out_triangles"] += len(ones) - int(sum(ok))
+        done += [one for one, o in zip(ones, ok, strict=True) if o]
         cell /= 2
+    if pool is not None:
+        pool.shutdown()
     patches: list[Patch] = []
     for front, inward, depth in done:
         _, j = c1_tree.query(front.mean(axis=0))
