@@ -411,7 +411,7 @@ def measure_errors(
     if geo.driver_patches is not None:
         out["driver_patches"] = geo.driver_patches.stats | {
             "reference": "the printed driver, parts/driver.stl: every piece lies inside it"
-            " to fit_to_part_tol_mm (sim.driver_patches._PartTest)"
+            " to fit_to_part_tol_mm (sim.driver_patches.PartTest)"
         }
     if carve is not None and carve.size:
         out["carve"] = {

@@ -14,7 +14,7 @@ geometry stage has written the part, the driver's collision geometry is built fr
   vertices moved `back_mm` into the part (MuJoCo collides convex hulls);
 * a group is split into its edge-connected parts, so two walls that share a cell (across
   a slot or a thin fin) never become one hull spanning the gap;
-* a piece must lie inside the part to `tol_mm` (`_PartTest`, exact against the part);
+* a piece must lie inside the part to `tol_mm` (`PartTest`, exact against the part);
   one that does not is split again with half the cell, down to `min_cell_mm`, then made
   thin, then cut into single triangles; a triangle that still stands out (a carve
   sliver thinner than the tolerance) is left out.
@@ -163,7 +163,7 @@ def _components(groups: list[np.ndarray], adjacency: np.ndarray, n_faces: int) -
     return out
 
 
-class _PartTest:
+class PartTest:
     """Is a convex piece inside the printed part? Exact tests against the part itself:
     the hull, eroded by `tol`, must not cross the part's surface
     (python-fcl, the convex piece against the part's BVH: a hull bridging a concave
@@ -212,26 +212,47 @@ class _PartTest:
         pts = np.vstack([front, front + depth[:, None] * inward])
         return all(self.near_or_inside(p) for p in np.vstack([pts, pts.mean(axis=0)]))
 
+    def _eroded(self, pts: np.ndarray) -> np.ndarray | None:
+        """The hull of `pts` with every face plane moved tol inwards (its vertices), or
+        None when it is too thin for that (under 2·tol around its centre)."""
+        try:
+            h = ConvexHull(pts)
+        except QhullError:
+            return None
+        eq = h.equations.copy()
+        eq[:, 3] += self.tol  # n·x + d ≤ −tol
+        centre = pts[h.vertices].mean(axis=0)
+        if np.max(eq[:, :3] @ centre + eq[:, 3]) >= -1e-9:
+            return None
+        try:
+            return HalfspaceIntersection(eq, centre).intersections
+        except QhullError:
+            return None
+
+    def _core_fits(self, core: np.ndarray) -> bool:
+        """Centre inside the part, hull not crossing its surface."""
+        if not self.inside(core.mean(axis=0)):
+            return False
+        try:
+            hc = ConvexHull(core)
+        except QhullError:
+            return True  # flat to rounding, its centre inside
+        faces = np.hstack([np.full((len(hc.simplices), 1), 3), hc.simplices]).ravel()
+        piece = fcl.CollisionObject(fcl.Convex(core, len(hc.simplices), faces))
+        return fcl.collide(piece, self.surface, fcl.CollisionRequest(), fcl.CollisionResult()) == 0
+
+    def hull_fits(self, pts: np.ndarray) -> bool:
+        """The hull of `pts` lies inside the part to tol (eroded by tol, it stays inside)."""
+        core = self._eroded(pts)
+        return self.inside(pts.mean(axis=0)) if core is None else self._core_fits(core)
+
     def fits(self, front: np.ndarray, inward: np.ndarray, depth: np.ndarray) -> bool:
         """The piece (front points and their copies `depth` behind), eroded by tol: every
         face plane of its hull moved tol inwards. Eroded, a piece whose side face lies in
         the plane of a neighbouring face (a box edge) no longer touches it; one that
         reaches out of the part by more than tol still crosses the surface."""
         pts = np.vstack([front, front + depth[:, None] * inward])
-        try:
-            h = ConvexHull(pts)
-        except QhullError:
-            return self.inside(pts.mean(axis=0))  # flat to rounding
-        eq = h.equations.copy()
-        eq[:, 3] += self.tol  # n·x + d ≤ −tol
-        centre = pts[h.vertices].mean(axis=0)
-        core = None
-        if np.max(eq[:, :3] @ centre + eq[:, 3]) < -1e-9:
-            try:
-                core = HalfspaceIntersection(eq, centre).intersections
-                hc = ConvexHull(core)
-            except QhullError:
-                core = None
+        core = self._eroded(pts)
         if core is None:
             # too thin to erode (a sliver triangle): sink it tol behind its surface and
             # pull its points tol towards its centre, so that a side lying in the plane
@@ -240,21 +261,13 @@ class _PartTest:
             off = core - core.mean(axis=0)
             r = np.linalg.norm(off, axis=1, keepdims=True)
             core = core - off * np.minimum(self.tol, 0.5 * r) / np.maximum(r, 1e-12)
-            try:
-                hc = ConvexHull(core)
-            except QhullError:
-                return self.inside(core.mean(axis=0))
-        if not self.inside(core.mean(axis=0)):
-            return False
-        faces = np.hstack([np.full((len(hc.simplices), 1), 3), hc.simplices]).ravel()
-        piece = fcl.CollisionObject(fcl.Convex(core, len(hc.simplices), faces))
-        return fcl.collide(piece, self.surface, fcl.CollisionRequest(), fcl.CollisionResult()) == 0
+        return self._core_fits(core)
 
 
-_WORKER_TEST: _PartTest | None = None  # a forked worker's copy of the part test
+_WORKER_TEST: PartTest | None = None  # a forked worker's copy of the part test
 
 
-def _init_fit_worker(test: _PartTest) -> None:
+def _init_fit_worker(test: PartTest) -> None:
     global _WORKER_TEST
     _WORKER_TEST = test
 
@@ -266,7 +279,7 @@ def _fits_chunk(job: tuple[str, list]) -> list[bool]:
     return [f(*it) for it in items]
 
 
-def _fit_pool(test: _PartTest) -> ProcessPoolExecutor | None:
+def _fit_pool(test: PartTest) -> ProcessPoolExecutor | None:
     """Two forked workers holding the part test (fcl and manifold objects are inherited by
     the fork, never pickled); None where the platform does not fork."""
     ctx = fork_context()
@@ -284,7 +297,7 @@ def build_driver_patches(
     settings: PatchSettings | None = None,
 ) -> DriverPatches:
     """Convex pieces of the printed driver where the follower can reach it, each inside
-    the part to `tol_mm` (`_PartTest`): a face group that does not fit is split with half
+    the part to `tol_mm` (`PartTest`): a face group that does not fit is split with half
     the cell; at the smallest cell it is made thin (`thin_mm` behind its surface), then
     split into single triangles (a triangle cannot bridge), and a triangle piece that
     still does not fit (a sliver thinner than the tolerance) is left out."""
@@ -313,7 +326,7 @@ def build_driver_patches(
             break
         todo_f = todo_f[bad]
         back[todo_f] = np.maximum(back[todo_f] * 0.5, 0.002)
-    test = _PartTest(mesh, s.tol_mm)
+    test = PartTest(mesh, s.tol_mm)
     pool = _fit_pool(test)
 
     def fits_all(kind: str, items: list) -> list[bool]:

@@ -224,7 +224,7 @@ def test_driver_pieces_from_the_printed_part_keep_the_clearance(geometry_1r1t, m
     # unfitted: every piece taken as it comes, capsules of the full crest radius
     import sim.driver_patches as dp
 
-    monkeypatch.setattr(dp._PartTest, "fits", lambda self, *a: True)
+    monkeypatch.setattr(dp.PartTest, "fits", lambda self, *a: True)
     monkeypatch.setattr(sm, "fit_capsules", lambda caps, mesh: (caps, None))
     unfit = sm.build_model(mech, out)
     assert unfit.geometry.errors["phantom_at_targets"]["max_depth_mm"] > 0.05
