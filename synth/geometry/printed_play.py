@@ -33,8 +33,9 @@ from typing import Any
 import fcl
 import numpy as np
 import trimesh
+from scipy.spatial import cKDTree
 
-from synth.mechanism_io import driver_poses, follower_poses
+from synth.mechanism_io import driver_poses, follower_poses, pair_samples
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,9 @@ class PlaySettings:
 
     angles: int = 36  # driver angles over the period
     limit_deg: float = 20.0  # a rotation free this far: the follower is not held
+    # a stop farther than this from every c2 sample is not at a ridge (ridge 2.4 × 1.4 mm
+    # plus margin): a connector, plate, pad or mount meets the driver
+    ridge_reach_mm: float = 3.0
     limit_mm: float = 5.0  # the same for the 1R1T slide
     slide_per_deg_mm: float = 0.2  # 1R1T: 0.2 mm of slide weighs as much as 1° of rotation
     # The search marches out in steps that move no follower point more than this, so it
@@ -116,6 +120,7 @@ def printed_play(
     values."""
     st = st or PlaySettings()
     t = np.arange(st.angles) / st.angles
+    c2 = np.concatenate([p.c2 for p in pair_samples(mech, 720)])
     return free_motion(
         follower,
         driver,
@@ -124,6 +129,7 @@ def printed_play(
         follower_poses(mech, t),
         driver_poses(mech, t),
         st,
+        c2,
     )
 
 
@@ -135,11 +141,17 @@ def free_motion(
     m2: np.ndarray,
     md: np.ndarray,
     st: PlaySettings,
+    c2: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """`printed_play` at given poses: follower → W `m2` and driver → W `md`, (N,4,4) mm,
-    one per driver angle 360°·j/N; `joint` the follower joint (center, axis) in W."""
+    one per driver angle 360°·j/N; `joint` the follower joint (center, axis) in W. With
+    `c2` (follower frame, mm), each stop is located: where the follower's surface first
+    meets the driver's, and whether that is at a ridge (within `ridge_reach_mm` of c2)."""
     fo, do = _bvh(follower), _bvh(driver)
     request = fcl.CollisionRequest()
+    c2_tree = cKDTree(c2) if c2 is not None and len(c2) else None
+    stops: list[dict[str, Any]] = []  # stops away from every ridge
+    n_stops = 0
     n = len(m2)
     t = np.arange(n) / n
     dirs = joint_directions(cls, st)
@@ -181,16 +193,41 @@ def free_motion(
                         hi = mid
                     else:
                         lo = mid
+                if c2_tree is not None:
+                    locate(pose, d, hi)
                 return lo
             free = s
         return None
+
+    def locate(pose: np.ndarray, d: np.ndarray, s: float) -> None:
+        """Where the follower meets the driver at step s along d (follower frame)."""
+        nonlocal n_stops
+        m = _displacement(cls, joint, d, s, st)[0] @ pose
+        fo.setTransform(fcl.Transform(m[:3, :3], m[:3, 3]))
+        res = fcl.CollisionResult()
+        fcl.collide(fo, do, fcl.CollisionRequest(num_max_contacts=8, enable_contact=True), res)
+        if not res.contacts:
+            return
+        n_stops += 1
+        p = np.linalg.inv(m) @ np.append(np.asarray(res.contacts[0].pos, float), 1.0)
+        dist = float(c2_tree.query(p[:3])[0])
+        if dist > st.ridge_reach_mm:
+            stops.append(
+                {
+                    "driver_angle_deg": round(360.0 * float(t[current[0]]), 2),
+                    "at_follower_mm": [round(float(x), 2) for x in p[:3]],
+                    "from_c2_mm": round(dist, 2),
+                }
+            )
 
     rot = np.zeros(n)
     slide = np.zeros(n)
     held = np.ones(n, bool)
     touching = np.zeros(n, bool)
     escapes: list[dict[str, Any]] = []  # per angle not held: the first free direction
+    current = [0]  # the angle `locate` reports
     for j in range(n):
+        current[0] = j
         do.setTransform(fcl.Transform(md[j][:3, :3], md[j][:3, 3]))
         if touches(m2[j]):  # parts already meet at the target pose (see interference)
             touching[j] = True
@@ -225,6 +262,10 @@ def free_motion(
     if cls == "1R1T":
         out["translation_mm"] = _stats(slide[ok])
         out["limit_mm"] = st.limit_mm
+    if c2_tree is not None:
+        out["stops"] = n_stops
+        out["stops_away_from_ridges"] = len(stops)
+        out["stops_away_from_ridges_list"] = stops[:20]
     return out
 
 
