@@ -74,7 +74,7 @@ def sim_command(
 
     from sim.collision import clearance_backlash, ridge_params, summary_dict
     from sim.model import PhysicsParams, build_model, model_summary
-    from sim.report import summary, write_plots, write_summary
+    from sim.report import against_printed_play, summary, write_plots, write_summary
     from sim.run import RunSettings, run_check
     from synth.mechanism_io import load_mechanism
 
@@ -156,6 +156,13 @@ def sim_command(
             "note: with only the contacts the carve leaves (synthesis metrics.carved), form"
             f" closure holds for {100 * synth_carved['E_valiTime']:.1f} % of the period"
         )
+    vs_print = against_printed_play(out / "check.json", runs)
+    for r in (vs_print or {}).get("runs", []):
+        say(
+            f"  g={tuple(r['gravity'])}: error within the printed parts' own play"
+            f" (check.json printed_play) at {100 * r['fraction_within_printed_play']:.1f} % of"
+            f" the samples, at most {r['max_beyond_printed_play_deg']:.2f}° beyond it"
+        )
     data = summary(
         runs,
         model_summary(built),
@@ -176,6 +183,7 @@ def sim_command(
                 else None
             ),
             "clearance_backlash": clearance_backlash(mech, params.clearance_mm),
+            "printed_play": vs_print,
             "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         },
     )

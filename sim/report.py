@@ -184,3 +184,42 @@ def write_summary(out: Path, data: dict[str, Any]) -> Path:
 
 
 __all__ = ["write_plots", "write_series", "summary", "write_summary", "rotation_angle_deg"]
+
+
+def against_printed_play(check_json: Path, runs: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The simulated orientation error against the printed parts' own play
+    (`mpcmech check` `results.printed_play`, when OUT/check.json has it): an error within
+    that play is what the print can show too; beyond it, the model's follower went where
+    the printed one cannot (material the contact model leaves out)."""
+    if not check_json.is_file():
+        return None
+    pp = json.loads(check_json.read_text()).get("results", {}).get("printed_play")
+    if not pp or not pp.get("rotation_deg_per_angle"):
+        return None
+    per = np.array([np.inf if v is None else v for v in pp["rotation_deg_per_angle"]], float)
+    grid = 360.0 * np.arange(len(per)) / len(per)
+    out_runs = []
+    for r in runs:
+        a = r.get("_arrays")
+        if a is None or not len(a["phi"]):
+            continue
+        phi = np.mod(np.degrees(a["phi"]), 360.0)
+        # periodic linear interpolation of the play between the check's angles
+        play = np.interp(phi, np.append(grid, 360.0), np.append(per, per[0]))
+        beyond = a["orientation_error_deg"] - play
+        out_runs.append(
+            {
+                "gravity": r["gravity"],
+                "fraction_within_printed_play": float(np.mean(beyond <= 0.0)),
+                "max_beyond_printed_play_deg": float(max(0.0, np.nanmax(beyond))),
+                "first_beyond_at_driver_angle_deg": float(phi[np.argmax(beyond > 0.0)])
+                if (beyond > 0.0).any()
+                else None,
+            }
+        )
+    return {
+        "source": "check.json results.printed_play",
+        "rotation_deg": pp.get("rotation_deg"),
+        "held_fraction": pp.get("held_fraction"),
+        "runs": out_runs,
+    }

@@ -228,3 +228,27 @@ def test_driver_pieces_from_the_printed_part_keep_the_clearance(geometry_1r1t, m
     monkeypatch.setattr(sm, "fit_capsules", lambda caps, mesh: (caps, None))
     unfit = sm.build_model(mech, out)
     assert unfit.geometry.errors["phantom_at_targets"]["max_depth_mm"] > 0.05
+
+
+def test_error_is_compared_with_the_printed_play_at_the_same_driver_angle(tmp_path: Path):
+    """sim.report.against_printed_play: the printed play of check.json (per angle, None
+    where not held) against a run's error at its driver angles, interpolated around the
+    period; an error above it at 95° and nowhere else is found there."""
+    from sim.report import against_printed_play
+
+    play = [2.0] * 36
+    play[20] = None  # not held at 200°: any error is within
+    (tmp_path / "check.json").write_text(
+        json.dumps({"results": {"printed_play": {"rotation_deg_per_angle": play}}})
+    )
+    phi = np.radians(np.arange(0.0, 720.0, 0.5))  # two periods
+    err = np.full(phi.size, 1.0)
+    err[(np.degrees(phi) % 360 >= 95) & (np.degrees(phi) % 360 < 96)] = 2.5
+    err[np.isclose(np.degrees(phi) % 360, 200.0)] = 50.0
+    run = {"gravity": [0, 0, -9.81], "_arrays": {"phi": phi, "orientation_error_deg": err}}
+    res = against_printed_play(tmp_path / "check.json", [run])
+    (r,) = res["runs"]
+    assert r["first_beyond_at_driver_angle_deg"] == 95.0
+    assert r["max_beyond_printed_play_deg"] == pytest.approx(0.5)
+    assert r["fraction_within_printed_play"] == pytest.approx(1 - 4 / phi.size)
+    assert against_printed_play(tmp_path / "missing.json", [run]) is None
