@@ -56,9 +56,10 @@ class GeometryParams:
     """Every dimension the parts are built with (mm); recorded in mechanism.json."""
 
     clearance_mm: float = 0.2
-    # the tag pad and its post carve the driver with this gap instead: they are not
-    # contacts, and with only the clearance their corners rub in grooves they carve into
-    # the hub (printed play stopped there on the default 1R1T, `printed_play` stops)
+    # the tag pad carves the driver with this gap instead: it is not a contact, and with
+    # only the clearance its corners rub in grooves they carve into the hub (printed play
+    # stopped there on the default 1R1T, `printed_play` stops). Not its post: on the
+    # joint axis, 1 mm around it cut designed contacts off the round-loop 1R's driver.
     feature_clearance_mm: float = 1.0
     wall_mm: float = 1.2
     ridge_along_mm: float = 2.4  # half-ellipse semi-axis on −n (major axis)
@@ -1529,7 +1530,10 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     pad = pad_points(tag_f_pose, side_f, 3.0)
     plan.pieces.add(post, "post")
     plan.pieces.add(pad, "pad")
-    plan.carve.add([dilate(p, prm.feature_clearance_mm) for p in post + [pad]], "post")
+    plan.carve.add(
+        [dilate(p, prm.clearance_mm) for p in post] + [dilate(pad, prm.feature_clearance_mm)],
+        "post",
+    )
     follower = union([plan.pieces.solid(), *plan.plates])
     holes = [
         cylinder_z(1.7, pad_z - 10, pad_z + 1, pad_c[:2] + np.array(s) * (side_f / 2 - 3.5))
