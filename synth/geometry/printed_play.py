@@ -180,8 +180,9 @@ def free_motion(
         mm_per_unit = np.full(len(dirs), per_deg)
     steps = np.minimum(st.march_mm / np.maximum(mm_per_unit, 1e-9), limit)
 
-    def first_touch(pose: np.ndarray, d: np.ndarray, step: float) -> float | None:
-        """Largest free step along d (step units), or None if free up to the limit."""
+    def first_touch(pose: np.ndarray, d: np.ndarray, step: float, j: int) -> float | None:
+        """Largest free step along d (step units) at angle j, or None if free up to the
+        limit."""
         free, s = 0.0, 0.0
         while s < limit:
             s = min(s + step, limit)
@@ -194,13 +195,14 @@ def free_motion(
                     else:
                         lo = mid
                 if c2_tree is not None:
-                    locate(pose, d, hi)
+                    locate(pose, d, hi, j)
                 return lo
             free = s
         return None
 
-    def locate(pose: np.ndarray, d: np.ndarray, s: float) -> None:
-        """Where the follower meets the driver at step s along d (follower frame)."""
+    def locate(pose: np.ndarray, d: np.ndarray, s: float, j: int) -> None:
+        """Where the follower meets the driver at step s along d at angle j (follower
+        frame)."""
         nonlocal n_stops
         m = _displacement(cls, joint, d, s, st)[0] @ pose
         fo.setTransform(fcl.Transform(m[:3, :3], m[:3, 3]))
@@ -214,7 +216,7 @@ def free_motion(
         if dist > st.ridge_reach_mm:
             stops.append(
                 {
-                    "driver_angle_deg": round(360.0 * float(t[current[0]]), 2),
+                    "driver_angle_deg": round(360.0 * float(t[j]), 2),
                     "at_follower_mm": [round(float(x), 2) for x in p[:3]],
                     "from_c2_mm": round(dist, 2),
                 }
@@ -225,15 +227,13 @@ def free_motion(
     held = np.ones(n, bool)
     touching = np.zeros(n, bool)
     escapes: list[dict[str, Any]] = []  # per angle not held: the first free direction
-    current = [0]  # the angle `locate` reports
     for j in range(n):
-        current[0] = j
         do.setTransform(fcl.Transform(md[j][:3, :3], md[j][:3, 3]))
         if touches(m2[j]):  # parts already meet at the target pose (see interference)
             touching[j] = True
             continue
         for d, step in zip(dirs, steps, strict=True):
-            s_free = first_touch(m2[j], d, float(step))
+            s_free = first_touch(m2[j], d, float(step), j)
             if s_free is None:
                 _, r_lim, s_lim = _displacement(cls, joint, d, limit, st)
                 if held[j]:
