@@ -32,7 +32,6 @@ from pathlib import Path
 from typing import Any
 
 import fcl
-import manifold3d as m3
 import numpy as np
 import trimesh
 from scipy.sparse import coo_matrix
@@ -40,6 +39,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError, cKDTree
 
 from synth.geometry.forking import fork_context
+from synth.geometry.mesh_queries import manifold_of, mesh_object
 from synth.geometry.sweeps import ridge_section_points
 from synth.mechanism_io import pair_samples, relative_poses
 
@@ -176,17 +176,8 @@ class PartTest:
     _RAYS = ((0.5377, 0.3119, 0.7834), (-0.6712, 0.5523, -0.4944))
 
     def __init__(self, mesh: trimesh.Trimesh, tol_mm: float) -> None:
-        model = fcl.BVHModel()
-        model.beginModel(len(mesh.vertices), len(mesh.faces))
-        model.addSubModel(np.asarray(mesh.vertices, float), np.asarray(mesh.faces, np.int32))
-        model.endModel()
-        self.surface = fcl.CollisionObject(model, fcl.Transform())
-        self.solid = m3.Manifold(
-            m3.Mesh(
-                vert_properties=np.asarray(mesh.vertices, np.float32),
-                tri_verts=np.asarray(mesh.faces, np.uint32),
-            )
-        )
+        self.surface = mesh_object(mesh)
+        self.solid = manifold_of(mesh)
         self.far = float(np.ptp(mesh.vertices, axis=0).max()) * 2.0 + 10.0
         self.tol = tol_mm
 

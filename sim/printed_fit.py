@@ -24,6 +24,7 @@ import numpy as np
 import trimesh
 
 from sim.collision import Capsule
+from synth.geometry.mesh_queries import mesh_object
 
 
 @dataclass(frozen=True)
@@ -31,14 +32,6 @@ class FitSettings:
     tol_mm: float = 0.01  # a capsule may stand out of the printed follower this much
     min_radius_mm: float = 0.05  # below this a capsule is dropped
     bisections: int = 8
-
-
-def _mesh_object(mesh: trimesh.Trimesh) -> fcl.CollisionObject:
-    model = fcl.BVHModel()
-    model.beginModel(len(mesh.vertices), len(mesh.faces))
-    model.addSubModel(np.asarray(mesh.vertices, float), np.asarray(mesh.faces, np.int32))
-    model.endModel()
-    return fcl.CollisionObject(model, fcl.Transform())
 
 
 def _frame(p0: np.ndarray, p1: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
@@ -63,7 +56,7 @@ def fit_capsules(
 ) -> tuple[list[Capsule], dict[str, Any]]:
     """Capsules that stay inside the printed follower (module doc), and what was done."""
     st = st or FitSettings()
-    surface = _mesh_object(follower)
+    surface = mesh_object(follower)
     out: list[Capsule] = []
     shrunk: list[float] = []
     dropped = 0

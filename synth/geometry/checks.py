@@ -18,6 +18,7 @@ import numpy as np
 import trimesh
 
 from synth.geometry.forking import fork_context
+from synth.geometry.mesh_queries import bvh_model, manifold_of
 from synth.geometry.printed_play import PlaySettings, printed_play
 from synth.mechanism_io import driver_poses, follower_poses, pair_samples, relative_poses
 from synth.play import clearance_play
@@ -68,15 +69,6 @@ class Report:
             where += f", at {tuple(f.location)} mm"
         more = f" (+{len(self.failures) - 1} more failures)" if len(self.failures) > 1 else ""
         return f"check {f.check} failed: {f.message} ({where}){more}"
-
-
-def _manifold(mesh: trimesh.Trimesh) -> m3.Manifold:
-    m = m3.Mesh(
-        vert_properties=np.asarray(mesh.vertices, np.float32),
-        tri_verts=np.asarray(mesh.faces, np.uint32),
-    )
-    m.merge()
-    return m3.Manifold(m)
 
 
 # The follower's normal at a crest sample: the least-squares plane through the surface
@@ -266,7 +258,7 @@ def ray_wall_thickness(
     0.02 mm along the line do not end a wall (`_first_run`). Elsewhere (acute edges, thin
     fins, where the sides' normals cancel) the ray starts 1e-4 mm under the facet along the
     facet's normal, so a genuine knife still measures thin."""
-    man = _manifold(mesh)
+    man = manifold_of(mesh)
     # points uniformly on the surface (not face centres: a coarse facet's centre lies far
     # from its edges, where walls are thinnest)
     centre, fi = trimesh.sample.sample_surface(mesh, rays, seed=seed)
@@ -362,20 +354,12 @@ def _posed_bounds(verts: np.ndarray, mats: np.ndarray) -> np.ndarray:
     return np.stack([x.min(axis=1), x.max(axis=1)], axis=1)
 
 
-def _bvh(mesh: trimesh.Trimesh) -> fcl.BVHModel:
-    model = fcl.BVHModel()
-    model.beginModel(len(mesh.vertices), len(mesh.faces))
-    model.addSubModel(np.asarray(mesh.vertices, float), np.asarray(mesh.faces, np.int32))
-    model.endModel()
-    return model
-
-
 def surface_distance(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
     """Distance (mm) from each of `points` (M,3) to the nearest point of the mesh's surface,
     by python-fcl's BVH (a zero-radius sphere per point). figure_eight_3r's 2160 c2
     samples: 0.8 s with the tree's build against 1.1 s for trimesh's closest_point, the
     same distances to 5e-6 mm."""
-    surface = fcl.CollisionObject(_bvh(mesh), fcl.Transform())
+    surface = fcl.CollisionObject(bvh_model(mesh), fcl.Transform())
     point = fcl.Sphere(0.0)
     request = fcl.DistanceRequest()
     out = np.empty(len(points))
@@ -417,10 +401,10 @@ def may_overlap(
     that shell lies inside (ray parity). Elsewhere the overlap is exactly empty, so the
     volume need not be computed: on figure_eight_3r the driver/follower volumes at 360
     angles took 55 s, this test 2.5 s. `solids`, `bvhs`: A and B as manifolds and as
-    FCL models (`_bvh`), if at hand (each part is in two of the check's pairs)."""
-    bvh_a, bvh_b = bvhs if bvhs is not None else (_bvh(a), _bvh(b))
+    FCL models (`mesh_queries.bvh_model`), if at hand (each part is in two of the check's pairs)."""
+    bvh_a, bvh_b = bvhs if bvhs is not None else (bvh_model(a), bvh_model(b))
     oa = fcl.CollisionObject(bvh_a, fcl.Transform())
-    man_a, man_b = solids if solids is not None else (_manifold(a), _manifold(b))
+    man_a, man_b = solids if solids is not None else (manifold_of(a), manifold_of(b))
     far = 2.0 * float(np.linalg.norm(a.extents) + np.linalg.norm(b.extents)) + 1.0
     far += 2.0 * float(np.abs(poses[:, :3, 3]).max()) if len(poses) else 0.0
     # one vertex of each shell (a part's body and any leftover shell)
@@ -497,8 +481,8 @@ def interference_over_motion(
     rel = relative_poses(mech, t)  # follower → driver frame
     m2 = follower_poses(mech, t)  # follower → W
     md = driver_poses(mech, t)  # driver → W
-    solids = {k: _manifold(meshes[k]) for k in ("follower", "driver", "support")}
-    bvhs = {k: _bvh(meshes[k]) for k in solids}
+    solids = {k: manifold_of(meshes[k]) for k in ("follower", "driver", "support")}
+    bvhs = {k: bvh_model(meshes[k]) for k in solids}
     tiles: dict[str, list[tuple[m3.Manifold, np.ndarray]]] = {}
     res: dict[str, Any] = {"angles": n, "allowed_mm3": st.max_interference_mm3}
     tiling_s = 0.0
@@ -604,7 +588,7 @@ def _run_checks(
     dclose = surface_distance(fol, c2)
     # along the normal: a ray from 1 mm outside the crest (c2 − n2) inwards; the first
     # surface it enters is the follower's surface there (distance from c2, and its normal)
-    mfol = _manifold(fol)
+    mfol = manifold_of(fol)
     d2 = np.full(len(c2), np.inf)
     ang = np.full(len(c2), 180.0)
     for i in range(len(c2)):
@@ -696,7 +680,7 @@ def _run_checks(
 
     # gap at each designed contact: from the crest (c1 at t_j) along −n1 to the driver
     t0 = time.perf_counter()
-    mdrv = _manifold(drv)
+    mdrv = manifold_of(drv)
     gaps = np.full(len(c1), np.inf)
     back = 1.0  # start inside the follower's crest, where no driver material should be
     for i in range(len(c1)):
@@ -770,8 +754,7 @@ def _run_checks(
     if play_job is not None:
         rep.results["printed_play"], rep.timings["printed_play_s"] = play_job.result()
     else:
-        parts = _mesh_arrays({"follower": fol, "driver": drv})
-        rep.results["printed_play"], rep.timings["printed_play_s"] = printed_play_of_parts(
-            parts, mech, st.play
-        )
+        t0 = time.perf_counter()
+        rep.results["printed_play"] = printed_play(fol, drv, mech, st.play)
+        rep.timings["printed_play_s"] = time.perf_counter() - t0
     return rep

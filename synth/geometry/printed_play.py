@@ -35,6 +35,7 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from synth.geometry.mesh_queries import mesh_object
 from synth.mechanism_io import driver_poses, follower_poses, pair_samples
 
 
@@ -53,14 +54,6 @@ class PlaySettings:
     # cannot step over a wall thinner than the walls the check asks for (1.2 mm) ...
     march_mm: float = 0.5
     resolution_deg: float = 0.01  # ... then bisects the step that first touches
-
-
-def _bvh(mesh: trimesh.Trimesh) -> fcl.CollisionObject:
-    model = fcl.BVHModel()
-    model.beginModel(len(mesh.vertices), len(mesh.faces))
-    model.addSubModel(np.asarray(mesh.vertices, float), np.asarray(mesh.faces, np.int32))
-    model.endModel()
-    return fcl.CollisionObject(model, fcl.Transform())
 
 
 def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -147,7 +140,7 @@ def free_motion(
     one per driver angle 360°·j/N; `joint` the follower joint (center, axis) in W. With
     `c2` (follower frame, mm), each stop is located: where the follower's surface first
     meets the driver's, and whether that is at a ridge (within `ridge_reach_mm` of c2)."""
-    fo, do = _bvh(follower), _bvh(driver)
+    fo, do = mesh_object(follower), mesh_object(driver)
     request = fcl.CollisionRequest()
     c2_tree = cKDTree(c2) if c2 is not None and len(c2) else None
     stops: list[dict[str, Any]] = []  # stops away from every ridge

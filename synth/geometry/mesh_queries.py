@@ -1,0 +1,34 @@
+"""The parts' meshes as the query libraries take them: python-fcl BVHs (collision,
+distance) and manifold3d solids (ray casts, booleans). One place, so that every check and
+the simulator's fit build them the same way."""
+
+from __future__ import annotations
+
+import fcl
+import manifold3d as m3
+import numpy as np
+import trimesh
+
+
+def bvh_model(mesh: trimesh.Trimesh) -> fcl.BVHModel:
+    """The mesh's triangles as a python-fcl BVH (mesh frame)."""
+    model = fcl.BVHModel()
+    model.beginModel(len(mesh.vertices), len(mesh.faces))
+    model.addSubModel(np.asarray(mesh.vertices, float), np.asarray(mesh.faces, np.int32))
+    model.endModel()
+    return model
+
+
+def mesh_object(mesh: trimesh.Trimesh) -> fcl.CollisionObject:
+    """`bvh_model` as a collision object at the identity pose."""
+    return fcl.CollisionObject(bvh_model(mesh), fcl.Transform())
+
+
+def manifold_of(mesh: trimesh.Trimesh) -> m3.Manifold:
+    """The mesh as a manifold3d solid (coincident vertices merged)."""
+    m = m3.Mesh(
+        vert_properties=np.asarray(mesh.vertices, np.float32),
+        tri_verts=np.asarray(mesh.faces, np.uint32),
+    )
+    m.merge()
+    return m3.Manifold(m)
