@@ -8,16 +8,20 @@ design, and only the printed surface tells where the follower can touch. So, whe
 geometry stage has written the part, the driver's collision geometry is built from it:
 
 * the faces of the part near the space the grown follower ridges sweep (within
-  `near_mm`) are grouped by cell (their centroids in a grid) and by outward-normal
-  direction (six bins), so a group never holds the two faces of a thin wall;
+  `near_mm`; a face larger than half a cell is first cut, `refine_near`, so that only
+  the stretch of a long flat face the ridges come near gets pieces) are grouped by cell
+  (their centroids in a grid) and by outward-normal direction (six bins), so a group
+  never holds the two faces of a thin wall;
 * each group becomes a convex piece: the hull of its triangles' vertices and of the same
   vertices moved `back_mm` into the part (MuJoCo collides convex hulls);
-* a group is split into its edge-connected parts, so two walls that share a cell (across
-  a slot or a thin fin) never become one hull spanning the gap;
+* a group is split into its smooth connected parts (faces sharing a corner, normals
+  within `smooth_deg`), so two walls that share a cell (across a slot or a thin fin)
+  never become one hull spanning the gap;
 * a piece must lie inside the part to `tol_mm` (`PartTest`, exact against the part);
-  one that does not is split again with half the cell, down to `min_cell_mm`, then made
-  thin, then cut into single triangles; a triangle that still stands out (a carve
-  sliver thinner than the tolerance) is left out.
+  one that does not is halved (`_bisect`: across the direction its normals turn, where
+  the hull of a curved wall stands off it), down to `min_cell_mm`, then made thin, then
+  cut into single triangles; a triangle that still stands out (a carve sliver thinner
+  than the tolerance) is left out.
 
 Whole triangles are kept in one group (by centroid), so neighbouring pieces share their
 edges: no seams. What the fit did is counted in the stats.
@@ -54,10 +58,12 @@ class PatchSettings:
     min_cell_mm: float = 0.3
     tol_mm: float = 0.03  # a piece may stand out of the printed part this much
     back_mm: float = 0.5  # thickness of a piece behind the surface
-    near_mm: float = 0.6  # faces this close to the swept (grown) ridges get pieces
+    near_mm: float = 1.2  # faces this close to the swept (grown) ridges get pieces
     poses: int = 360
     ridge_samples: int = 180
     thin_mm: float = 0.01  # a piece that does not fit at the smallest cell: this thick
+    smooth_deg: float = 30.0  # faces are neighbours when they share a corner and their
+    # normals are within this angle
 
 
 @dataclass
@@ -94,6 +100,53 @@ def swept_ridge_points(
         sec = ridge_section_points(ps, slice(None), along_mm, across_mm, grow_mm).reshape(-1, 3)
         out.append((np.einsum("tab,jb->tja", g[:, :3, :3], sec) + g[:, None, :3, 3]).reshape(-1, 3))
     return np.concatenate(out)
+
+
+def _face_radius(tri: np.ndarray) -> np.ndarray:
+    """Distance from each triangle's centroid to its farthest corner (mm)."""
+    c = tri.mean(axis=1)
+    return np.sqrt(np.max(np.sum((tri - c[:, None, :]) ** 2, axis=2), axis=1))
+
+
+def refine_near(
+    mesh: trimesh.Trimesh, tree: cKDTree, near_mm: float, max_radius_mm: float
+) -> trimesh.Trimesh:
+    """The part's surface with every face that may come within `near_mm` of the swept
+    ridges (points in `tree`) cut by longest-edge bisection until no corner is more than
+    `max_radius_mm` from its centroid; faces farther away stay whole.
+
+    A flat face of the carve or the hub can be tens of mm long: judged by its centroid
+    and size it is "near" wherever any of it is, and its piece reaches the whole length
+    of the face. On the default 3R that made the faces within reach 58 000 mm² where the
+    ridges come near 4 800 mm², and long sliver pieces that every follower capsule along
+    them has to be tested against in MuJoCo. The surface is the same (the children of a
+    face lie in its plane, wound like it); neighbours of a cut face meet it at T-junctions,
+    which only keeps the pieces across such an edge apart."""
+    tri = mesh.triangles.copy()
+    out = []
+    while len(tri):
+        rad = _face_radius(tri)
+        dist, _ = tree.query(tri.mean(axis=1), distance_upper_bound=near_mm + rad.max() + 1.0)
+        keep = (rad <= max_radius_mm) | (dist - rad > near_mm)
+        out.append(tri[keep])
+        cut = tri[~keep]
+        if not len(cut):
+            break
+        # bisect the longest edge: corners (a, b, c) with a–b longest → (a, m, c), (m, b, c)
+        e = np.stack([cut[:, 1] - cut[:, 0], cut[:, 2] - cut[:, 1], cut[:, 0] - cut[:, 2]], 1)
+        k = np.argmax(np.sum(e**2, axis=2), axis=1)
+        rows = np.arange(len(cut))
+        a = cut[rows, k]
+        b = cut[rows, (k + 1) % 3]
+        c = cut[rows, (k + 2) % 3]
+        m = 0.5 * (a + b)
+        tri = np.concatenate([np.stack([a, m, c], 1), np.stack([m, b, c], 1)])
+    tri = np.concatenate(out)
+    if len(tri) == len(mesh.faces):
+        return mesh
+    return trimesh.Trimesh(
+        vertices=tri.reshape(-1, 3), faces=np.arange(3 * len(tri)).reshape(-1, 3), process=True
+    )
 
 
 def wall_depth(mesh: trimesh.Trimesh, faces: np.ndarray, probes: np.ndarray) -> np.ndarray:
@@ -143,9 +196,70 @@ def _hull(points: np.ndarray, normals: np.ndarray, back: np.ndarray) -> ConvexHu
         return ConvexHull(q + np.random.default_rng(0).normal(scale=1e-6, size=q.shape))
 
 
+def _grid_groups(fids: np.ndarray, cen: np.ndarray, fn: np.ndarray, cell: float) -> list:
+    """Faces grouped by the grid cell of their centroid and by their normal's bin."""
+    key = np.floor(cen[fids] / cell).astype(np.int64)
+    key -= key.min(axis=0)
+    span = key.max(axis=0) + 1
+    b = np.argmax(fn[fids] @ _DIRS.T, axis=1)
+    k = ((key[:, 0] * span[1] + key[:, 1]) * span[2] + key[:, 2]) * 6 + b
+    uk, inv = np.unique(k, return_inverse=True)
+    order = np.argsort(inv, kind="stable")
+    bounds = np.searchsorted(inv[order], np.arange(len(uk) + 1))
+    return [fids[order[bounds[i] : bounds[i + 1]]] for i in range(len(uk))]
+
+
+def _bisect(fids: np.ndarray, cen: np.ndarray, fn: np.ndarray) -> list:
+    """A group that does not fit, halved across the direction its face normals turn
+    most (a groove's curvature: the hull of a curved wall stands off it by the sagitta
+    across that direction), else across its longest spread; split at the median."""
+    if len(fids) < 2:
+        return [fids]
+    c = cen[fids] - cen[fids].mean(axis=0)
+    n = fn[fids] - fn[fids].mean(axis=0)
+    # Along a principal direction v of the centroids (spread² w), the normals change
+    # at the rate |nᵀc v| / w; the sagitta of a hull over that stretch goes as the rate
+    # times the spread², i.e. as |nᵀc v|: cut across the largest.
+    _, v = np.linalg.eigh(c.T @ c)
+    sag = np.linalg.norm(n.T @ c @ v, axis=0)
+    axis = v[:, int(np.argmax(sag))] if sag.max() > 1e-9 else v[:, -1]
+    t = c @ axis
+    cut = t <= np.median(t)
+    if cut.all() or not cut.any():
+        cut = np.arange(len(fids)) < len(fids) // 2
+    return [fids[cut], fids[~cut]]
+
+
+def _extent(tri: np.ndarray) -> float:
+    """Largest spread of a group's corners along the coordinate axes (mm)."""
+    p = tri.reshape(-1, 3)
+    return float(np.ptp(p, axis=0).max())
+
+
+def smooth_adjacency(mesh: trimesh.Trimesh, max_deg: float) -> np.ndarray:
+    """Pairs of faces that share a corner and whose normals differ by less than
+    `max_deg`: the neighbours on one smooth stretch of surface. Corners, not edges, so
+    that the faces either side of a T-junction (a face cut by `refine_near` beside one
+    that was not) are neighbours; the normals, so that the two sides of a thin fin or
+    the two walls of a slot, which meet at a sharp edge, are not."""
+    nf = len(mesh.faces)
+    inc = coo_matrix(
+        (np.ones(3 * nf), (np.repeat(np.arange(nf), 3), mesh.faces.reshape(-1))),
+        shape=(nf, len(mesh.vertices)),
+    ).tocsr()
+    share = (inc @ inc.T).tocoo()
+    a, b = share.row, share.col
+    keep = a < b
+    a, b = a[keep], b[keep]
+    fn = mesh.face_normals
+    ok = np.sum(fn[a] * fn[b], axis=1) > np.cos(np.radians(max_deg))
+    return np.stack([a[ok], b[ok]], axis=1)
+
+
 def _components(groups: list[np.ndarray], adjacency: np.ndarray, n_faces: int) -> list:
-    """Split each face group into its edge-connected parts: two walls that share a cell
-    (across a slot or a thin fin) must not become one hull spanning the gap between."""
+    """Split each face group into its connected parts (`adjacency`: face pairs): two
+    walls that share a cell (across a slot or a thin fin) must not become one hull
+    spanning the gap between."""
     gid = np.full(n_faces, -1)
     for i, g in enumerate(groups):
         gid[g] = i
@@ -288,20 +402,23 @@ def build_driver_patches(
     settings: PatchSettings | None = None,
 ) -> DriverPatches:
     """Convex pieces of the printed driver where the follower can reach it, each inside
-    the part to `tol_mm` (`PartTest`): a face group that does not fit is split with half
-    the cell; at the smallest cell it is made thin (`thin_mm` behind its surface), then
-    split into single triangles (a triangle cannot bridge), and a triangle piece that
-    still does not fit (a sliver thinner than the tolerance) is left out."""
+    the part to `tol_mm` (`PartTest`): a face group that does not fit is halved; below
+    `min_cell_mm` it is made thin (`thin_mm` behind its surface), then split into single
+    triangles (a triangle cannot bridge), and a triangle piece that still does not fit
+    (a sliver thinner than the tolerance) is left out."""
     s = settings or PatchSettings()
     swept = swept_ridge_points(mech, along_mm, across_mm, clearance_mm, s.poses, s.ridge_samples)
     tree = cKDTree(swept)
+    test = PartTest(mesh, s.tol_mm)  # against the part itself, not the refined copy
+    n_part_faces = len(mesh.faces)
+    mesh = refine_near(mesh, tree, s.near_mm, s.cell_mm / 2)
     cen = mesh.triangles_center
     tri = mesh.triangles
-    rad = np.sqrt(np.max(np.sum((tri - cen[:, None, :]) ** 2, axis=2), axis=1))
+    rad = _face_radius(tri)
     dist, _ = tree.query(cen, distance_upper_bound=s.near_mm + rad.max() + 1.0)
     faces = np.nonzero(dist - rad <= s.near_mm)[0]
     fn = mesh.face_normals
-    adjacency = mesh.face_adjacency
+    adjacency = smooth_adjacency(mesh, s.smooth_deg)
     cen_tree = cKDTree(cen)
     probes = np.linspace(s.back_mm / 10, s.back_mm, 10)
     back = np.zeros(len(mesh.faces))
@@ -317,7 +434,6 @@ def build_driver_patches(
             break
         todo_f = todo_f[bad]
         back[todo_f] = np.maximum(back[todo_f] * 0.5, 0.002)
-    test = PartTest(mesh, s.tol_mm)
     pool = _fit_pool(test)
 
     def fits_all(kind: str, items: list) -> list[bool]:
@@ -342,29 +458,22 @@ def build_driver_patches(
     done: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     counts = {"split": 0, "thin": 0, "triangles": 0, "left_out_triangles": 0}
     level = [faces]
-    cell = s.cell_mm
+    first = True
     while level:
-        groups = []
-        for fids in level:
-            key = np.floor(cen[fids] / cell).astype(np.int64)
-            key -= key.min(axis=0)
-            span = key.max(axis=0) + 1
-            b = np.argmax(fn[fids] @ _DIRS.T, axis=1)
-            k = ((key[:, 0] * span[1] + key[:, 1]) * span[2] + key[:, 2]) * 6 + b
-            uk, inv = np.unique(k, return_inverse=True)
-            order = np.argsort(inv, kind="stable")
-            bounds = np.searchsorted(inv[order], np.arange(len(uk) + 1))
-            groups += [fids[order[bounds[i] : bounds[i + 1]]] for i in range(len(uk))]
+        if first:
+            groups = [g for fids in level for g in _grid_groups(fids, cen, fn, s.cell_mm)]
+        else:
+            groups = [h for fids in level for h in _bisect(fids, cen, fn)]
+        first = False
         groups = _components(groups, adjacency, len(mesh.faces))
-        last = cell / 2 < s.min_cell_mm
-        level = []
         pcs = [piece(g) for g in groups]
         ok = fits_all("piece", pcs)
         failed = [g for g, o in zip(groups, ok, strict=True) if not o]
         done += [pc for pc, o in zip(pcs, ok, strict=True) if o]
-        counts["split"] += sum(1 for g in failed if len(g) > 1 and not last)
-        level = [g for g in failed if len(g) > 1 and not last]
-        rest = [g for g in failed if not (len(g) > 1 and not last)]
+        more = [len(g) > 1 and _extent(tri[g]) >= 2 * s.min_cell_mm for g in failed]
+        counts["split"] += sum(more)
+        level = [g for g, m in zip(failed, more, strict=True) if m]
+        rest = [g for g, m in zip(failed, more, strict=True) if not m]
         thins = [piece(g, thin=True) for g in rest]
         ok = fits_all("piece", thins)
         counts["thin"] += int(sum(ok))
@@ -375,7 +484,6 @@ def build_driver_patches(
         counts["triangles"] += int(sum(ok))
         counts["left_out_triangles"] += len(ones) - int(sum(ok))
         done += [one for one, o in zip(ones, ok, strict=True) if o]
-        cell /= 2
     if pool is not None:
         pool.shutdown()
     patches: list[Patch] = []
@@ -386,7 +494,9 @@ def build_driver_patches(
     stats = {
         "pieces": len(patches),
         "faces_covered": int(len(faces)),
-        "faces_total": int(len(mesh.faces)),
+        "faces_total": int(n_part_faces),
+        "faces_after_refinement": int(len(mesh.faces)),
+        "area_covered_mm2": float(mesh.area_faces[faces].sum()),
         "fit_to_part_tol_mm": s.tol_mm,
         "groups_split": counts["split"],
         "made_thin": counts["thin"],
