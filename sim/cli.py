@@ -74,6 +74,7 @@ def sim_command(
 
     from sim.collision import clearance_backlash, ridge_params, summary_dict
     from sim.model import PhysicsParams, build_model, model_summary
+    from sim.print_overlap import OVERLAP_LIMIT_MM3, print_overlap
     from sim.report import against_printed_play, summary, write_plots, write_summary
     from sim.run import RunSettings, run_check
     from synth.mechanism_io import load_mechanism
@@ -156,6 +157,22 @@ def sim_command(
             "note: with only the contacts the carve leaves (synthesis metrics.carved), form"
             f" closure holds for {100 * synth_carved['E_valiTime']:.1f} % of the period"
         )
+    overlap = print_overlap(mech, out, runs)
+    for r in (overlap or {}).get("runs", []):
+        say(
+            f"  g={tuple(r['gravity'])}: the printed parts at the simulated poses overlap by"
+            f" at most {r['max_mm3']:.3f} mm³ (limit {OVERLAP_LIMIT_MM3} mm³;"
+            f" {r['samples_crossing']} of {r['samples']} samples cross,"
+            f" {r['volumes_computed']} measured)"
+        )
+        if r["max_mm3"] > OVERLAP_LIMIT_MM3:
+            geo_fail.append(
+                "collision model: the printed follower at its simulated pose overlaps the"
+                f" printed driver by {r['max_mm3']:.2f} mm³ at driver angle"
+                f" {r['max_at_driver_angle_deg']:.1f}°, near {tuple(r['max_location_mm'])} mm"
+                f" (g={tuple(r['gravity'])}, limit {OVERLAP_LIMIT_MM3} mm³): the model lets"
+                " the follower into material the print has"
+            )
     vs_print = against_printed_play(out / "check.json", runs)
     for r in (vs_print or {}).get("runs", []):
         say(
@@ -184,6 +201,7 @@ def sim_command(
             ),
             "clearance_backlash": clearance_backlash(mech, params.clearance_mm),
             "printed_play": vs_print,
+            "print_overlap": overlap,
             "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         },
     )

@@ -12,6 +12,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from scipy.spatial.transform import Rotation  # noqa: E402
 
 from sim.run import rotation_angle_deg  # noqa: E402
 
@@ -27,7 +28,6 @@ def _coords(cls: str, poses: np.ndarray) -> tuple[np.ndarray, list[str]]:
         if cls == "1R":
             return ang[:, None], ["follower angle (deg)"]
         return np.stack([ang, poses[:, 2, 3]], axis=1), ["follower angle (deg)", "slide (mm)"]
-    from scipy.spatial.transform import Rotation
 
     rv = np.degrees(Rotation.from_matrix(poses[:, :3, :3]).as_rotvec())
     return rv, ["rotvec x (deg)", "rotvec y (deg)", "rotvec z (deg)"]
@@ -103,7 +103,9 @@ def write_series(out: Path, runs: list[dict[str, Any]]) -> str:
     summary.json `runs`), `gravity_x/y/z` (m/s²), `driver_angle_deg` (unwrapped, as
     driven), `motion_t` (motion time in [0, 1)), `orientation_error_deg`,
     `translation_error_mm`, `driver_torque_nm`, `pairs_in_contact`, `contacts_pair_<k>`
-    (active contacts of pair k). Returns the file name."""
+    (active contacts of pair k), then the simulated follower pose (follower frame → W):
+    `follower_x/y/z_mm` and the unit quaternion `follower_qw/qx/qy/qz`. Returns the file
+    name."""
     import csv
 
     def contacts(a: dict[str, Any]) -> np.ndarray:
@@ -113,13 +115,17 @@ def write_series(out: Path, runs: list[dict[str, Any]]) -> str:
     k = max((contacts(r["_arrays"]).shape[1] for r in runs), default=0)
     head = ["run", "gravity_x", "gravity_y", "gravity_z", "driver_angle_deg", "motion_t",
             "orientation_error_deg", "translation_error_mm", "driver_torque_nm",
-            "pairs_in_contact"] + [f"contacts_pair_{j + 1}" for j in range(k)]  # fmt: skip
+            "pairs_in_contact"] + [f"contacts_pair_{j + 1}" for j in range(k)] + [
+            "follower_x_mm", "follower_y_mm", "follower_z_mm",
+            "follower_qw", "follower_qx", "follower_qy", "follower_qz"]  # fmt: skip
     with open(out / SERIES_FILE, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(head)
         for i, r in enumerate(runs):
             a = r["_arrays"]
             con = contacts(a)
+            pose = np.asarray(a["sim_pose"]).reshape(-1, 4, 4)
+            quat = Rotation.from_matrix(pose[:, :3, :3]).as_quat()[:, [3, 0, 1, 2]]
             for j in range(len(a["phi"])):
                 c = [int(v) for v in con[j]]
                 w.writerow(
@@ -128,6 +134,7 @@ def write_series(out: Path, runs: list[dict[str, Any]]) -> str:
                         math.degrees(a["phi"][j]), a["t"][j], a["orientation_error_deg"][j],
                         a["translation_error_mm"][j], a["torque"][j])]
                     + [sum(v > 0 for v in c), *c, *([0] * (k - len(c)))]
+                    + [repr(float(x)) for x in (*pose[j, :3, 3], *quat[j])]
                 )  # fmt: skip
     return SERIES_FILE
 

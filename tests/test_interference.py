@@ -24,7 +24,7 @@ def test_prefilter_keeps_every_overlapping_pose_and_a_shell_held_inside() -> Non
     poses = np.array([_shift(x) for x in xs])
     a_mesh, b_mesh = to_trimesh(big), to_trimesh(small)
     crossing = checks.may_overlap(a_mesh, b_mesh, poses)
-    a_t, b_t = checks._tiles(big, 12.0), checks._tiles(small, 12.0)
+    a_t, b_t = checks.solid_tiles(big, 12.0), checks.solid_tiles(small, 12.0)
     full, _ = checks.interference(a_t, b_t, poses)
     fast, _ = checks.interference(a_t, b_t, poses, crossing)
     expected = [0.0, 0.5 * 16, 2.0 * 16, 64.0, 64.0, 0.1 * 16, 0.0]

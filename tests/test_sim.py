@@ -201,18 +201,28 @@ def test_cli_bad_input(mech_dir: Path, args: list[str], needle: str) -> None:
     assert proc.stderr.count("\n") == 1
 
 
-def test_driver_pieces_from_the_printed_part_keep_the_clearance(geometry_1r1t, monkeypatch):
+@pytest.fixture(scope="module")
+def built_from_parts(geometry_1r1t):
+    """The CI's 1R1T model with its contact geometry fitted to the printed parts."""
+    import sim.model as sm
+    from synth.mechanism_io import load_mechanism
+
+    out, _ = geometry_1r1t
+    mech = load_mechanism(out)
+    return out, mech, sm.build_model(mech, out)
+
+
+def test_driver_pieces_from_the_printed_part_keep_the_clearance(
+    geometry_1r1t, built_from_parts, monkeypatch
+):
     """With OUT/parts/*.stl the contact geometry is fitted to the printed parts: driver
     pieces cut from the printed driver, capsules kept inside the printed follower. With
     both parts at their target poses (where the printed parts keep their clearance),
     MuJoCo then finds no driver–follower penetration deeper than 0.05 mm at any of 360
     driver angles; the same model without the fit does (the check can fail)."""
     import sim.model as sm
-    from synth.mechanism_io import load_mechanism
 
-    out, _ = geometry_1r1t
-    mech = load_mechanism(out)
-    built = sm.build_model(mech, out)
+    out, mech, built = built_from_parts
     pieces = built.geometry.driver_patches
     assert pieces is not None and not built.geometry.tiles
     assert pieces.stats["pieces"] > 100
@@ -228,6 +238,34 @@ def test_driver_pieces_from_the_printed_part_keep_the_clearance(geometry_1r1t, m
     monkeypatch.setattr(sm, "fit_capsules", lambda caps, mesh: (caps, None))
     unfit = sm.build_model(mech, out)
     assert unfit.geometry.errors["phantom_at_targets"]["max_depth_mm"] > 0.05
+
+
+def test_printed_parts_at_the_simulated_poses(built_from_parts) -> None:
+    """sim.print_overlap: the printed follower at the poses MuJoCo gives it, against the
+    printed driver at the simulated angles. On a real run (one period at 30 rpm) the
+    model keeps the follower out of the print's material (soft contacts: a little
+    overlap, under the check's 0.5 mm³); the same run with the follower moved 1 mm is
+    found overlapping by more, at the driver angle of a recorded sample."""
+    from sim.print_overlap import OVERLAP_LIMIT_MM3, print_overlap
+    from sim.run import RunSettings, run_check
+
+    out, mech, built = built_from_parts
+    run = run_check(built, (0.0, 0.0, -9.81), RunSettings(periods=1, rpm=30.0))
+    rep = print_overlap(mech, out, [run])
+    assert rep is not None
+    r = rep["runs"][0]
+    assert r["samples"] == len(run["_arrays"]["phi"]) > 300
+    assert r["volumes_computed"] == min(r["samples_crossing"], rep["max_volumes"])
+    assert r["max_mm3"] <= OVERLAP_LIMIT_MM3, r
+
+    moved = dict(run, _arrays=dict(run["_arrays"]))
+    pose = np.array(run["_arrays"]["sim_pose"])
+    pose[:, 0, 3] += 1.0
+    moved["_arrays"]["sim_pose"] = pose
+    bad = print_overlap(mech, out, [moved])["runs"][0]
+    assert bad["max_mm3"] > OVERLAP_LIMIT_MM3 and bad["computed_over_limit"] > 0
+    angles = np.degrees(run["_arrays"]["phi"])
+    assert np.min(np.abs(angles - bad["max_at_driver_angle_deg"])) < 1e-9
 
 
 def test_error_is_compared_with_the_printed_play_at_the_same_driver_angle(tmp_path: Path):

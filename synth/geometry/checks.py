@@ -309,7 +309,7 @@ def wall_thickness(name: str, mesh: trimesh.Trimesh, st: CheckSettings, rep: Rep
         )
 
 
-def _tiles(man: m3.Manifold, size: float) -> list[tuple[m3.Manifold, np.ndarray]]:
+def solid_tiles(man: m3.Manifold, size: float) -> list[tuple[m3.Manifold, np.ndarray]]:
     """The solid cut into axis-aligned boxes of `size` mm: (piece, its hull's vertices)
     per non-empty box. Intersections over the motion then touch only overlapping boxes.
 
@@ -499,7 +499,7 @@ def interference_over_motion(
         for part in (a, b) if crossing.any() else ():
             if part not in tiles:
                 t1 = time.perf_counter()
-                tiles[part] = _tiles(solids[part], st.tile_mm)
+                tiles[part] = solid_tiles(solids[part], st.tile_mm)
                 tiling_s += time.perf_counter() - t1
         v, loc = interference(tiles.get(a, []), tiles.get(b, []), poses, crossing)
         key = name.replace("/", "_")
