@@ -102,6 +102,24 @@ def swept_ridge_points(
     return np.concatenate(out)
 
 
+def swept_capsule_axes(
+    mech: dict[str, Any], capsules: list, poses: int = 360, step_mm: float = 0.25
+) -> tuple[np.ndarray, float]:
+    """Points along every capsule's axis (≤ `step_mm` apart) posed at `poses` driver
+    angles (driver frame), and the largest capsule radius: a point of the driver within
+    d of the capsules' swept surface is within d + radius of these points (+ the chord
+    sag of the sampling, ≤ step_mm²/8r)."""
+    pts = []
+    for c in capsules:
+        n = max(2, int(np.ceil(np.linalg.norm(c.p1 - c.p0) / step_mm)) + 1)
+        u = np.linspace(0.0, 1.0, n)[:, None]
+        pts.append(c.p0 + u * (c.p1 - c.p0))
+    axis = np.concatenate(pts)
+    g = relative_poses(mech, np.arange(poses) / poses)
+    swept = np.einsum("tab,jb->tja", g[:, :3, :3], axis) + g[:, None, :3, 3]
+    return swept.reshape(-1, 3), max(float(c.radius) for c in capsules)
+
+
 def _face_radius(tri: np.ndarray) -> np.ndarray:
     """Distance from each triangle's centroid to its farthest corner (mm)."""
     c = tri.mean(axis=1)
@@ -400,23 +418,36 @@ def build_driver_patches(
     across_mm: float,
     clearance_mm: float,
     settings: PatchSettings | None = None,
+    capsules: list | None = None,
 ) -> DriverPatches:
     """Convex pieces of the printed driver where the follower can reach it, each inside
     the part to `tol_mm` (`PartTest`): a face group that does not fit is halved; below
     `min_cell_mm` it is made thin (`thin_mm` behind its surface), then split into single
     triangles (a triangle cannot bridge), and a triangle piece that still does not fit
-    (a sliver thinner than the tolerance) is left out."""
+    (a sliver thinner than the tolerance) is left out.
+
+    `capsules` (`sim.collision.Capsule`, follower frame): the model's follower. Given,
+    pieces are made only where these can reach (within `near_mm` of their swept
+    surface), not wherever the whole grown ridge sweeps: a driver face that only the
+    ridge's flanks come near meets no follower geometry in MuJoCo."""
     s = settings or PatchSettings()
-    swept = swept_ridge_points(mech, along_mm, across_mm, clearance_mm, s.poses, s.ridge_samples)
+    if capsules:
+        swept, reach = swept_capsule_axes(mech, capsules, s.poses)
+        reach += s.near_mm
+    else:
+        swept = swept_ridge_points(
+            mech, along_mm, across_mm, clearance_mm, s.poses, s.ridge_samples
+        )
+        reach = s.near_mm
     tree = cKDTree(swept)
     test = PartTest(mesh, s.tol_mm)  # against the part itself, not the refined copy
     n_part_faces = len(mesh.faces)
-    mesh = refine_near(mesh, tree, s.near_mm, s.cell_mm / 2)
+    mesh = refine_near(mesh, tree, reach, s.cell_mm / 2)
     cen = mesh.triangles_center
     tri = mesh.triangles
     rad = _face_radius(tri)
-    dist, _ = tree.query(cen, distance_upper_bound=s.near_mm + rad.max() + 1.0)
-    faces = np.nonzero(dist - rad <= s.near_mm)[0]
+    dist, _ = tree.query(cen, distance_upper_bound=reach + rad.max() + 1.0)
+    faces = np.nonzero(dist - rad <= reach)[0]
     fn = mesh.face_normals
     adjacency = smooth_adjacency(mesh, s.smooth_deg)
     cen_tree = cKDTree(cen)

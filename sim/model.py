@@ -339,7 +339,12 @@ def build_model(
     if mesh is not None:
         t1 = time.perf_counter()
         geo.driver_patches = build_driver_patches(
-            mesh, mech, params.height_mm, params.half_width_mm, params.clearance_mm
+            mesh,
+            mech,
+            params.height_mm,
+            params.half_width_mm,
+            params.clearance_mm,
+            capsules=geo.capsules,
         )
         geo.tiles = []
         timings["driver_pieces_s"] = time.perf_counter() - t1
