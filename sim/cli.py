@@ -165,13 +165,16 @@ def sim_command(
             f" {r['samples_crossing']} of {r['samples']} samples cross,"
             f" {r['volumes_computed']} measured)"
         )
-        if r["max_mm3"] > OVERLAP_LIMIT_MM3:
+        if r["first_over_limit_at_driver_angle_deg"] is not None:
             geo_fail.append(
-                "collision model: the printed follower at its simulated pose overlaps the"
-                f" printed driver by {r['max_mm3']:.2f} mm³ at driver angle"
-                f" {r['max_at_driver_angle_deg']:.1f}°, near {tuple(r['max_location_mm'])} mm"
-                f" (g={tuple(r['gravity'])}, limit {OVERLAP_LIMIT_MM3} mm³): the model lets"
-                " the follower into material the print has"
+                "collision model: from driver angle"
+                f" {r['first_over_limit_at_driver_angle_deg']:.1f}° the printed follower at its"
+                f" simulated pose overlaps the printed driver ({r['first_over_limit_mm3']:.2f}"
+                f" mm³ there, near {tuple(r['first_over_limit_location_mm'])} mm; up to"
+                f" {r['max_mm3']:.2f} mm³ at {r['max_at_driver_angle_deg']:.1f}°;"
+                f" g={tuple(r['gravity'])}, limit {OVERLAP_LIMIT_MM3} mm³): the model lets the"
+                " follower into material the print has, so the run is not the print's beyond"
+                " that angle"
             )
     vs_print = against_printed_play(out / "check.json", runs)
     for r in (vs_print or {}).get("runs", []):

@@ -52,24 +52,49 @@ def print_overlap(
             continue
         d = driver_poses(mech, phi / (2 * math.pi))
         rel = np.linalg.inv(d) @ np.asarray(a["sim_pose"])  # follower frame → driver frame
-        crossing = may_overlap(drv, fol, rel, solids=solids)
-        idx = np.nonzero(crossing)[0]
+        crossing = np.nonzero(may_overlap(drv, fol, rel, solids=solids))[0]
+        idx = crossing
         if len(idx) > max_volumes:
             idx = idx[np.round(np.linspace(0, len(idx) - 1, max_volumes)).astype(int)]
         only = np.zeros(len(rel), dtype=bool)
         only[idx] = True
         vol, loc = interference(tiles[0], tiles[1], rel, only=only)
+        computed = only.copy()
+        over = idx[vol[idx] > OVERLAP_LIMIT_MM3]
+        first = None
+        if len(over):
+            # the first sample over the limit: the crossing samples between the last
+            # measured one under it and the first measured one over it, in order
+            lo = idx[idx < over[0]].max(initial=-1)
+            between = crossing[(crossing > lo) & (crossing < over[0])]
+            first = int(over[0])
+            for i in between:
+                v, c = interference(tiles[0], tiles[1], rel[i : i + 1])
+                vol[i], loc[i] = v[0], c[0]
+                computed[i] = True
+                if v[0] > OVERLAP_LIMIT_MM3:
+                    first = int(i)
+                    break
         j = int(np.argmax(vol))
         out.append(
             {
                 "gravity": list(map(float, r["gravity"])),
                 "samples": int(len(rel)),
-                "samples_crossing": int(crossing.sum()),
-                "volumes_computed": int(len(idx)),
+                "samples_crossing": int(len(crossing)),
+                "volumes_computed": int(computed.sum()),
                 "max_mm3": float(vol[j]),
                 "max_at_driver_angle_deg": float(math.degrees(phi[j])) if vol[j] > 0 else None,
                 "max_location_mm": loc[j].round(2).tolist() if vol[j] > 0 else None,
-                "computed_over_limit": int((vol[idx] > OVERLAP_LIMIT_MM3).sum()),
+                "computed_over_limit": int((vol > OVERLAP_LIMIT_MM3).sum()),
+                # the model holds up to here: from this sample on its follower has gone
+                # where the printed one cannot, and what follows is not the print's
+                "first_over_limit_at_driver_angle_deg": (
+                    float(math.degrees(phi[first])) if first is not None else None
+                ),
+                "first_over_limit_mm3": float(vol[first]) if first is not None else None,
+                "first_over_limit_location_mm": (
+                    loc[first].round(2).tolist() if first is not None else None
+                ),
             }
         )
     return {

@@ -256,6 +256,7 @@ def test_printed_parts_at_the_simulated_poses(built_from_parts) -> None:
     r = rep["runs"][0]
     assert r["samples"] == len(run["_arrays"]["phi"]) > 300
     assert r["volumes_computed"] == min(r["samples_crossing"], rep["max_volumes"])
+    assert r["first_over_limit_at_driver_angle_deg"] is None
     assert r["max_mm3"] <= OVERLAP_LIMIT_MM3, r
 
     moved = dict(run, _arrays=dict(run["_arrays"]))
@@ -266,6 +267,19 @@ def test_printed_parts_at_the_simulated_poses(built_from_parts) -> None:
     assert bad["max_mm3"] > OVERLAP_LIMIT_MM3 and bad["computed_over_limit"] > 0
     angles = np.degrees(run["_arrays"]["phi"])
     assert np.min(np.abs(angles - bad["max_at_driver_angle_deg"])) < 1e-9
+    # from the first sample on the moved follower is in the driver: found there
+    assert bad["first_over_limit_at_driver_angle_deg"] == angles[0]
+
+    # moved only from the middle of the run on: the first sample over the limit is found
+    # among the crossing samples (not only the evenly spread measured ones)
+    half = len(pose) // 2
+    late = np.array(run["_arrays"]["sim_pose"])
+    late[half:, 0, 3] += 1.0
+    moved["_arrays"]["sim_pose"] = late
+    r_late = print_overlap(mech, out, [moved], max_volumes=8)["runs"][0]
+    first = r_late["first_over_limit_at_driver_angle_deg"]
+    assert first is not None and first >= angles[half] - 1e-9
+    assert r_late["first_over_limit_mm3"] > OVERLAP_LIMIT_MM3
 
 
 def test_error_is_compared_with_the_printed_play_at_the_same_driver_angle(tmp_path: Path):
