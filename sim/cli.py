@@ -54,6 +54,13 @@ def _gravity(spec: str) -> tuple[float, float, float]:
     is_flag=True,
     help="use the designed contact surfaces, not the driver carved by the ridge",
 )
+@click.option(
+    "--printed-follower",
+    is_flag=True,
+    help="model the whole printed follower where the driver comes near (convex pieces of "
+    "parts/follower.stl), not only the ridges' crests: faithful where the follower strays "
+    "from its target, about 8x slower",
+)
 @click.option("--viewer", is_flag=True, help="open MuJoCo's passive viewer (needs a display)")
 @click.option("--quiet", is_flag=True, help="no progress output")
 @click.option("--json", "as_json", is_flag=True, help="print summary.json as one line")
@@ -65,6 +72,7 @@ def sim_command(
     friction: float,
     clearance: float | None,
     designed: bool,
+    printed_follower: bool,
     viewer: bool,
     quiet: bool,
     as_json: bool,
@@ -90,7 +98,14 @@ def sim_command(
     say("building the collision geometry and MJCF …")
     params = ridge_params(mech, clearance)
     physics = replace(PhysicsParams(), friction=friction)
-    built = build_model(mech, out, params=params, physics=physics, carve=not designed)
+    built = build_model(
+        mech,
+        out,
+        params=params,
+        physics=physics,
+        carve=not designed,
+        follower_pieces=printed_follower,
+    )
     sim_dir = out / "sim"
     sim_dir.mkdir(parents=True, exist_ok=True)
     (sim_dir / "mechanism.xml").write_text(built.xml)
@@ -175,6 +190,7 @@ def sim_command(
                 f" g={tuple(r['gravity'])}, limit {OVERLAP_LIMIT_MM3} mm³): the model lets the"
                 " follower into material the print has, so the run is not the print's beyond"
                 " that angle"
+                + ("" if printed_follower else " (--printed-follower models the whole follower)")
             )
     vs_print = against_printed_play(out / "check.json", runs)
     for r in (vs_print or {}).get("runs", []):

@@ -102,6 +102,7 @@ class CollisionGeometry:
     carve_mm: np.ndarray | None = None  # per tile: how far carve_tiles moved it (mm)
     # Driver pieces from the printed part (sim.driver_patches), used instead of tiles.
     driver_patches: Any = None
+    follower_patches: Any = None  # sim.driver_patches pieces of the printed follower
 
 
 def ridge_params(mech: dict[str, Any], clearance_mm: float | None = None) -> RidgeParams:
@@ -413,6 +414,11 @@ def measure_errors(
             "reference": "the printed driver, parts/driver.stl: every piece lies inside it"
             " to fit_to_part_tol_mm (sim.driver_patches.PartTest)"
         }
+    if geo.follower_patches is not None:
+        out["follower_pieces"] = geo.follower_patches.stats | {
+            "reference": "the printed follower, parts/follower.stl: every piece lies inside"
+            " it to fit_to_part_tol_mm; they replace the crest capsules"
+        }
     if carve is not None and carve.size:
         out["carve"] = {
             "tiles_lowered_over_0.05mm": int((carve < -0.05).sum()),
@@ -442,10 +448,13 @@ def summary_dict(geo: CollisionGeometry) -> dict[str, Any]:
     return {
         "ridge": asdict(geo.params) | {"crest_radius_mm": geo.params.crest_radius_mm},
         "settings": asdict(geo.settings),
-        "follower_capsules": len(geo.capsules),
+        "follower_capsules": len(geo.capsules) if geo.follower_patches is None else 0,
         "driver_tiles": len(geo.tiles),
         "driver_pieces_from_part": (
             len(geo.driver_patches.patches) if geo.driver_patches is not None else 0
+        ),
+        "follower_pieces_from_part": (
+            len(geo.follower_patches.patches) if geo.follower_patches is not None else 0
         ),
         "errors": geo.errors,
     }

@@ -439,7 +439,22 @@ def build_driver_patches(
             mech, along_mm, across_mm, clearance_mm, s.poses, s.ridge_samples
         )
         reach = s.near_mm
-    tree = cKDTree(swept)
+    c1 = np.concatenate([p.c1 for p in pair_samples(mech, 360)])
+    c1_pair = np.repeat(np.arange(len(mech["pairs"])), 360)
+    return fit_pieces(mesh, cKDTree(swept), reach, c1, c1_pair, s)
+
+
+def fit_pieces(
+    mesh: trimesh.Trimesh,
+    tree: cKDTree,
+    reach: float,
+    label_points: np.ndarray,
+    label_pair: np.ndarray,
+    s: PatchSettings,
+) -> DriverPatches:
+    """The convex pieces of a printed part (`mesh`, its own frame) on its faces within
+    `reach` of the points in `tree` (the other part's geometry swept over the motion, in
+    this part's frame); each piece labelled with the pair of its nearest label point."""
     test = PartTest(mesh, s.tol_mm)  # against the part itself, not the refined copy
     n_part_faces = len(mesh.faces)
     mesh = refine_near(mesh, tree, reach, s.cell_mm / 2)
@@ -483,9 +498,7 @@ def build_driver_patches(
         depth = np.full(len(front), s.thin_mm) if thin else np.repeat(back[g], 3)
         return front, inward, depth
 
-    c1 = np.concatenate([p.c1 for p in pair_samples(mech, 360)])
-    c1_pair = np.repeat(np.arange(len(mech["pairs"])), 360)
-    c1_tree = cKDTree(c1)
+    c1_tree = cKDTree(label_points)
     done: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     counts = {"split": 0, "thin": 0, "triangles": 0, "left_out_triangles": 0}
     level = [faces]
@@ -521,7 +534,7 @@ def build_driver_patches(
     for front, inward, depth in done:
         _, j = c1_tree.query(front.mean(axis=0))
         h = _hull(front, -inward, depth)
-        patches.append(Patch(int(c1_pair[j]), h.points[h.vertices], front, inward, depth))
+        patches.append(Patch(int(label_pair[j]), h.points[h.vertices], front, inward, depth))
     stats = {
         "pieces": len(patches),
         "faces_covered": int(len(faces)),
@@ -536,6 +549,27 @@ def build_driver_patches(
         "settings": s.__dict__,
     }
     return DriverPatches(patches=patches, settings=s, stats=stats)
+
+
+def build_follower_pieces(
+    mesh: trimesh.Trimesh,
+    mech: dict[str, Any],
+    driver_points: np.ndarray,
+    settings: PatchSettings | None = None,
+    poses: int = 120,
+) -> DriverPatches:
+    """Convex pieces of the printed follower (`mesh`, follower frame) where the driver
+    comes near it: `driver_points` (driver frame, e.g. the driver pieces' surface points)
+    posed into the follower frame at `poses` driver angles. The crest capsules model the
+    designed contact only; where the follower strays from its target its ridges' flanks,
+    bases and plates meet the driver too."""
+    s = settings or PatchSettings()
+    g = np.linalg.inv(relative_poses(mech, np.arange(poses) / poses))  # driver → follower
+    pts = driver_points[:: max(1, len(driver_points) // 20000)]
+    swept = (np.einsum("tab,jb->tja", g[:, :3, :3], pts) + g[:, None, :3, 3]).reshape(-1, 3)
+    c2 = np.concatenate([p.c2 for p in pair_samples(mech, 360)])
+    c2_pair = np.repeat(np.arange(len(mech["pairs"])), 360)
+    return fit_pieces(mesh, cKDTree(swept), s.near_mm, c2, c2_pair, s)
 
 
 def load_part_mesh(out_dir: Path, mech: dict[str, Any], part: str) -> trimesh.Trimesh | None:

@@ -36,7 +36,12 @@ from sim.collision import (
     measure_errors,
     ridge_params,
 )
-from sim.driver_patches import build_driver_patches, load_driver_mesh, load_part_mesh
+from sim.driver_patches import (
+    build_driver_patches,
+    build_follower_pieces,
+    load_driver_mesh,
+    load_part_mesh,
+)
 from sim.printed_fit import fit_capsules
 from synth.mechanism_io import follower_poses
 
@@ -178,7 +183,8 @@ def mjcf_xml(
             if rel and (parts_dir.parent / rel).is_file():
                 meshes.append(name)
     patches = geo.driver_patches.patches if geo.driver_patches is not None else []
-    if meshes or patches:
+    fpatches = geo.follower_patches.patches if geo.follower_patches is not None else []
+    if meshes or patches or fpatches:
         lines.append("  <asset>")
         for name in meshes:
             path = _visual_mesh((parts_dir.parent / parts[name]).resolve(), name)
@@ -186,6 +192,10 @@ def mjcf_xml(
         for i, pt in enumerate(patches):
             lines.append(
                 f'    <mesh name="dp{i}" inertia="shell" vertex="{_f(pt.vertices.ravel() * MM)}"/>'
+            )
+        for i, pt in enumerate(fpatches):
+            lines.append(
+                f'    <mesh name="fp{i}" inertia="shell" vertex="{_f(pt.vertices.ravel() * MM)}"/>'
             )
         lines.append("  </asset>")
     lines += [
@@ -236,10 +246,14 @@ def mjcf_xml(
         lines.append('        <joint name="follower_ball" type="ball" damping="1e-5"/>')
     if "follower" in meshes:
         lines.append('        <geom class="visual" type="mesh" mesh="follower_part"/>')
-    for i, c in enumerate(geo.capsules):
+    for i, c in enumerate(geo.capsules if not fpatches else []):
         lines.append(
             f'        <geom name="ridge{c.pair}_{i}" class="ridge"'
             f' fromto="{_f(np.concatenate([c.p0, c.p1]) * MM)}" size="{c.radius * MM:.9g}"/>'
+        )
+    for i, pt in enumerate(fpatches):
+        lines.append(
+            f'        <geom name="ridge{pt.pair}_p{i}" class="ridge" type="mesh" mesh="fp{i}"/>'
         )
     lines += [
         "      </body>",
@@ -316,6 +330,7 @@ def build_model(
     measure: bool = True,
     carve: bool = True,
     from_part: bool = True,
+    follower_pieces: bool = False,
 ) -> BuiltModel:
     """Collision geometry + MJCF + compiled model. `out_dir` = the mechanism directory
     (OUT): its parts/*.stl become visual meshes when present. With `carve` and
@@ -344,10 +359,15 @@ def build_model(
             params.height_mm,
             params.half_width_mm,
             params.clearance_mm,
-            capsules=geo.capsules,
+            capsules=None if follower_pieces and fol is not None else geo.capsules,
         )
         geo.tiles = []
         timings["driver_pieces_s"] = time.perf_counter() - t1
+        if follower_pieces and fol is not None:
+            t1 = time.perf_counter()
+            front = np.concatenate([pt.front for pt in geo.driver_patches.patches])
+            geo.follower_patches = build_follower_pieces(fol, mech, front)
+            timings["follower_pieces_s"] = time.perf_counter() - t1
     elif carve:
         t1 = time.perf_counter()
         carve_tiles(mech, geo)

@@ -282,6 +282,29 @@ def test_printed_parts_at_the_simulated_poses(built_from_parts) -> None:
     assert r_late["first_over_limit_mm3"] > OVERLAP_LIMIT_MM3
 
 
+def test_printed_follower_pieces(geometry_1r1t) -> None:
+    """`build_model(follower_pieces=True)` (`mpcmech sim --printed-follower`): the
+    follower modelled by convex pieces of parts/follower.stl where the driver comes near,
+    instead of the crest capsules. At the target poses no phantom material (≤ 0.05 mm);
+    on a real run the printed parts at the simulated poses stay under the overlap limit."""
+    import sim.model as sm
+    from sim.print_overlap import OVERLAP_LIMIT_MM3, print_overlap
+    from sim.run import RunSettings, run_check
+    from synth.mechanism_io import load_mechanism
+
+    out, _ = geometry_1r1t
+    mech = load_mechanism(out)
+    built = sm.build_model(mech, out, follower_pieces=True)
+    fp = built.geometry.follower_patches
+    assert fp is not None and fp.stats["pieces"] > 100
+    names = [built.model.geom(g).name for g in range(built.model.ngeom)]
+    assert not any(n.startswith("ridge") and "_p" not in n for n in names)  # no capsules
+    assert built.geometry.errors["phantom_at_targets"]["max_depth_mm"] <= 0.05
+    run = run_check(built, (0.0, 0.0, -9.81), RunSettings(periods=1, rpm=40.0))
+    r = print_overlap(mech, out, [run])["runs"][0]
+    assert r["samples"] > 300 and r["max_mm3"] <= OVERLAP_LIMIT_MM3, r
+
+
 def test_error_is_compared_with_the_printed_play_at_the_same_driver_angle(tmp_path: Path):
     """sim.report.against_printed_play: the printed play of check.json (per angle, None
     where not held) against a run's error at its driver angles, interpolated around the
