@@ -336,7 +336,10 @@ def build_model(
     (OUT): its parts/*.stl become visual meshes when present. With `carve` and
     `from_part`, and OUT/parts/driver.stl written by the geometry stage, the driver's
     contact pieces are cut from the printed part (sim.driver_patches) instead of tiles
-    on the designed contact curves."""
+    on the designed contact curves. With `follower_pieces` and OUT/parts/follower.stl, the
+    follower's contact geometry is convex pieces of the printed follower where the driver
+    comes near (`build_follower_pieces`) instead of the crest capsules (slower; faithful
+    where the follower strays from its target: `sim.print_overlap`)."""
     t0 = time.perf_counter()
     params = params or ridge_params(mech)
     servo = servo or ServoParams()
