@@ -59,7 +59,7 @@ def _gravity(spec: str) -> tuple[float, float, float]:
     is_flag=True,
     help="model the whole printed follower where the driver comes near (convex pieces of "
     "parts/follower.stl), not only the ridges' crests: faithful where the follower strays "
-    "from its target, about 8x slower",
+    "from its target, 3-8x slower",
 )
 @click.option("--viewer", is_flag=True, help="open MuJoCo's passive viewer (needs a display)")
 @click.option("--quiet", is_flag=True, help="no progress output")
