@@ -162,8 +162,10 @@ def summary(
     """summary.json content (DESIGN.md keys + per-run detail)."""
     worst = lambda key: max((r[key] for r in runs if r[key] == r[key]), default=math.nan)
     rtf = [r["real_time_factor"] for r in runs]
-    failures = [f"{_label(r['gravity'])}: {f}" for r in runs for f in r["failures"]]
-    failures += extra.pop("geometry_failures", [])
+    # the model's own failures first: where the model is not the print, what the runs
+    # report beyond that is not the print's either (mpcmech sim names the first)
+    failures = extra.pop("geometry_failures", [])
+    failures += [f"{_label(r['gravity'])}: {f}" for r in runs for f in r["failures"]]
     return _clean(
         {
             "pass": not failures,
