@@ -7,11 +7,11 @@ survive the carve, the groove wall is at the clearance from c1, and tiles built 
 design, and only the printed surface tells where the follower can touch. So, when the
 geometry stage has written the part, the driver's collision geometry is built from it:
 
-* the faces of the part near the space the grown follower ridges sweep (within
-  `near_mm`; a face larger than half a cell is first cut, `refine_near`, so that only
-  the stretch of a long flat face the ridges come near gets pieces) are grouped by cell
-  (their centroids in a grid) and by outward-normal direction (six bins), so a group
-  never holds the two faces of a thin wall;
+* the faces of the part near the space the model's follower sweeps (its capsules, or
+  the grown ridges; within `near_mm`; a face larger than half a cell is first cut,
+  `refine_near`, so that only the stretch of a long flat face the follower comes near
+  gets pieces) are grouped by cell (their centroids in a grid) and by outward-normal
+  direction (six bins), so a group never holds the two faces of a thin wall;
 * each group becomes a convex piece: the hull of its triangles' vertices and of the same
   vertices moved `back_mm` into the part (MuJoCo collides convex hulls);
 * a group is split into its smooth connected parts (faces sharing a corner, normals
@@ -58,7 +58,7 @@ class PatchSettings:
     min_cell_mm: float = 0.3
     tol_mm: float = 0.03  # a piece may stand out of the printed part this much
     back_mm: float = 0.5  # thickness of a piece behind the surface
-    near_mm: float = 1.2  # faces this close to the swept (grown) ridges get pieces
+    near_mm: float = 1.2  # faces this close to the other part's swept geometry get pieces
     poses: int = 360
     ridge_samples: int = 180
     thin_mm: float = 0.01  # a piece that does not fit at the smallest cell: this thick
@@ -439,9 +439,14 @@ def build_driver_patches(
             mech, along_mm, across_mm, clearance_mm, s.poses, s.ridge_samples
         )
         reach = s.near_mm
-    c1 = np.concatenate([p.c1 for p in pair_samples(mech, 360)])
-    c1_pair = np.repeat(np.arange(len(mech["pairs"])), 360)
-    return fit_pieces(mesh, cKDTree(swept), reach, c1, c1_pair, s)
+    return fit_pieces(mesh, cKDTree(swept), reach, *_curve_labels(mech, "c1"), s)
+
+
+def _curve_labels(mech: dict[str, Any], curve: str, n: int = 360) -> tuple[np.ndarray, np.ndarray]:
+    """Every pair's contact curve `curve` ("c1": driver frame, "c2": follower frame) at n
+    samples, and the pair of each sample: a piece is labelled with its nearest one."""
+    pts = np.concatenate([getattr(p, curve) for p in pair_samples(mech, n)])
+    return pts, np.repeat(np.arange(len(mech["pairs"])), n)
 
 
 def fit_pieces(
@@ -501,14 +506,8 @@ def fit_pieces(
     c1_tree = cKDTree(label_points)
     done: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     counts = {"split": 0, "thin": 0, "triangles": 0, "left_out_triangles": 0}
-    level = [faces]
-    first = True
-    while level:
-        if first:
-            groups = [g for fids in level for g in _grid_groups(fids, cen, fn, s.cell_mm)]
-        else:
-            groups = [h for fids in level for h in _bisect(fids, cen, fn)]
-        first = False
+    groups = _grid_groups(faces, cen, fn, s.cell_mm)
+    while groups:
         groups = _components(groups, adjacency, len(mesh.faces))
         pcs = [piece(g) for g in groups]
         ok = fits_all("piece", pcs)
@@ -516,7 +515,7 @@ def fit_pieces(
         done += [pc for pc, o in zip(pcs, ok, strict=True) if o]
         more = [len(g) > 1 and _extent(tri[g]) >= 2 * s.min_cell_mm for g in failed]
         counts["split"] += sum(more)
-        level = [g for g, m in zip(failed, more, strict=True) if m]
+        groups = [h for g, m in zip(failed, more, strict=True) if m for h in _bisect(g, cen, fn)]
         rest = [g for g, m in zip(failed, more, strict=True) if not m]
         thins = [piece(g, thin=True) for g in rest]
         ok = fits_all("piece", thins)
@@ -567,9 +566,7 @@ def build_follower_pieces(
     g = np.linalg.inv(relative_poses(mech, np.arange(poses) / poses))  # driver → follower
     pts = driver_points[:: max(1, len(driver_points) // 20000)]
     swept = (np.einsum("tab,jb->tja", g[:, :3, :3], pts) + g[:, None, :3, 3]).reshape(-1, 3)
-    c2 = np.concatenate([p.c2 for p in pair_samples(mech, 360)])
-    c2_pair = np.repeat(np.arange(len(mech["pairs"])), 360)
-    return fit_pieces(mesh, cKDTree(swept), s.near_mm, c2, c2_pair, s)
+    return fit_pieces(mesh, cKDTree(swept), s.near_mm, *_curve_labels(mech, "c2"), s)
 
 
 def load_part_mesh(out_dir: Path, mech: dict[str, Any], part: str) -> trimesh.Trimesh | None:

@@ -189,14 +189,12 @@ def mjcf_xml(
         for name in meshes:
             path = _visual_mesh((parts_dir.parent / parts[name]).resolve(), name)
             lines.append(f'    <mesh name="{name}_part" file="{path}" scale="{MM} {MM} {MM}"/>')
-        for i, pt in enumerate(patches):
-            lines.append(
-                f'    <mesh name="dp{i}" inertia="shell" vertex="{_f(pt.vertices.ravel() * MM)}"/>'
-            )
-        for i, pt in enumerate(fpatches):
-            lines.append(
-                f'    <mesh name="fp{i}" inertia="shell" vertex="{_f(pt.vertices.ravel() * MM)}"/>'
-            )
+        for prefix, pcs in (("dp", patches), ("fp", fpatches)):
+            lines += [
+                f'    <mesh name="{prefix}{i}" inertia="shell"'
+                f' vertex="{_f(pt.vertices.ravel() * MM)}"/>'
+                for i, pt in enumerate(pcs)
+            ]
         lines.append("  </asset>")
     lines += [
         "  <worldbody>",

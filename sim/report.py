@@ -192,14 +192,23 @@ def write_summary(out: Path, data: dict[str, Any]) -> Path:
     return path
 
 
-__all__ = ["write_plots", "write_series", "summary", "write_summary", "rotation_angle_deg"]
+__all__ = [
+    "against_printed_play",
+    "rotation_angle_deg",
+    "summary",
+    "write_plots",
+    "write_series",
+    "write_summary",
+]
 
 
 def against_printed_play(check_json: Path, runs: list[dict[str, Any]]) -> dict[str, Any] | None:
     """The simulated orientation error against the printed parts' own play
     (`mpcmech check` `results.printed_play`, when OUT/check.json has it): an error within
-    that play is what the print can show too; beyond it, the model's follower went where
-    the printed one cannot (material the contact model leaves out)."""
+    that play is what the print can show too. Beyond it is not proof of a model error:
+    the printed play is the free motion along straight directions from the target pose,
+    and the follower reaches farther along curved paths (`sim.print_overlap` says whether
+    the simulated poses fit the print)."""
     if not check_json.is_file():
         return None
     pp = json.loads(check_json.read_text()).get("results", {}).get("printed_play")
