@@ -100,9 +100,9 @@ class CollisionGeometry:
     pairs: list[PairSamples] = field(repr=False)
     errors: dict[str, Any] = field(default_factory=dict)
     carve_mm: np.ndarray | None = None  # per tile: how far carve_tiles moved it (mm)
-    # Driver pieces from the printed part (sim.driver_patches), used instead of tiles.
+    # Driver pieces from the printed part (sim.part_pieces), used instead of tiles.
     driver_patches: Any = None
-    follower_patches: Any = None  # sim.driver_patches pieces of the printed follower
+    follower_patches: Any = None  # sim.part_pieces pieces of the printed follower
 
 
 def ridge_params(mech: dict[str, Any], clearance_mm: float | None = None) -> RidgeParams:
@@ -412,7 +412,7 @@ def measure_errors(
     if geo.driver_patches is not None:
         out["driver_patches"] = geo.driver_patches.stats | {
             "reference": "the printed driver, parts/driver.stl: every piece lies inside it"
-            " to fit_to_part_tol_mm (sim.driver_patches.PartTest)"
+            " to fit_to_part_tol_mm (sim.part_pieces.PartTest)"
         }
     if geo.follower_patches is not None:
         out["follower_pieces"] = geo.follower_patches.stats | {

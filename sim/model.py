@@ -36,7 +36,7 @@ from sim.collision import (
     measure_errors,
     ridge_params,
 )
-from sim.driver_patches import (
+from sim.part_pieces import (
     build_driver_patches,
     build_follower_pieces,
     load_driver_mesh,
@@ -333,7 +333,7 @@ def build_model(
     """Collision geometry + MJCF + compiled model. `out_dir` = the mechanism directory
     (OUT): its parts/*.stl become visual meshes when present. With `carve` and
     `from_part`, and OUT/parts/driver.stl written by the geometry stage, the driver's
-    contact pieces are cut from the printed part (sim.driver_patches) instead of tiles
+    contact pieces are cut from the printed part (sim.part_pieces) instead of tiles
     on the designed contact curves. With `follower_pieces` and OUT/parts/follower.stl, the
     follower's contact geometry is convex pieces of the printed follower where the driver
     comes near (`build_follower_pieces`) instead of the crest capsules (slower; faithful

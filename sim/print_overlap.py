@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from sim.driver_patches import load_part_mesh
+from sim.part_pieces import load_part_mesh
 from synth.geometry.checks import CheckSettings, interference, may_overlap, solid_tiles
 from synth.geometry.mesh_queries import manifold_of
 from synth.mechanism_io import driver_poses

@@ -232,7 +232,7 @@ def test_driver_pieces_from_the_printed_part_keep_the_clearance(
     assert built.geometry.errors["capsule_fit"]["shrunk"] > 0
 
     # unfitted: every piece taken as it comes, capsules of the full crest radius
-    import sim.driver_patches as dp
+    import sim.part_pieces as dp
 
     monkeypatch.setattr(dp.PartTest, "fits", lambda self, *a: True)
     monkeypatch.setattr(sm, "fit_capsules", lambda caps, mesh: (caps, None))

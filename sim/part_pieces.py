@@ -1,4 +1,6 @@
-"""Driver contact geometry from the printed driver mesh (`OUT/parts/driver.stl`).
+"""Convex collision pieces fitted to a printed part: the driver's contact geometry from
+`OUT/parts/driver.stl` (below), and with `mpcmech sim --printed-follower` the follower's
+from `OUT/parts/follower.stl` (`build_follower_pieces`; the same `fit_pieces`).
 
 The driver is printed carved by the follower's motion. Where the design's contacts
 survive the carve, the groove wall is at the clearance from c1, and tiles built on c1
