@@ -82,3 +82,70 @@ def test_ball_joint_bar_is_held_only_when_walled_on_every_side(cls):
     (escape,) = res["not_held"]
     assert abs(escape["rotation_deg"]) == 20.0
     assert abs(escape["axis"][2]) < 0.99  # not about z, which the walls stop
+
+
+def _slanted_slot(k: float, s_max: float, floor: float):
+    """1R1T: the bar between a wall at −y (gap G) and a wall at +y that leans away as z
+    rises (its face y = W + G + k·(z + 1): gap G at the bar's lower edge), under a
+    ceiling s_max above the bar and over a floor `floor` below it."""
+    x0, x1 = R - H - 1, R + H + 1
+    face = [(x, W + G + k * (z + 1) + dy, z) for x in (x0, x1) for z in (-1.5, 5) for dy in (0, 3)]
+    lean = trimesh.convex.convex_hull(np.array(face))
+    return trimesh.util.concatenate(
+        [
+            _box((x0, -W - G - 3, -5), (x1, -W - G, 5)),
+            lean,
+            _box((x0, -W - G - 3, 1 + s_max), (x1, W + 12, 4)),
+            _box((x0, -W - G - 3, -4), (x1, W + 12, -1 - floor)),
+        ]
+    )
+
+
+def test_sliding_along_a_leaning_wall_reaches_the_corner_no_straight_line_reaches():
+    """The bar can turn (towards +y) by more the higher it slides: free while
+    (R + H) sin θ + W cos θ < W + G + k·s, up to the ceiling s ≤ s_max. The farthest
+    turn is at that corner, which no straight line from the target reaches (each of the
+    12 directions meets the leaning wall or the ceiling first: ≤ 0.95°); sliding along
+    the wall gets there, to within the sliding search's last step."""
+    k, s_max = 0.5, 1.0
+    bar = _box((R - H, -W, -1), (R + H, W, 1))
+    slot = _slanted_slot(k, s_max, floor=0.2)
+    st = PlaySettings()
+    joint = {"center": [0.0, 0.0, 0.0], "axis": [0.0, 0.0, 1.0]}
+    res = free_motion(bar, slot, "1R1T", joint, POSES, POSES, st)
+    th = np.linspace(0, 0.1, 400001)
+    corner = math.degrees(th[(R + H) * np.sin(th) + W * np.cos(th) >= W + G + k * s_max][0])
+    assert res["held_fraction"] == 1.0 and res["not_held"] == []
+    assert res["search"] == "straight + sliding"
+    assert res["rotation_deg_straight"]["max"] < corner - 0.5
+    for got in res["rotation_deg_per_angle"]:
+        assert corner - 1.5 * st.slide_resolution_deg <= got <= corner + 1e-3
+    # the slide: up to the ceiling, down to the floor (straight lines reach both)
+    assert res["translation_mm"]["max"] == pytest.approx(s_max, abs=0.01)
+
+
+def test_sliding_search_off_gives_the_straight_lines_only():
+    bar = _box((R - H, -W, -1), (R + H, W, 1))
+    slot = _slanted_slot(0.5, 1.0, floor=0.2)
+    joint = {"center": [0.0, 0.0, 0.0], "axis": [0.0, 0.0, 1.0]}
+    res = free_motion(bar, slot, "1R1T", joint, POSES, POSES, PlaySettings(slide_starts=0))
+    assert res["search"] == "straight"
+    assert res["rotation_deg"] == res["rotation_deg_straight"]
+
+
+def test_sliding_out_of_a_leaning_slot_is_not_held():
+    """A wall that leans so far (k = 8) that at the ceiling the bar turns past the 20°
+    limit: no straight line gets out (the steepest that misses the wall, 60°, meets the
+    ceiling at ~8.7°), sliding does: not held, and the escape says how."""
+    bar = _box((R - H, -W, -1), (R + H, W, 1))
+    slot = _slanted_slot(8.0, 1.0, floor=0.2)
+    joint = {"center": [0.0, 0.0, 0.0], "axis": [0.0, 0.0, 1.0]}
+    straight = free_motion(
+        bar, slot, "1R1T", joint, POSES[:1], POSES[:1], PlaySettings(slide_starts=0)
+    )
+    assert straight["held_fraction"] == 1.0
+    assert straight["rotation_deg"]["max"] < 10.0
+    res = free_motion(bar, slot, "1R1T", joint, POSES[:1], POSES[:1], PlaySettings())
+    assert res["held_fraction"] == 0.0
+    (escape,) = res["not_held"]
+    assert escape["path"] == "sliding" and escape["rotation_deg"] >= 20.0

@@ -17,9 +17,18 @@ The search marches out along each direction in steps that move no follower point
 than `march_mm` (so that it does not jump over a wall), then bisects the first step that
 touches. A direction still free at the search limit (`limit_deg`, `limit_mm`) means the printed
 parts do not hold the follower there: no form closure from the geometry at that angle.
-The result is the largest rotation (and 1R1T slide) reached over the directions, per
-driver angle — what a printed mechanism can show with no load, whichever way gravity
-and friction push it (directions between the sampled ones can reach a little further).
+
+A straight line is not the only way out: a follower pushed by gravity slides along the
+walls it meets, and reaches farther than any straight direction does (measured on the
+rocker_slide 1R1T: the simulated follower turned 5.45° from the target where the straight
+search stopped at 3.26°, with no overlap with the printed parts). So, from the
+`slide_starts` farthest straight stops of each measure (1R/1R1T rotation, 1R1T slide, 3R
+rotation angle), the search *slides* (`slide_search`): steps of the same bounded size in
+directions up to 85° off the way out, the most direct free one first, halving the step
+when none is free, until it is below `slide_resolution_deg`. Reaching the limit that way also
+means not held. The result is the largest rotation (and 1R1T slide) reached, per driver
+angle — a lower bound of what a printed mechanism can show with no load, whichever way
+gravity and friction push it (the straight-line numbers are kept beside it).
 Lengths mm, angles degrees at the edges, radians inside.
 """
 
@@ -54,6 +63,9 @@ class PlaySettings:
     # cannot step over a wall thinner than the walls the check asks for (1.2 mm) ...
     march_mm: float = 0.5
     resolution_deg: float = 0.01  # ... then bisects the step that first touches
+    slide_starts: int = 1  # sliding searches per measure and driver angle (0: straight only)
+    slide_iterations: int = 400  # bound on the steps of one sliding search
+    slide_resolution_deg: float = 0.05  # its smallest step (a lower bound needs no more)
 
 
 def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -75,6 +87,76 @@ def joint_directions(cls: str, st: PlaySettings) -> np.ndarray:
     dirs = [v for v in itertools.product((-1.0, 0.0, 1.0), repeat=3) if sum(map(abs, v)) in (1, 3)]
     d = np.asarray(dirs)
     return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+# off the way out, most direct first; in 3-D fewer angles, six ways around each. Not 90°:
+# a step along a wall square to the way out keeps the measure, and such steps (tried:
+# allowed for up to 10 in a row) walked to and fro, at 1.5-3x the cost, for no gain on
+# the rocker_slide 1R1T
+_SLIDE_DEG_2D = (0.0, 20.0, 40.0, 60.0, 75.0, 85.0)
+_SLIDE_DEG_3D = (0.0, 30.0, 60.0, 85.0)
+
+
+def slide_directions(g: np.ndarray) -> np.ndarray:
+    """Unit directions that make the angles `_SLIDE_DEG_2D` / `_3D` with the unit vector
+    `g` (in that order): in 2-D the two directions at each angle, in 3-D six around `g`."""
+    out = []
+    if len(g) == 2:
+        for a in np.radians(_SLIDE_DEG_2D):
+            for sgn in ((1.0,) if a == 0 else (1.0, -1.0)):
+                c, s = math.cos(a), sgn * math.sin(a)
+                out.append([c * g[0] - s * g[1], s * g[0] + c * g[1]])
+        return np.asarray(out)
+    e = np.eye(3)[int(np.argmin(np.abs(g)))]
+    u = np.cross(g, e)
+    u /= np.linalg.norm(u)
+    w = np.cross(g, u)
+    for a in np.radians(_SLIDE_DEG_3D):
+        phis = (0.0,) if a == 0 else np.arange(6) * (math.pi / 3)
+        for phi in phis:
+            out.append(
+                math.cos(a) * g + math.sin(a) * (math.cos(phi) * u + math.sin(phi) * w)
+            )
+    return np.asarray(out)
+
+
+def slide_search(
+    q0: np.ndarray,
+    free: Any,
+    measure: Any,
+    gradient: Any,
+    step: float,
+    resolution: float,
+    limit: float,
+    iterations: int,
+) -> tuple[np.ndarray, bool]:
+    """From the free joint-space point `q0`, climb `measure(q)` over free points: each
+    step of length `step` (halved when no direction is free, until it is below
+    `resolution`; doubled again, up to `step`, after a free one) goes the way the last
+    step went if that is free and increases the measure, else the most direct free way of
+    `slide_directions(gradient(q))` that does. Returns the point reached and whether the
+    measure got to `limit` (the follower is not held)."""
+    q, h = np.asarray(q0, float), float(step)
+    last: np.ndarray | None = None  # the way the last step went: along a wall, it goes on
+    for _ in range(iterations):
+        if measure(q) >= limit:
+            return q, True
+        m0 = measure(q)
+        ways = slide_directions(gradient(q))
+        if last is not None:
+            ways = np.concatenate([last[None], ways])
+        for u in ways:
+            cand = q + h * u
+            if measure(cand) > m0 + 1e-9 and free(cand):
+                q, last = cand, u
+                h = min(2.0 * h, step)
+                break
+        else:
+            last = None
+            h *= 0.5
+            if h < resolution:
+                break
+    return q, bool(measure(q) >= limit)
 
 
 def _displacement(
@@ -215,8 +297,36 @@ def free_motion(
                 }
             )
 
+    # the sliding search (module doc), in joint coordinates q = step · direction: per
+    # measure, (|q| → the measure, its way out, its limit in step units)
+    measures: list[tuple[Any, Any, float]] = []
+    if cls == "1R1T":
+        slide_lim = st.limit_mm / st.slide_per_deg_mm
+        measures = [
+            (lambda q: abs(q[1]), lambda q: np.array([0.0, math.copysign(1, q[1])]), st.limit_deg),
+            (lambda q: abs(q[0]), lambda q: np.array([math.copysign(1, q[0]), 0.0]), slide_lim),
+        ]
+        h_slide = st.march_mm / (st.slide_per_deg_mm + per_deg)
+    elif cls == "3R":
+        measures = [
+            (lambda q: float(np.linalg.norm(q)), lambda q: q / np.linalg.norm(q), st.limit_deg)
+        ]
+        h_slide = st.march_mm / per_deg
+
+    def free_at(q: np.ndarray, pose: np.ndarray) -> bool:
+        size = float(np.linalg.norm(q))
+        if size == 0.0:
+            return not touches(pose)
+        m, r_deg, sl_mm = _displacement(cls, joint, q / size, size, st)
+        # the search box, a little past the limits (reaching a limit is "not held")
+        if abs(r_deg) > st.limit_deg + 1.0 or abs(sl_mm) > st.limit_mm + 0.5:
+            return False
+        return not touches(m @ pose)
+
     rot = np.zeros(n)
     slide = np.zeros(n)
+    rot_straight = np.zeros(n)
+    slide_straight = np.zeros(n)
     held = np.ones(n, bool)
     touching = np.zeros(n, bool)
     escapes: list[dict[str, Any]] = []  # per angle not held: the first free direction
@@ -225,6 +335,7 @@ def free_motion(
         if touches(m2[j]):  # parts already meet at the target pose (see interference)
             touching[j] = True
             continue
+        reached: list[np.ndarray] = []
         for d, step in zip(dirs, steps, strict=True):
             s_free = first_touch(m2[j], d, float(step), j)
             if s_free is None:
@@ -233,18 +344,53 @@ def free_motion(
                     escapes.append(_escape(cls, t[j], d, r_lim, s_lim))
                 held[j] = False
                 continue
+            reached.append(s_free * d)
             _, r_free, sl_free = _displacement(cls, joint, d, s_free, st)
             rot[j] = max(rot[j], abs(r_free))
             slide[j] = max(slide[j], abs(sl_free))
+        rot_straight[j], slide_straight[j] = rot[j], slide[j]
+        if not held[j] or not reached or st.slide_starts <= 0:
+            continue
+        for measure, way_out, lim in measures:
+            order = sorted(reached, key=measure, reverse=True)[: st.slide_starts]
+            for q0 in order:
+                if measure(q0) <= 0.0:
+                    continue
+                q, escaped = slide_search(
+                    q0,
+                    lambda q, pose=m2[j]: free_at(q, pose),
+                    measure,
+                    way_out,
+                    min(h_slide, lim),
+                    st.slide_resolution_deg,
+                    lim,
+                    st.slide_iterations,
+                )
+                size = float(np.linalg.norm(q))
+                _, r_q, sl_q = _displacement(cls, joint, q / size, size, st)
+                # out to a limit of either measure on the way: not held either
+                escaped |= abs(r_q) >= st.limit_deg or abs(sl_q) >= st.limit_mm
+                if escaped:
+                    if held[j]:
+                        esc = _escape(cls, t[j], q / size, r_q, sl_q)
+                        escapes.append(esc | {"path": "sliding"})
+                    held[j] = False
+                    break
+                rot[j] = max(rot[j], abs(r_q))
+                slide[j] = max(slide[j], abs(sl_q))
+            if not held[j]:
+                break
     ok = held & ~touching
     out: dict[str, Any] = {
         "angles": n,
         "directions": len(dirs),
+        "search": "straight + sliding" if measures and st.slide_starts > 0 else "straight",
         "held_fraction": float(held.mean()),
         "not_held": escapes,
         "touching_at_target_fraction": float(touching.mean()),
         "limit_deg": st.limit_deg,
         "rotation_deg": _stats(rot[ok]),
+        "rotation_deg_straight": _stats(rot_straight[ok]),
         "worst_driver_angle_deg": round(360.0 * float(t[int(np.argmax(np.where(ok, rot, -1)))]), 2)
         if ok.any()
         else None,
@@ -254,6 +400,7 @@ def free_motion(
     }
     if cls == "1R1T":
         out["translation_mm"] = _stats(slide[ok])
+        out["translation_mm_straight"] = _stats(slide_straight[ok])
         out["limit_mm"] = st.limit_mm
     if c2_tree is not None:
         out["stops"] = n_stops
