@@ -8,6 +8,7 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -55,11 +56,20 @@ def _gravity(spec: str) -> tuple[float, float, float]:
     help="use the designed contact surfaces, not the driver carved by the ridge",
 )
 @click.option(
+    "--follower-model",
+    type=click.Choice(["auto", "capsules", "printed"]),
+    default="auto",
+    show_default=True,
+    help="the follower's contact geometry: capsules on the ridges' crests (fast), or the "
+    "whole printed follower where the driver comes near (convex pieces of "
+    "parts/follower.stl; faithful where the follower strays from its target, 3-8x slower); "
+    "auto: capsules, and the runs again with the printed follower if the printed parts at "
+    "the capsule model's poses overlap",
+)
+@click.option(
     "--printed-follower",
     is_flag=True,
-    help="model the whole printed follower where the driver comes near (convex pieces of "
-    "parts/follower.stl), not only the ridges' crests: faithful where the follower strays "
-    "from its target, 3-8x slower",
+    help="the same as --follower-model printed",
 )
 @click.option("--viewer", is_flag=True, help="open MuJoCo's passive viewer (needs a display)")
 @click.option("--quiet", is_flag=True, help="no progress output")
@@ -72,6 +82,7 @@ def sim_command(
     friction: float,
     clearance: float | None,
     designed: bool,
+    follower_model: str,
     printed_follower: bool,
     viewer: bool,
     quiet: bool,
@@ -95,45 +106,80 @@ def sim_command(
         if show:
             click.echo(msg, err=True)
 
-    say("building the collision geometry and MJCF …")
+    if printed_follower:
+        follower_model = "printed"
     params = ridge_params(mech, clearance)
     physics = replace(PhysicsParams(), friction=friction)
-    built = build_model(
-        mech,
-        out,
-        params=params,
-        physics=physics,
-        carve=not designed,
-        follower_pieces=printed_follower,
-    )
+    settings = RunSettings(periods=periods, rpm=rpm)
     sim_dir = out / "sim"
     sim_dir.mkdir(parents=True, exist_ok=True)
-    (sim_dir / "mechanism.xml").write_text(built.xml)
-    source = (
-        "pieces of the printed driver (parts/driver.stl)"
-        if built.geometry.driver_patches is not None
-        else "tiles on the designed contact curves"
-    )
-    say(f"model: {built.model.ngeom} geoms ({source}), built in {built.build_seconds:.1f} s")
-    settings = RunSettings(periods=periods, rpm=rpm)
-    runs = []
-    for g in gravities:
-        last = [0.0]
 
-        def progress(frac: float, g=g, last=last) -> None:
-            if show and frac - last[0] >= 0.05:
-                last[0] = frac
-                click.echo(f"\r  g={g}: {100 * frac:5.1f} %", err=True, nl=False)
-
-        r = run_check(built, g, settings, progress)
-        if show:
-            click.echo("", err=True)
+    def simulate(follower_pieces: bool) -> tuple[Any, list[dict[str, Any]], Any]:
+        """Build the model, run every gravity, pose the printed parts at the runs' poses."""
         say(
-            f"  g={g}: {'pass' if r['pass'] else 'FAIL'}, max orientation error"
-            f" {r['max_orientation_error_deg']:.3f}°, translation"
-            f" {r['max_translation_error_mm']:.3f} mm, RTF {r['real_time_factor']:.2f}"
+            "building the collision geometry and MJCF"
+            + (" (the printed follower) …" if follower_pieces else " …")
         )
-        runs.append(r)
+        built = build_model(
+            mech,
+            out,
+            params=params,
+            physics=physics,
+            carve=not designed,
+            follower_pieces=follower_pieces,
+        )
+        source = (
+            "pieces of the printed driver (parts/driver.stl)"
+            if built.geometry.driver_patches is not None
+            else "tiles on the designed contact curves"
+        )
+        say(f"model: {built.model.ngeom} geoms ({source}), built in {built.build_seconds:.1f} s")
+        runs = []
+        for g in gravities:
+            last = [0.0]
+
+            def progress(frac: float, g=g, last=last) -> None:
+                if show and frac - last[0] >= 0.05:
+                    last[0] = frac
+                    click.echo(f"\r  g={g}: {100 * frac:5.1f} %", err=True, nl=False)
+
+            r = run_check(built, g, settings, progress)
+            if show:
+                click.echo("", err=True)
+            say(
+                f"  g={g}: {'pass' if r['pass'] else 'FAIL'}, max orientation error"
+                f" {r['max_orientation_error_deg']:.3f}°, translation"
+                f" {r['max_translation_error_mm']:.3f} mm, RTF {r['real_time_factor']:.2f}"
+            )
+            runs.append(r)
+        overlap = print_overlap(mech, out, runs)
+        for r in (overlap or {}).get("runs", []):
+            say(
+                f"  g={tuple(r['gravity'])}: the printed parts at the simulated poses overlap by"
+                f" at most {r['max_mm3']:.3f} mm³ (limit {OVERLAP_LIMIT_MM3} mm³;"
+                f" {r['samples_crossing']} of {r['samples']} samples cross,"
+                f" {r['volumes_computed']} measured)"
+            )
+        return built, runs, overlap
+
+    built, runs, overlap = simulate(follower_model == "printed")
+    capsule_runs = None
+    if follower_model == "auto" and left_the_print(overlap):
+        # the capsules let the follower into material the print has: what the run shows
+        # beyond that angle is not the print's. The printed follower's pieces are what the
+        # print has; run again with them and report those runs (the capsule runs' overlap
+        # is kept in the summary).
+        capsule_runs = {
+            "print_overlap": overlap,
+            "runs": [
+                {k: r[k] for k in ("gravity", "pass", "max_orientation_error_deg", "failures")}
+                for r in runs
+            ],
+        }
+        say("the capsule model left the printed parts: again with the printed follower")
+        built, runs, overlap = simulate(True)
+    used_printed = built.geometry.follower_patches is not None
+    (sim_dir / "mechanism.xml").write_text(built.xml)
     if viewer:
         _view(built, gravities[0], settings, say)
     geo_info = summary_dict(built.geometry)
@@ -172,14 +218,7 @@ def sim_command(
             "note: with only the contacts the carve leaves (synthesis metrics.carved), form"
             f" closure holds for {100 * synth_carved['E_valiTime']:.1f} % of the period"
         )
-    overlap = print_overlap(mech, out, runs)
     for r in (overlap or {}).get("runs", []):
-        say(
-            f"  g={tuple(r['gravity'])}: the printed parts at the simulated poses overlap by"
-            f" at most {r['max_mm3']:.3f} mm³ (limit {OVERLAP_LIMIT_MM3} mm³;"
-            f" {r['samples_crossing']} of {r['samples']} samples cross,"
-            f" {r['volumes_computed']} measured)"
-        )
         if r["first_over_limit_at_driver_angle_deg"] is not None:
             geo_fail.append(
                 "collision model: from driver angle"
@@ -190,7 +229,7 @@ def sim_command(
                 f" g={tuple(r['gravity'])}, limit {OVERLAP_LIMIT_MM3} mm³): the model lets the"
                 " follower into material the print has, so the run is not the print's beyond"
                 " that angle"
-                + ("" if printed_follower else " (--printed-follower models the whole follower)")
+                + ("" if used_printed else " (--follower-model printed models the whole follower)")
             )
     vs_print = against_printed_play(out / "check.json", runs)
     for r in (vs_print or {}).get("runs", []):
@@ -221,6 +260,12 @@ def sim_command(
             "clearance_backlash": clearance_backlash(mech, params.clearance_mm),
             "printed_play": vs_print,
             "print_overlap": overlap,
+            "follower_model": {
+                "asked": follower_model,
+                "used": "printed follower" if used_printed else "capsules",
+                # auto: the capsule runs that left the print, before the printed-follower runs
+                "capsule_runs_left_the_print": capsule_runs,
+            },
             "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         },
     )
@@ -236,6 +281,15 @@ def sim_command(
         )
     if not data["pass"]:
         raise CheckFailed("sim: " + data["failures"][0])
+
+
+def left_the_print(overlap: dict[str, Any] | None) -> bool:
+    """Whether a `sim.print_overlap` result has a run whose printed parts, posed where the
+    model put them, overlap over the limit at some driver angle."""
+    return any(
+        r.get("first_over_limit_at_driver_angle_deg") is not None
+        for r in (overlap or {}).get("runs", [])
+    )
 
 
 def _view(built, gravity, settings, say) -> None:

@@ -128,6 +128,10 @@ def test_cli_report(cli_run: tuple[int, dict, str], mech_dir: Path) -> None:
         assert (mech_dir / "sim" / png).stat().st_size > 1000
     errors = summary["collision_geometry"]["errors"]
     assert errors["capsules"]["p95_abs_mm"] <= 0.05
+    # the follower model: auto keeps the capsules unless their runs left the printed parts
+    fm = summary["follower_model"]
+    assert fm["asked"] == "auto"
+    assert (fm["used"] == "printed follower") == (fm["capsule_runs_left_the_print"] is not None)
     # the exit code follows the verdict, and a failure is named in one line
     assert rc == (0 if summary["pass"] else 3), err
     if rc == 3:
@@ -246,6 +250,7 @@ def test_printed_parts_at_the_simulated_poses(built_from_parts) -> None:
     model keeps the follower out of the print's material (soft contacts: a little
     overlap, under the check's 0.5 mm³); the same run with the follower moved 1 mm is
     found overlapping by more, at the driver angle of a recorded sample."""
+    from sim.cli import left_the_print
     from sim.print_overlap import OVERLAP_LIMIT_MM3, print_overlap
     from sim.run import RunSettings, run_check
 
@@ -258,12 +263,17 @@ def test_printed_parts_at_the_simulated_poses(built_from_parts) -> None:
     assert r["volumes_computed"] == min(r["samples_crossing"], rep["max_volumes"])
     assert r["first_over_limit_at_driver_angle_deg"] is None
     assert r["max_mm3"] <= OVERLAP_LIMIT_MM3, r
+    # `mpcmech sim` (--follower-model auto) keeps this run: the capsules kept to the print
+    assert not left_the_print(rep)
 
     moved = dict(run, _arrays=dict(run["_arrays"]))
     pose = np.array(run["_arrays"]["sim_pose"])
     pose[:, 0, 3] += 1.0
     moved["_arrays"]["sim_pose"] = pose
-    bad = print_overlap(mech, out, [moved])["runs"][0]
+    bad_rep = print_overlap(mech, out, [moved])
+    # ... and runs a moved one again with the printed follower
+    assert left_the_print(bad_rep) and left_the_print({"runs": [r, *bad_rep["runs"]]})
+    bad = bad_rep["runs"][0]
     assert bad["max_mm3"] > OVERLAP_LIMIT_MM3 and bad["computed_over_limit"] > 0
     angles = np.degrees(run["_arrays"]["phi"])
     assert np.min(np.abs(angles - bad["max_at_driver_angle_deg"])) < 1e-9
