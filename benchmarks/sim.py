@@ -1,10 +1,12 @@
 """Benchmark of the physics check: model build time and real-time factor at 10 rpm.
 
-    python benchmarks/sim.py OUT [OUT ...]
+    python benchmarks/sim.py [--printed-follower] OUT [OUT ...]
 
 For each mechanism directory: collision geometry + carving + error measurement + MJCF
 compile times, then one driver period at 10 rpm in gravity −z on one core, driven on
 through a jam (stop_on_jam=False) so the step cost is measured over the whole period.
+The follower is the crest capsules, or with `--printed-follower` the printed follower's
+pieces (the model `mpcmech sim` switches to when the capsule runs leave the print).
 """
 
 from __future__ import annotations
@@ -25,15 +27,16 @@ from sim.run import RunSettings, run_check  # noqa: E402
 from synth.mechanism_io import load_mechanism  # noqa: E402
 
 
-def bench(out: Path) -> dict:
+def bench(out: Path, printed_follower: bool = False) -> dict:
     mech = load_mechanism(out)
     t0 = time.perf_counter()
-    built = build_model(mech, out)
+    built = build_model(mech, out, follower_pieces=printed_follower)
     build_s = time.perf_counter() - t0
     res = run_check(built, (0.0, 0.0, -9.81), RunSettings(periods=1, rpm=10.0, stop_on_jam=False))
     return {
         "mechanism": str(out),
         "class": mech["class"],
+        "follower_model": "printed follower" if printed_follower else "capsules",
         "K": len(mech["pairs"]),
         "ngeom": int(built.model.ngeom),
         "build_s": build_s,
@@ -50,11 +53,13 @@ def main(argv: list[str]) -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     print(f"# {when}, {platform.machine()}, {os.cpu_count()} cores")
-    for arg in argv:
-        r = bench(Path(arg))
+    printed = "--printed-follower" in argv
+    for arg in (a for a in argv if a != "--printed-follower"):
+        r = bench(Path(arg), printed)
         print(json.dumps(r))
         print(
-            f"{r['class']:5s} K={r['K']} geoms={r['ngeom']:5d} build {r['build_s']:6.1f} s"
+            f"{r['class']:5s} {r['follower_model']} K={r['K']} geoms={r['ngeom']:5d}"
+            f" build {r['build_s']:6.1f} s"
             f"  RTF {r['real_time_factor']:5.2f}  ({r['us_per_step']:.0f} µs/step)"
         )
 
