@@ -409,6 +409,37 @@ def test_closed_void_is_filled_and_not_counted_as_a_body():
     assert rep.results["integrity"]["part"]["bodies"] == 2 and rep.failures
 
 
+def test_a_driver_cut_in_two_says_which_body_the_servo_drives():
+    """`checks.integrity` with the flange point: of two bodies the one holding it is
+    driven; when the other holds more, the failure says that much is not driven."""
+    import manifold3d as m3
+
+    from synth.geometry import checks, export
+
+    small = m3.Manifold.cube((4.0, 4.0, 4.0), True)  # the flange side, 64 mm³
+    big = m3.Manifold.cube((10.0, 10.0, 10.0), True).translate((20.0, 0.0, 0.0))
+    two = export.to_trimesh(small + big)
+    rep = checks.Report()
+    checks.integrity("driver", two, rep, driven_at=np.zeros(3))
+    r = rep.results["integrity"]["driver"]
+    assert r["driven_body_mm3"] == pytest.approx(64.0)
+    assert r["not_driven_mm3"] == pytest.approx(1000.0)
+    (fail,) = rep.failures
+    assert "the servo's flange is on a body of 64 mm³" in fail.message
+    assert "1e+03 mm³ of the part is not driven" in fail.message
+    assert fail.location == pytest.approx([0.0, 0.0, 0.0])
+    # the flange in the big body: two bodies still fail, but nothing big is undriven
+    rep = checks.Report()
+    checks.integrity("driver", two, rep, driven_at=np.array([20.0, 0.0, 0.0]))
+    assert rep.results["integrity"]["driver"]["not_driven_mm3"] == pytest.approx(64.0)
+    (fail,) = rep.failures
+    assert "not driven" not in fail.message
+    # parts.reattach_pieces joins pieces to the body holding the flange point
+    from synth.geometry.parts import _holds
+
+    assert _holds(small, np.zeros(3)) and not _holds(big, np.zeros(3))
+
+
 def test_free_shreds_without_a_contact_are_dropped_and_others_kept():
     from synth.geometry import export
 

@@ -110,10 +110,19 @@ def _transform(man: m3.Manifold, mat: np.ndarray) -> m3.Manifold:
     return man.transform(np.asarray(mat, float)[:3, :4])
 
 
-def integrity(name: str, mesh: trimesh.Trimesh, rep: Report, why_apart: str = "") -> None:
+def integrity(
+    name: str,
+    mesh: trimesh.Trimesh,
+    rep: Report,
+    why_apart: str = "",
+    driven_at: np.ndarray | None = None,
+) -> None:
     """Watertight, consistently wound, positive volume, one connected body. A shell wound
     inward (negative volume) is the wall of a closed void in a body, not a body: voids are
-    counted and reported (`cavities`), and do not fail the check."""
+    counted and reported (`cavities`), and do not fail the check. `driven_at` (part frame,
+    mm): a point in the material the servo drives (the driver's flange); with more than
+    one body, the one nearest to it is the driven one, and what the others hold is
+    reported as not driven (the carve can cut the hub itself: figure_eight_3r)."""
     with np.errstate(all="ignore"):  # zero-volume fragments: trimesh divides by 0
         shells = mesh.split(only_watertight=False)
         vols = [float(p.volume) for p in shells]
@@ -139,13 +148,41 @@ def integrity(name: str, mesh: trimesh.Trimesh, rep: Report, why_apart: str = ""
         with np.errstate(all="ignore"):
             small = min(split, key=lambda p: abs(p.volume))
             where = small.bounds.mean(axis=0)
+        driven = ""
+        if driven_at is not None:
+            p = np.asarray(driven_at, float).reshape(1, 3)
+            dist = [float(b.nearest.on_surface(p)[1][0]) for b in split]
+            inside = [bool(b.contains(p)[0]) for b in split]
+            i = int(np.argmin([0.0 if c else d for c, d in zip(inside, dist, strict=True)]))
+            v_driven = float(split[i].volume)
+            v_rest = float(sum(b.volume for j, b in enumerate(split) if j != i))
+            r["driven_body_mm3"] = v_driven
+            r["not_driven_mm3"] = v_rest
+            if v_rest > v_driven:
+                where = split[i].bounds.mean(axis=0)
+                driven = (
+                    f"; the servo's flange is on a body of {v_driven:.3g} mm³ (here): the other"
+                    f" {v_rest:.3g} mm³ of the part is not driven"
+                )
         rep.fail(
             "integrity",
             name,
             None,
             where,
-            f"{bodies} separate bodies (smallest {abs(small.volume):.3g} mm³ here){why_apart}",
+            f"{bodies} separate bodies (smallest {abs(small.volume):.3g} mm³"
+            f"{'' if driven else ' here'}){driven}{why_apart}",
         )
+
+
+def _flange_point(geo: dict[str, Any]) -> np.ndarray | None:
+    """A point in the driver's flange (driver frame): on the axis, above the horn's bore
+    (`geometry.hub`, `geometry.horn`), or None for parts built before they were recorded."""
+    hub, horn = geo.get("hub"), geo.get("horn")
+    if not hub or not horn or "flange_z_mm" not in hub:
+        return None
+    depth = float(horn.get("bore_depth", 0.0))
+    t = float(horn.get("flange_t", 0.0))
+    return np.array([0.0, 0.0, float(hub["flange_z_mm"]) + 0.5 * (depth + t)])
 
 
 def _why_apart(mech: dict[str, Any]) -> str:
@@ -568,7 +605,10 @@ def _run_checks(
     clearance = float(geo.get("clearance_mm", 0.2))
     t0 = time.perf_counter()
     for k, m in meshes.items():
-        integrity(k, m, rep, _why_apart(mech) if k == "driver" else "")
+        if k == "driver":
+            integrity(k, m, rep, _why_apart(mech), _flange_point(geo))
+        else:
+            integrity(k, m, rep)
     rep.timings["integrity_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     for k, m in meshes.items():

@@ -1246,6 +1246,12 @@ def _contact_samples(
     return out
 
 
+def _holds(man: m3.Manifold, p: np.ndarray, size_mm: float = 0.2) -> bool:
+    """Whether the point `p` is in `man`'s material (a small cube there meets it)."""
+    cube = m3.Manifold.cube((size_mm,) * 3, True).translate(tuple(float(x) for x in p))
+    return (man ^ cube).volume() > 0.0
+
+
 def reattach_pieces(
     driver: m3.Manifold,
     mech: dict[str, Any],
@@ -1256,6 +1262,7 @@ def reattach_pieces(
     poses: int = SWEPT_POSES,
     attempts: int = 4,
     swept: SweptBody | None = None,
+    driven_at: np.ndarray | None = None,
 ) -> tuple[m3.Manifold, list[dict[str, Any]]]:
     """Join the band pieces the carve cut off, where they carry designed contacts, back to
     the body with one more link each. `choose_links` decides where bands are cut from a
@@ -1266,13 +1273,19 @@ def reattach_pieces(
     swept follower as in `choose_links`; the least hit one is built, carved on its own by
     the follower's sweep near it (`carve_cutter` on the link's fill points), and kept if
     the piece is then part of the main body (else the next of `attempts` is tried).
-    Pieces without contacts are left to `export.drop_free_shreds`. Returns the driver and
-    a report per piece."""
+    Pieces without contacts are left to `export.drop_free_shreds`. The body the others
+    are joined to is the one the servo drives, the one holding `driven_at` (a point in
+    the flange), else the largest: on figure_eight_3r the follower's sweep cut the hub
+    itself, and the largest body (the cup with most bands, 70 953 mm³) was the one off the
+    servo. Returns the driver and a report per piece."""
     comps = driver.decompose()
     if len(comps) <= 1:
         return driver, []
     vols = np.array([c.volume() for c in comps])
     main = int(np.argmax(vols))
+    if driven_at is not None:
+        at = [i for i, c in enumerate(comps) if _holds(c, driven_at)]
+        main = at[0] if at else main
     reach = prm.clearance_mm + 0.05
     zmin, zmax = hub_z_range(pairs, prm)
     w = prm.spoke_width_mm / 2
@@ -1293,7 +1306,19 @@ def reattach_pieces(
                     cands.append(("spoke", k, i, z_axis, spoke_points(pairs[k], i, z_axis, prm)))
                 if cup is not None:
                     cands.append(("arm", k, i, float("nan"), arm_points(pairs[k], i, cup, prm)))
-        per = link_hits(swept, [c[4] for c in cands])
+        # a link joins only if its other end (on the axis, or in the cup's wall: its first
+        # four points) is in the main body: the hub or the cup can be on either side of a
+        # cut (figure_eight_3r: the cup, off the servo, came with the piece)
+        ends: dict[tuple[float, ...], bool] = {}
+
+        def reaches_main(pts: np.ndarray, ends=ends) -> bool:
+            key = tuple(np.round(pts[:4].mean(axis=0), 3))
+            if key not in ends:
+                ends[key] = _holds(comps[main], np.asarray(key))
+            return ends[key]
+
+        cands = [c for c in cands if reaches_main(c[4])]
+        per = link_hits(swept, [c[4] for c in cands]) if cands else []
         entry: dict[str, Any] = {
             "piece_mm3": float(vols[ic]),
             "contact_samples": int(sum(len(idx) for _, idx in carried)),
@@ -1310,7 +1335,9 @@ def reattach_pieces(
             link = m3.Manifold.batch_boolean([hull(pts), *cutters], m3.OpType.Subtract)
             trial = union([out, link])
             parts = trial.decompose()
-            body = parts[int(np.argmax([c.volume() for c in parts]))]
+            # the trial's body that holds the main one (its largest, if main is the largest)
+            with_main = [c for c in parts if (c ^ comps[main]).volume() > 0.5 * vols[main]]
+            body = with_main[0] if with_main else parts[int(np.argmax([c.volume() for c in parts]))]
             joined = (comp ^ body).volume() > 0.5 * vols[ic]
             entry["tried"].append({
                 "kind": kind, "band": k, "sample": i,
@@ -1595,7 +1622,11 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     timings["carve_s"] = time.perf_counter() - t2
     timings["carve_pieces"] = carve_info["pieces"]
     t4 = time.perf_counter()
-    driver, reattached = reattach_pieces(driver, mech, pairs, plan.carve, prm, cup, swept=swept)
+    # the servo drives the flange: a point in it, above the horn's bore
+    at_flange = np.array([0.0, 0.0, z_flange + 0.5 * (hp["bore_depth"] + hp["flange_t"])])
+    driver, reattached = reattach_pieces(
+        driver, mech, pairs, plan.carve, prm, cup, swept=swept, driven_at=at_flange
+    )
     timings["reattach_s"] = time.perf_counter() - t4
 
     # support: base plate, follower pillar with pin / post+ball, driver pillar + servo mount
