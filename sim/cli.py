@@ -20,6 +20,9 @@ DEFAULT_GRAVITIES: tuple[tuple[float, float, float], ...] = (
     (0.0, 0.0, 9.81),  # upside down
 )
 GEOMETRY_TOL_MM = 0.05  # collision geometry vs the parts, near the contacts
+# more of the printed driver than this off the servo's body: the one-body model is not
+# the print (a shred of a few mm³ the carve leaves does not change the motion)
+UNDRIVEN_LIMIT = 0.01
 
 
 def _gravity(spec: str) -> tuple[float, float, float]:
@@ -94,7 +97,13 @@ def sim_command(
     from sim.collision import clearance_backlash, ridge_params, summary_dict
     from sim.model import PhysicsParams, build_model, model_summary
     from sim.print_overlap import OVERLAP_LIMIT_MM3, print_overlap
-    from sim.report import against_printed_play, summary, write_plots, write_summary
+    from sim.report import (
+        against_printed_play,
+        summary,
+        undriven_driver,
+        write_plots,
+        write_summary,
+    )
     from sim.run import RunSettings, run_check
     from synth.mechanism_io import load_mechanism
 
@@ -184,6 +193,16 @@ def sim_command(
         _view(built, gravities[0], settings, say)
     geo_info = summary_dict(built.geometry)
     geo_fail = []
+    undriven = undriven_driver(out / "check.json")
+    if undriven and undriven["not_driven_fraction"] > UNDRIVEN_LIMIT:
+        geo_fail.append(
+            f"print: the printed driver is in {undriven['bodies']} bodies and the servo's"
+            f" flange is on one of {undriven['driven_mm3']:.0f} mm³;"
+            f" {undriven['not_driven_mm3']:.0f} mm³"
+            f" ({100 * undriven['not_driven_fraction']:.0f} %) is not connected to it"
+            " (check.json integrity), but the model turns the whole part: the run is not"
+            " the print's"
+        )
     err = built.geometry.errors
     phantom = err.get("phantom_at_targets")
     if phantom and phantom["max_depth_mm"] > GEOMETRY_TOL_MM:
@@ -260,6 +279,7 @@ def sim_command(
             "clearance_backlash": clearance_backlash(mech, params.clearance_mm),
             "printed_play": vs_print,
             "print_overlap": overlap,
+            "printed_driver_bodies": undriven,
             "follower_model": {
                 "asked": follower_model,
                 "used": "printed follower" if used_printed else "capsules",

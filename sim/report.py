@@ -202,13 +202,32 @@ __all__ = [
 ]
 
 
+def undriven_driver(check_json: Path) -> dict[str, Any] | None:
+    """From `mpcmech check` (OUT/check.json `results.integrity.driver`): when the printed
+    driver is in more than one body, how much of it is on the body the servo's flange is
+    on and how much is not (the model turns the whole part as one body). None when
+    check.json is missing or the driver is one body."""
+    if not check_json.is_file():
+        return None
+    d = json.loads(check_json.read_text()).get("results", {}).get("integrity", {}).get("driver")
+    if not d or d.get("bodies", 1) <= 1 or "not_driven_mm3" not in d:
+        return None
+    total = d["driven_body_mm3"] + d["not_driven_mm3"]
+    return {
+        "bodies": d["bodies"],
+        "driven_mm3": d["driven_body_mm3"],
+        "not_driven_mm3": d["not_driven_mm3"],
+        "not_driven_fraction": d["not_driven_mm3"] / total if total > 0 else 0.0,
+    }
+
+
 def against_printed_play(check_json: Path, runs: list[dict[str, Any]]) -> dict[str, Any] | None:
     """The simulated orientation error against the printed parts' own play
     (`mpcmech check` `results.printed_play`, when OUT/check.json has it): an error within
     that play is what the print can show too. Beyond it is not proof of a model error:
-    the printed play is the free motion along straight directions from the target pose,
-    and the follower reaches farther along curved paths (`sim.print_overlap` says whether
-    the simulated poses fit the print)."""
+    the printed play is a lower bound (straight out from the target pose, then sliding
+    along the walls from the farthest stop), and the follower can reach farther
+    (`sim.print_overlap` says whether the simulated poses fit the print)."""
     if not check_json.is_file():
         return None
     pp = json.loads(check_json.read_text()).get("results", {}).get("printed_play")

@@ -337,3 +337,23 @@ def test_error_is_compared_with_the_printed_play_at_the_same_driver_angle(tmp_pa
     assert r["max_beyond_printed_play_deg"] == pytest.approx(0.5)
     assert r["fraction_within_printed_play"] == pytest.approx(1 - 4 / phi.size)
     assert against_printed_play(tmp_path / "missing.json", [run]) is None
+
+
+def test_a_printed_driver_in_two_bodies_is_reported(tmp_path: Path) -> None:
+    """sim.report.undriven_driver reads check.json's integrity: a driver in two bodies
+    with most of it off the servo's flange is reported with the fraction; one body, or a
+    check.json from before the driven body was recorded, is not."""
+    from sim.report import undriven_driver
+
+    def write(driver: dict) -> Path:
+        f = tmp_path / "check.json"
+        f.write_text(json.dumps({"results": {"integrity": {"driver": driver}}}))
+        return f
+
+    cut = write({"bodies": 2, "driven_body_mm3": 4377.3, "not_driven_mm3": 71686.5})
+    r = undriven_driver(cut)
+    assert r is not None and r["bodies"] == 2
+    assert r["not_driven_fraction"] == pytest.approx(71686.5 / (4377.3 + 71686.5))
+    assert undriven_driver(write({"bodies": 1})) is None
+    assert undriven_driver(write({"bodies": 2})) is None
+    assert undriven_driver(tmp_path / "missing.json") is None
