@@ -1286,6 +1286,12 @@ def reattach_pieces(
     if driven_at is not None:
         at = [i for i, c in enumerate(comps) if _holds(c, driven_at)]
         main = at[0] if at else main
+    # a point of the main body (a vertex: `_holds`' small cube there meets it)
+    p_main = (
+        np.asarray(driven_at, float)
+        if driven_at is not None and _holds(comps[main], driven_at)
+        else np.asarray(comps[main].to_mesh().vert_properties[0, :3], float)
+    )
     reach = prm.clearance_mm + 0.05
     zmin, zmax = hub_z_range(pairs, prm)
     w = prm.spoke_width_mm / 2
@@ -1318,6 +1324,7 @@ def reattach_pieces(
             return ends[key]
 
         cands = [c for c in cands if reaches_main(c[4])]
+        p_piece = np.asarray(comp.to_mesh().vert_properties[0, :3], float)
         per = link_hits(swept, [c[4] for c in cands]) if cands else []
         entry: dict[str, Any] = {
             "piece_mm3": float(vols[ic]),
@@ -1334,11 +1341,10 @@ def reattach_pieces(
             cutters, _ = carve_cutter(mech, carve, fill, prm)
             link = m3.Manifold.batch_boolean([hull(pts), *cutters], m3.OpType.Subtract)
             trial = union([out, link])
-            parts = trial.decompose()
-            # the trial's body that holds the main one (its largest, if main is the largest)
-            with_main = [c for c in parts if (c ^ comps[main]).volume() > 0.5 * vols[main]]
-            body = with_main[0] if with_main else parts[int(np.argmax([c.volume() for c in parts]))]
-            joined = (comp ^ body).volume() > 0.5 * vols[ic]
+            # joined: the trial's body that holds a point of the main body holds one of the
+            # piece too (point tests: intersecting the bodies themselves cost ~1 s each)
+            body = [c for c in trial.decompose() if _holds(c, p_main)]
+            joined = bool(body) and _holds(body[0], p_piece)
             entry["tried"].append({
                 "kind": kind, "band": k, "sample": i,
                 "z_axis_mm": None if kind == "arm" else float(z_axis),
