@@ -173,7 +173,8 @@ def sim_command(
 
     built, runs, overlap = simulate(follower_model == "printed")
     capsule_runs = None
-    if follower_model == "auto" and left_the_print(overlap):
+    # (--designed models the design's surfaces, not the print: nothing to switch to)
+    if follower_model == "auto" and not designed and left_the_print(overlap):
         # the capsules let the follower into material the print has: what the run shows
         # beyond that angle is not the print's. The printed follower's pieces are what the
         # print has; run again with them and report those runs (the capsule runs' overlap
@@ -193,7 +194,7 @@ def sim_command(
         _view(built, gravities[0], settings, say)
     geo_info = summary_dict(built.geometry)
     geo_fail = []
-    undriven = undriven_driver(out / "check.json")
+    undriven = None if designed else undriven_driver(out / "check.json")
     if undriven and undriven["not_driven_fraction"] > UNDRIVEN_LIMIT:
         geo_fail.append(
             f"print: the printed driver is in {undriven['bodies']} bodies and the servo's"

@@ -1276,7 +1276,7 @@ def reattach_pieces(
     Pieces without contacts are left to `export.drop_free_shreds`. The body the others
     are joined to is the one the servo drives, the one holding `driven_at` (a point in
     the flange), else the largest: on figure_eight_3r the follower's sweep cut the hub
-    itself, and the largest body (the cup with most bands, 70 953 mm³) was the one off the
+    itself, and the largest body (the cup with most bands, 71 687 mm³) was the one off the
     servo. Returns the driver and a report per piece."""
     comps = driver.decompose()
     if len(comps) <= 1:
