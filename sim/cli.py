@@ -99,6 +99,7 @@ def sim_command(
     from sim.print_overlap import OVERLAP_LIMIT_MM3, print_overlap
     from sim.report import (
         against_printed_play,
+        check_results,
         summary,
         undriven_driver,
         write_plots,
@@ -194,7 +195,8 @@ def sim_command(
         _view(built, gravities[0], settings, say)
     geo_info = summary_dict(built.geometry)
     geo_fail = []
-    undriven = None if designed else undriven_driver(out / "check.json")
+    checked = check_results(out / "check.json")
+    undriven = None if designed else undriven_driver(checked)
     if undriven and undriven["not_driven_fraction"] > UNDRIVEN_LIMIT:
         geo_fail.append(
             f"print: the printed driver is in {undriven['bodies']} bodies and the servo's"
@@ -251,7 +253,7 @@ def sim_command(
                 " that angle"
                 + ("" if used_printed else " (--follower-model printed models the whole follower)")
             )
-    vs_print = against_printed_play(out / "check.json", runs)
+    vs_print = against_printed_play(checked, runs)
     for r in (vs_print or {}).get("runs", []):
         say(
             f"  g={tuple(r['gravity'])}: error within the printed parts' own play"

@@ -194,22 +194,29 @@ def write_summary(out: Path, data: dict[str, Any]) -> Path:
 
 __all__ = [
     "against_printed_play",
+    "check_results",
     "rotation_angle_deg",
     "summary",
+    "undriven_driver",
     "write_plots",
     "write_series",
     "write_summary",
 ]
 
 
-def undriven_driver(check_json: Path) -> dict[str, Any] | None:
-    """From `mpcmech check` (OUT/check.json `results.integrity.driver`): when the printed
-    driver is in more than one body, how much of it is on the body the servo's flange is
-    on and how much is not (the model turns the whole part as one body). None when
-    check.json is missing or the driver is one body."""
+def check_results(check_json: Path) -> dict[str, Any] | None:
+    """`results` of OUT/check.json (`mpcmech check`), or None when it is missing."""
     if not check_json.is_file():
         return None
-    d = json.loads(check_json.read_text()).get("results", {}).get("integrity", {}).get("driver")
+    return json.loads(check_json.read_text()).get("results", {})
+
+
+def undriven_driver(results: dict[str, Any] | None) -> dict[str, Any] | None:
+    """From `mpcmech check` results (`check_results`, `integrity.driver`): when the
+    printed driver is in more than one body, how much of it is on the body the servo's
+    flange is on and how much is not (the model turns the whole part as one body). None
+    without results or when the driver is one body."""
+    d = (results or {}).get("integrity", {}).get("driver")
     if not d or d.get("bodies", 1) <= 1 or "not_driven_mm3" not in d:
         return None
     total = d["driven_body_mm3"] + d["not_driven_mm3"]
@@ -221,16 +228,16 @@ def undriven_driver(check_json: Path) -> dict[str, Any] | None:
     }
 
 
-def against_printed_play(check_json: Path, runs: list[dict[str, Any]]) -> dict[str, Any] | None:
+def against_printed_play(
+    results: dict[str, Any] | None, runs: list[dict[str, Any]]
+) -> dict[str, Any] | None:
     """The simulated orientation error against the printed parts' own play
-    (`mpcmech check` `results.printed_play`, when OUT/check.json has it): an error within
+    (`mpcmech check` `results.printed_play`, `check_results`): an error within
     that play is what the print can show too. Beyond it is not proof of a model error:
     the printed play is a lower bound (straight out from the target pose, then sliding
     along the walls from the farthest stop), and the follower can reach farther
     (`sim.print_overlap` says whether the simulated poses fit the print)."""
-    if not check_json.is_file():
-        return None
-    pp = json.loads(check_json.read_text()).get("results", {}).get("printed_play")
+    pp = (results or {}).get("printed_play")
     if not pp or not pp.get("rotation_deg_per_angle"):
         return None
     per = np.array([np.inf if v is None else v for v in pp["rotation_deg_per_angle"]], float)

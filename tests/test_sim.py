@@ -319,7 +319,7 @@ def test_error_is_compared_with_the_printed_play_at_the_same_driver_angle(tmp_pa
     """sim.report.against_printed_play: the printed play of check.json (per angle, None
     where not held) against a run's error at its driver angles, interpolated around the
     period; an error above it at 95° and nowhere else is found there."""
-    from sim.report import against_printed_play
+    from sim.report import against_printed_play, check_results
 
     play = [2.0] * 36
     play[20] = None  # not held at 200°: any error is within
@@ -331,29 +331,39 @@ def test_error_is_compared_with_the_printed_play_at_the_same_driver_angle(tmp_pa
     err[(np.degrees(phi) % 360 >= 95) & (np.degrees(phi) % 360 < 96)] = 2.5
     err[np.isclose(np.degrees(phi) % 360, 200.0)] = 50.0
     run = {"gravity": [0, 0, -9.81], "_arrays": {"phi": phi, "orientation_error_deg": err}}
-    res = against_printed_play(tmp_path / "check.json", [run])
+    res = against_printed_play(check_results(tmp_path / "check.json"), [run])
     (r,) = res["runs"]
     assert r["first_beyond_at_driver_angle_deg"] == 95.0
     assert r["max_beyond_printed_play_deg"] == pytest.approx(0.5)
     assert r["fraction_within_printed_play"] == pytest.approx(1 - 4 / phi.size)
-    assert against_printed_play(tmp_path / "missing.json", [run]) is None
+    assert check_results(tmp_path / "missing.json") is None
+    assert against_printed_play(None, [run]) is None
 
 
 def test_a_printed_driver_in_two_bodies_is_reported(tmp_path: Path) -> None:
-    """sim.report.undriven_driver reads check.json's integrity: a driver in two bodies
-    with most of it off the servo's flange is reported with the fraction; one body, or a
-    check.json from before the driven body was recorded, is not."""
-    from sim.report import undriven_driver
+    """sim.report.undriven_driver on what `mpcmech check`'s integrity measures (written
+    to check.json and read back): a driver in two bodies with most of it off the servo's
+    flange is reported with the fraction; one body, or results from before the driven
+    body was recorded, are not."""
+    import manifold3d as m3
 
-    def write(driver: dict) -> Path:
+    from sim.report import check_results, undriven_driver
+    from synth.geometry import checks, export
+
+    flange = m3.Manifold.cube((4.0, 4.0, 4.0), True)  # 64 mm³ round the flange point
+    cup = m3.Manifold.cube((10.0, 10.0, 10.0), True).translate((20.0, 0.0, 0.0))
+
+    def checked(man: m3.Manifold, driven_at: np.ndarray | None) -> dict:
+        rep = checks.Report()
+        checks.integrity("driver", export.to_trimesh(man), rep, driven_at=driven_at)
         f = tmp_path / "check.json"
-        f.write_text(json.dumps({"results": {"integrity": {"driver": driver}}}))
-        return f
+        f.write_text(json.dumps({"results": rep.results}))
+        return check_results(f)
 
-    cut = write({"bodies": 2, "driven_body_mm3": 4377.3, "not_driven_mm3": 71686.5})
-    r = undriven_driver(cut)
+    r = undriven_driver(checked(flange + cup, np.zeros(3)))
     assert r is not None and r["bodies"] == 2
-    assert r["not_driven_fraction"] == pytest.approx(71686.5 / (4377.3 + 71686.5))
-    assert undriven_driver(write({"bodies": 1})) is None
-    assert undriven_driver(write({"bodies": 2})) is None
-    assert undriven_driver(tmp_path / "missing.json") is None
+    assert r["not_driven_mm3"] == pytest.approx(1000.0)
+    assert r["not_driven_fraction"] == pytest.approx(1000.0 / 1064.0)
+    assert undriven_driver(checked(flange, np.zeros(3))) is None  # one body
+    assert undriven_driver(checked(flange + cup, None)) is None  # no flange point recorded
+    assert undriven_driver(check_results(tmp_path / "missing.json")) is None

@@ -175,14 +175,14 @@ def integrity(
 
 
 def _flange_point(geo: dict[str, Any]) -> np.ndarray | None:
-    """A point in the driver's flange (driver frame): on the axis, above the horn's bore
-    (`geometry.hub`, `geometry.horn`), or None for parts built before they were recorded."""
+    """`parts.flange_point` from what geometry recorded (`geometry.hub`, `geometry.horn`),
+    or None for parts built before they were recorded."""
+    from synth.geometry.parts import flange_point
+
     hub, horn = geo.get("hub"), geo.get("horn")
     if not hub or not horn or "flange_z_mm" not in hub:
         return None
-    depth = float(horn.get("bore_depth", 0.0))
-    t = float(horn.get("flange_t", 0.0))
-    return np.array([0.0, 0.0, float(hub["flange_z_mm"]) + 0.5 * (depth + t)])
+    return flange_point(float(hub["flange_z_mm"]), horn)
 
 
 def _why_apart(mech: dict[str, Any]) -> str:

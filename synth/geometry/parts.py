@@ -1246,6 +1246,12 @@ def _contact_samples(
     return out
 
 
+def flange_point(z_flange_mm: float, horn: dict[str, Any]) -> np.ndarray:
+    """A point in the driver's flange, the material the servo drives (driver frame): on
+    the axis, half-way between the top of the horn's bore and the flange's top."""
+    return np.array([0.0, 0.0, z_flange_mm + 0.5 * (horn["bore_depth"] + horn["flange_t"])])
+
+
 def _holds(man: m3.Manifold, p: np.ndarray, size_mm: float = 0.2) -> bool:
     """Whether the point `p` is in `man`'s material (a small cube there meets it)."""
     cube = m3.Manifold.cube((size_mm,) * 3, True).translate(tuple(float(x) for x in p))
@@ -1283,15 +1289,11 @@ def reattach_pieces(
         return driver, []
     vols = np.array([c.volume() for c in comps])
     main = int(np.argmax(vols))
-    if driven_at is not None:
-        at = [i for i, c in enumerate(comps) if _holds(c, driven_at)]
-        main = at[0] if at else main
-    # a point of the main body (a vertex: `_holds`' small cube there meets it)
-    p_main = (
-        np.asarray(driven_at, float)
-        if driven_at is not None and _holds(comps[main], driven_at)
-        else np.asarray(comps[main].to_mesh().vert_properties[0, :3], float)
-    )
+    at = [] if driven_at is None else [i for i, c in enumerate(comps) if _holds(c, driven_at)]
+    if at:
+        main, p_main = at[0], np.asarray(driven_at, float)
+    else:  # a vertex of the main body (`_holds`' small cube there meets it)
+        p_main = np.asarray(comps[main].to_mesh().vert_properties[0, :3], float)
     reach = prm.clearance_mm + 0.05
     zmin, zmax = hub_z_range(pairs, prm)
     w = prm.spoke_width_mm / 2
@@ -1628,10 +1630,9 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     timings["carve_s"] = time.perf_counter() - t2
     timings["carve_pieces"] = carve_info["pieces"]
     t4 = time.perf_counter()
-    # the servo drives the flange: a point in it, above the horn's bore
-    at_flange = np.array([0.0, 0.0, z_flange + 0.5 * (hp["bore_depth"] + hp["flange_t"])])
     driver, reattached = reattach_pieces(
-        driver, mech, pairs, plan.carve, prm, cup, swept=swept, driven_at=at_flange
+        driver, mech, pairs, plan.carve, prm, cup, swept=swept,
+        driven_at=flange_point(z_flange, hp),
     )
     timings["reattach_s"] = time.perf_counter() - t4
 
