@@ -47,6 +47,7 @@ def _dx_values(spec: str | None, unit_mm: float) -> tuple[float, ...] | None:
 )
 @click.option("--seed", default=0, show_default=True, help="random seed (results are reproducible)")
 @click.option("--samples", default=360, show_default=True, help="samples N over the period")
+@click.option("--k-min", type=int, default=None, help="smallest K tried (default N_dof + 1)")
 @click.option("--k-max", type=int, default=None, help="largest K tried (default N_dof + 4)")
 @click.option(
     "--unit-mm",
@@ -92,6 +93,7 @@ def synth_command(
     out: Path,
     seed: int,
     samples: int,
+    k_min: int | None,
     k_max: int | None,
     unit_mm: float,
     dx_mm: str | None,
@@ -114,6 +116,7 @@ def synth_command(
     settings = SearchSettings(
         seed=seed,
         samples=samples,
+        k_min=k_min,
         k_max=k_max,
         unit_mm=unit_mm,
         workers=workers or (os.cpu_count() or 1),
@@ -141,10 +144,13 @@ def synth_command(
         settings = replace(
             settings, candidate=replace(settings.candidate, length_min=lo, length_max=hi)
         )
-    if k_max is not None and k_max < motion.dof + 1:
-        raise InputError(
-            "--k-max", None, f"must be at least N+1 = {motion.dof + 1} for class {motion.cls}"
-        )
+    for name, k in (("--k-min", k_min), ("--k-max", k_max)):
+        if k is not None and k < motion.dof + 1:
+            raise InputError(
+                name, None, f"must be at least N+1 = {motion.dof + 1} for class {motion.cls}"
+            )
+    if k_min is not None and k_max is not None and k_min > k_max:
+        raise InputError("--k-min", None, f"{k_min} is larger than --k-max {k_max}")
 
     show = not quiet and (sys.stderr.isatty() or force_progress)
     t0 = time.monotonic()

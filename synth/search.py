@@ -70,6 +70,10 @@ class SearchSettings:
     samples: int = 360
     epsilon: float = EPSILON
     k_max: int | None = None  # default N + 4
+    # smallest K tried (default N + 1). Each K's pools are the same whatever K started
+    # (they depend on d_x only) and the carve-aware search draws a stream per (d_x, K),
+    # so a carve-aware run from k_min gives the full run's result at every K it tries.
+    k_min: int | None = None
     dx_values: tuple[float, ...] = (5.0, 6.0, 7.0, 8.0, 9.0)
     band_height: float | None = None  # default per class
     band_gap: float | None = None  # default per class
@@ -600,7 +604,8 @@ def synthesize(
     t0 = time.monotonic()
     cls = motion.cls
     n_dof = motion.dof
-    k_max = settings.k_max or n_dof + 4
+    k_min = max(settings.k_min or n_dof + 1, n_dof + 1)
+    k_max = settings.k_max or max(n_dof + 4, k_min)
     height = settings.band_height or default_band_height(cls)
     gap = settings.band_gap if settings.band_gap is not None else default_band_gap(cls)
     shift_invariant = cls in ("1R", "1R1T")
@@ -632,7 +637,7 @@ def synthesize(
                     alive_cache[key] = _alive(kin, c, settings.unit_mm, g_df, ring_web(cls))
                 return alive_cache[key]
 
-            for k in range(n_dof + 1, k_max + 1):
+            for k in range(k_min, k_max + 1):
                 cand_pools: list[list[Candidate]] = []
                 if shift_invariant:
                     ref = (-0.5 * height, 0.5 * height)
@@ -788,9 +793,7 @@ def synthesize(
             reasons.append(
                 f"with the contacts the carve leaves E_valiTime = {cvt:.3f}, E_maxDist = {cmd:.3f}"
             )
-    best.reason = (
-        "; ".join(reasons)
-        + f" (best of K ≤ {k_max}, d_x ≤ {max(settings.dx_values) * settings.unit_mm:g} mm)"
-    )
+    dx_max = max(settings.dx_values) * settings.unit_mm
+    best.reason = "; ".join(reasons) + f" (best of {k_min} ≤ K ≤ {k_max}, d_x ≤ {dx_max:g} mm)"
     best.seconds = time.monotonic() - t0
     return best

@@ -50,8 +50,10 @@ CI_SYNTH_BUDGET = {"pool_size": 8, "max_attempts": 16, "dx_values": (5.0,), "wor
 # On the AMD EPYC machine of 2026-12-19 the same code and seed miss at K = 7 and 8 (carved
 # E_valiTime 0.994): at this margin the search's outcome depends on the machine's
 # floating point (SLSQP paths diverge); K = 9 is ok there (carved 1.000, E_maxDist
-# -0.026, 281 s), so the budget allows K <= 9.
-CARVE_AWARE_BUDGET = {"dx_values": (6.0,), "k_max": 9, "workers": 2, "seed": 0}
+# -0.026, 281 s), so the budget allows K <= 9. It starts at K = 7 (`k_min`): the pools and
+# each K's random stream do not depend on the K tried before, so K = 7-9 come out as in
+# the full search, and K = 3-6 (carved E_valiTime 0.41-0.99 there, ~100 s) are skipped.
+CARVE_AWARE_BUDGET = {"dx_values": (6.0,), "k_min": 7, "k_max": 9, "workers": 2, "seed": 0}
 
 
 def synthesize_example(example: str, settings, out):

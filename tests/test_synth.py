@@ -131,3 +131,32 @@ def test_no_mechanism_exits_3_and_writes_the_best_one(tmp_path: Path) -> None:
     data = json.loads((out / "mechanism.json").read_text())
     assert data["status"] == "failed" and data["reason"]
     assert data["metrics"]["E_maxDist"] is None or data["metrics"]["E_maxDist"] > -0.02
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--k-min", "1"], "--k-min: must be at least N+1 = 2"),
+        (["--k-max", "1"], "--k-max: must be at least N+1 = 2"),
+        (["--k-min", "5", "--k-max", "3"], "--k-min: 5 is larger than --k-max 3"),
+    ],
+)
+def test_k_range_bad_input_is_one_line_exit_2(tmp_path: Path, args: list, needle: str) -> None:
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "from mpcmech.cli import main; main()",
+            "synth",
+            str(EXAMPLES / "fig11_nonuniform_1r.yaml"),
+            "-o",
+            str(tmp_path / "o"),
+            *args,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    lines = [x for x in res.stderr.splitlines() if x.strip()]
+    assert res.returncode == 2 and len(lines) == 1 and needle in lines[0], res.stderr
+    assert not (tmp_path / "o").exists()
