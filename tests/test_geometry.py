@@ -676,6 +676,7 @@ def test_surface_distance_is_trimesh_closest_point_distance(built):
     on the printed driver and follower, for the designed curves, points on the surface and
     points far off."""
     from synth.geometry.checks import surface_distance
+    from synth.geometry.mesh_queries import near_surface
 
     out, _ = built
     mech = load_mechanism(out)
@@ -692,3 +693,40 @@ def test_surface_distance_is_trimesh_closest_point_distance(built):
         got = surface_distance(mesh, pts)
         assert want.max() > 5.0  # far points are in the set
         np.testing.assert_allclose(got, want, atol=1e-4)
+        # the reattach's and the shred filter's "within reach" test (a ball against the
+        # BVH), at the contact reach: both sides of it are in the set
+        reach = 0.25
+        near = near_surface(mesh, pts, reach)
+        sure = np.abs(want - reach) > 1e-4
+        assert near[sure].any() and not near[sure].all()
+        assert np.array_equal(near[sure], want[sure] <= reach)
+
+
+def test_link_sweep_says_cut_through_only_when_a_whole_section_is_swept() -> None:
+    """`parts.link_sweep` on a straight 20 mm link (`spoke_points` order: the axis quad,
+    then the band end's corners) against a swept follower that holds the points of a
+    slab across it (every point of some sections, at one pose or another), or of half
+    its width only (hits, but material left in every section)."""
+    from synth.geometry.parts import link_sweep
+
+    y = np.array([1.5, 1.5, -1.5, -1.5])
+    z = np.array([-1.5, 1.5, -1.5, 1.5])
+    start = np.stack([np.zeros(4), y, z], axis=1)
+    link = np.concatenate([start, start + [20.0, 0, 0], np.zeros((2, 3))])
+
+    class Slab:
+        """Inside at pose 0 where lo ≤ x ≤ hi (and y ≥ y_min), at pose 1 nowhere."""
+
+        def __init__(self, lo: float, hi: float, y_min: float = -np.inf) -> None:
+            self.lo, self.hi, self.y_min = lo, hi, y_min
+
+        def inside(self, pts: np.ndarray) -> np.ndarray:
+            at0 = (pts[:, 0] >= self.lo) & (pts[:, 0] <= self.hi) & (pts[:, 1] >= self.y_min)
+            return np.stack([at0, np.zeros(len(pts), bool)])
+
+    hits, cut = link_sweep(Slab(9.0, 11.0), [link])
+    assert cut == [True] and hits[0] > 0
+    hits, cut = link_sweep(Slab(9.0, 11.0, y_min=0.0), [link])  # the +y half only
+    assert cut == [False] and hits[0] > 0
+    hits, cut = link_sweep(Slab(30.0, 40.0), [link])  # beyond its end
+    assert cut == [False] and hits == [0]

@@ -18,6 +18,7 @@ from scipy.spatial import ConvexHull, cKDTree
 
 from synth.geometry import sweeps
 from synth.geometry.forking import fork_context
+from synth.geometry.mesh_queries import near_surface
 from synth.mechanism_io import (
     PairSamples,
     driver_poses,
@@ -1012,17 +1013,28 @@ class SweptBody:
         return inside.reshape(len(self.rel), len(pts))
 
 
-def link_hits(swept: SweptBody, links: list[np.ndarray]) -> list[int]:
+def link_sweep(swept: SweptBody, links: list[np.ndarray]) -> tuple[list[int], list[bool]]:
     """Per link (10 points, `spoke_points` / `arm_points`): how many (fill point, pose)
-    pairs the swept follower holds. Tested in batches of 64 links (one KD-tree per batch:
-    the per-piece queries, not the points, are the cost)."""
-    out: list[int] = []
+    pairs the swept follower holds, and whether it cuts the link through: some section of
+    the fill (its 4 corners, 4 edge midpoints and centre) lies inside the follower at one
+    pose or another, every point of it. Tested in batches of 64 links (one KD-tree per
+    batch: the per-piece queries, not the points, are the cost)."""
+    hits: list[int] = []
+    cut: list[bool] = []
     for b in range(0, len(links), 64):
         fills = [_spoke_fill(p[:2], p[2:4], p[4:8], step=1.5) for p in links[b : b + 64]]
-        inside = swept.inside(np.concatenate(fills)).sum(axis=0)
+        inside = swept.inside(np.concatenate(fills))
         ends = np.cumsum([len(f) for f in fills])
-        out += [int(h.sum()) for h in np.split(inside, ends[:-1])]
-    return out
+        for h in np.split(inside, ends[:-1], axis=1):
+            hits.append(int(h.sum()))
+            # _spoke_fill's rows: 9 points per section along the link
+            cut.append(bool(h.any(axis=0).reshape(-1, 9).all(axis=1).any()))
+    return hits, cut
+
+
+def link_hits(swept: SweptBody, links: list[np.ndarray]) -> list[int]:
+    """`link_sweep`'s hit counts."""
+    return link_sweep(swept, links)[0]
 
 
 def _band_section_fill(ps: PairSamples, prm: GeometryParams) -> np.ndarray:
@@ -1218,15 +1230,13 @@ def plan_driver(
 
 def points_near(mesh: Any, points: np.ndarray, reach_mm: float) -> np.ndarray:
     """Which of `points` lie within `reach_mm` of a trimesh's surface (bool mask; the
-    closest-point query only for the points inside its grown bounding box)."""
-    import trimesh
-
+    BVH query, `mesh_queries.near_surface`, only for the points inside its grown bounding
+    box)."""
     lo, hi = mesh.bounds[0] - reach_mm, mesh.bounds[1] + reach_mm
     cand = np.nonzero(((points >= lo) & (points <= hi)).all(axis=1))[0]
     out = np.zeros(len(points), bool)
     if len(cand):
-        _, d, _ = trimesh.proximity.closest_point(mesh, points[cand])
-        out[cand[d <= reach_mm]] = True
+        out[cand] = near_surface(mesh, points[cand], reach_mm)
     return out
 
 
@@ -1256,6 +1266,23 @@ def _holds(man: m3.Manifold, p: np.ndarray, size_mm: float = 0.2) -> bool:
     """Whether the point `p` is in `man`'s material (a small cube there meets it)."""
     cube = m3.Manifold.cube((size_mm,) * 3, True).translate(tuple(float(x) for x in p))
     return (man ^ cube).volume() > 0.0
+
+
+def link_spans(link: m3.Manifold, pts: np.ndarray, end_mm: float = 0.5) -> bool:
+    """Whether one body of a carved link (`spoke_points` / `arm_points` order: the hub or
+    wall quad first, the band end's corners next) still runs from end to end: its
+    vertices reach, along the link, within `end_mm` of both end faces. A link the
+    follower's sweep cuts across has no such body and cannot join what it was built for
+    (figure_eight_3r: every spoke from the severed cup to the hub)."""
+    start, end = pts[:4].mean(axis=0), pts[4:8].mean(axis=0)
+    axis = end - start
+    length = float(np.linalg.norm(axis))
+    axis /= max(length, 1e-12)
+    for comp in link.decompose():
+        s = (np.asarray(comp.to_mesh().vert_properties)[:, :3] - start) @ axis
+        if len(s) and s.min() <= end_mm and s.max() >= length - end_mm:
+            return True
+    return False
 
 
 def reattach_pieces(
@@ -1327,30 +1354,36 @@ def reattach_pieces(
 
         cands = [c for c in cands if reaches_main(c[4])]
         p_piece = np.asarray(comp.to_mesh().vert_properties[0, :3], float)
-        per = link_hits(swept, [c[4] for c in cands]) if cands else []
+        per, cut = link_sweep(swept, [c[4] for c in cands]) if cands else ([], [])
         entry: dict[str, Any] = {
             "piece_mm3": float(vols[ic]),
             "contact_samples": int(sum(len(idx) for _, idx in carried)),
             "pairs": [k for k, _ in carried],
             "candidates": len(cands),
+            # the sampled sweep cuts these through (`link_sweep`): not tried
+            "cut_through_by_sweep": int(sum(cut)),
             "tried": [],
             "joined": False,
         }
         # the least hit first; a link the carve cuts through does not join: try the next
-        for best in np.argsort(per, kind="stable")[:attempts]:
+        order = [int(j) for j in np.argsort(per, kind="stable") if not cut[int(j)]]
+        for best in order[:attempts]:
             kind, k, i, z_axis, pts = cands[int(best)]
             fill = _spoke_fill(pts[:2], pts[2:4], pts[4:8])
             cutters, _ = carve_cutter(mech, carve, fill, prm)
             link = m3.Manifold.batch_boolean([hull(pts), *cutters], m3.OpType.Subtract)
-            trial = union([out, link])
-            # joined: the trial's body that holds a point of the main body holds one of the
-            # piece too (point tests: intersecting the bodies themselves cost ~1 s each)
-            body = [c for c in trial.decompose() if _holds(c, p_main)]
-            joined = bool(body) and _holds(body[0], p_piece)
+            severed = not link_spans(link, pts)
+            joined = False
+            if not severed:  # else the union with the driver (~1 s) cannot join them
+                trial = union([out, link])
+                # joined: the trial's body that holds a point of the main body holds one of
+                # the piece too (point tests: intersecting the bodies costs ~1 s each)
+                body = [c for c in trial.decompose() if _holds(c, p_main)]
+                joined = bool(body) and _holds(body[0], p_piece)
             entry["tried"].append({
                 "kind": kind, "band": k, "sample": i,
                 "z_axis_mm": None if kind == "arm" else float(z_axis),
-                "swept_hits": per[int(best)], "joined": bool(joined),
+                "swept_hits": per[int(best)], "severed": severed, "joined": bool(joined),
             })
             if joined:
                 out, entry["joined"] = trial, True
