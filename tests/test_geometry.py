@@ -258,7 +258,8 @@ def test_spokes_only_leave_the_round_loop_bands_cut_off(round_loops_1r, tmp_path
 
 def test_driver_pieces_apart_carry_contacts_and_were_tried(built):
     """Every driver body apart from the main one carries a designed contact (loose shreds
-    are dropped) and is one that `reattach_pieces` tried and could not join."""
+    are dropped) and is one that `reattach_pieces` tried and could not join, or whose
+    every candidate link the sampled sweep cuts through."""
     from synth.geometry.parts import pair_samples
 
     out, rep = built
@@ -273,7 +274,9 @@ def test_driver_pieces_apart_carry_contacts_and_were_tried(built):
     not_joined = [r for r in g["reattached"] if not r["joined"]]
     assert len(shells) - 1 <= len(not_joined)
     for r in g["reattached"]:
-        assert r["tried"] and r["joined"] == r["tried"][-1]["joined"]
+        # tried, or every candidate cut through by the sampled sweep (not tried)
+        assert r["tried"] or r["cut_through_by_sweep"] == r["candidates"]
+        assert r["joined"] == (bool(r["tried"]) and r["tried"][-1]["joined"])
     if len(shells) > 1:  # the check says why they are apart
         msg = [
             f["message"]

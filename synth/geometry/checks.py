@@ -191,9 +191,13 @@ def _why_apart(mech: dict[str, Any]) -> str:
     if not left:
         return ""
     n = sum(r["contact_samples"] for r in left)
+    cands = sum(r["candidates"] for r in left)
+    swept = sum(r.get("cut_through_by_sweep", 0) for r in left)
+    built = sum(len(r["tried"]) for r in left)
     return (
-        f"; {len(left)} cut-off band piece(s) carry {n} contact samples and every link "
-        f"tried to them was cut by the follower's sweep (geometry.reattached)"
+        f"; {len(left)} cut-off band piece(s) carry {n} contact samples and the follower's "
+        f"sweep cuts the links to them ({cands} candidates: {swept} cut through by the "
+        f"sampled sweep, {built} built and still apart; geometry.reattached)"
     )
 
 
