@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import synthesize_example
+from conftest import CARVE_AWARE_BUDGET, synthesize_example
 
 from synth.mechanism_io import (
     PairSamples,
@@ -213,6 +213,8 @@ def test_carve_aware_result_is_in_form_closure_with_the_contacts_the_carve_leave
     the follower in form closure; mechanism.json says which contacts those are."""
     mech = load_mechanism(carve_aware_1r1t_dir)
     assert mech["status"] == "ok", mech.get("reason")
+    # K from the budget's k_min up (the search does not try fewer pairs)
+    assert CARVE_AWARE_BUDGET["k_min"] <= len(mech["pairs"]) <= CARVE_AWARE_BUDGET["k_max"]
     assert mech["metrics"]["carved"]["lost_fraction_any"] > 0.0  # the carve does cut
     carved = mech["metrics"]["carved"]
     assert carved["E_valiTime"] == 1.0
