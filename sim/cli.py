@@ -96,7 +96,7 @@ def sim_command(
 
     from sim.collision import clearance_backlash, ridge_params, summary_dict
     from sim.model import PhysicsParams, build_model, model_summary
-    from sim.print_overlap import OVERLAP_LIMIT_MM3, print_overlap
+    from sim.print_overlap import OVERLAP_LIMIT_MM3, print_overlap, printed_parts
     from sim.report import (
         against_printed_play,
         check_results,
@@ -124,8 +124,12 @@ def sim_command(
     sim_dir = out / "sim"
     sim_dir.mkdir(parents=True, exist_ok=True)
 
-    def simulate(follower_pieces: bool) -> tuple[Any, list[dict[str, Any]], Any]:
-        """Build the model, run every gravity, pose the printed parts at the runs' poses."""
+    def simulate(
+        follower_pieces: bool, stop_if_left: bool = False
+    ) -> tuple[Any, list[dict[str, Any]], Any]:
+        """Build the model, run every gravity, pose the printed parts at the runs' poses.
+        With `stop_if_left`, the printed parts are posed after each run, and the runs stop
+        at the first that leaves the print (auto: its model is about to be replaced)."""
         say(
             "building the collision geometry and MJCF"
             + (" (the printed follower) …" if follower_pieces else " …")
@@ -144,7 +148,8 @@ def sim_command(
             else "tiles on the designed contact curves"
         )
         say(f"model: {built.model.ngeom} geoms ({source}), built in {built.build_seconds:.1f} s")
-        runs = []
+        runs: list[dict[str, Any]] = []
+        per_run: list[dict[str, Any] | None] = []
         for g in gravities:
             last = [0.0]
 
@@ -162,7 +167,16 @@ def sim_command(
                 f" {r['max_translation_error_mm']:.3f} mm, RTF {r['real_time_factor']:.2f}"
             )
             runs.append(r)
-        overlap = print_overlap(mech, out, runs)
+            if stop_if_left:
+                one = print_overlap(mech, out, [r], parts=printed)
+                per_run.append(one)
+                if len(runs) < len(gravities) and left_the_print(one):
+                    say("  the printed parts overlap at the simulated poses: no more runs")
+                    break
+        if per_run and all(o is not None for o in per_run):
+            overlap = {**per_run[0], "runs": [x for o in per_run for x in o["runs"]]}
+        else:
+            overlap = print_overlap(mech, out, runs, parts=printed)
         for r in (overlap or {}).get("runs", []):
             say(
                 f"  g={tuple(r['gravity'])}: the printed parts at the simulated poses overlap by"
@@ -172,10 +186,12 @@ def sim_command(
             )
         return built, runs, overlap
 
-    built, runs, overlap = simulate(follower_model == "printed")
+    auto = follower_model == "auto" and not designed
+    printed = printed_parts(mech, out)  # loaded once for every run's overlap
+    built, runs, overlap = simulate(follower_model == "printed", stop_if_left=auto)
     capsule_runs = None
     # (--designed models the design's surfaces, not the print: nothing to switch to)
-    if follower_model == "auto" and not designed and left_the_print(overlap):
+    if auto and left_the_print(overlap):
         # the capsules let the follower into material the print has: what the run shows
         # beyond that angle is not the print's. The printed follower's pieces are what the
         # print has; run again with them and report those runs (the capsule runs' overlap

@@ -30,20 +30,34 @@ from synth.mechanism_io import driver_poses
 OVERLAP_LIMIT_MM3 = 0.5  # mpcmech check's interference limit
 
 
-def print_overlap(
-    mech: dict[str, Any], out_dir: Path, runs: list[dict[str, Any]], max_volumes: int = 72
-) -> dict[str, Any] | None:
-    """Per run: at how many recorded samples the printed follower, at its simulated pose,
-    crosses the printed driver, and the overlap volume at up to `max_volumes` of those
-    (evenly spread; all of them when fewer). None when OUT/parts/ has no driver or
-    follower mesh."""
+def printed_parts(mech: dict[str, Any], out_dir: Path) -> tuple | None:
+    """The printed driver and follower as `print_overlap` queries them (meshes, solids,
+    interference tiles), loaded once for several calls; None when OUT/parts/ has no driver
+    or follower mesh."""
     drv = load_part_mesh(out_dir, mech, "driver")
     fol = load_part_mesh(out_dir, mech, "follower")
     if drv is None or fol is None:
         return None
     solids = (manifold_of(drv), manifold_of(fol))
     size = CheckSettings().tile_mm
-    tiles = (solid_tiles(solids[0], size), solid_tiles(solids[1], size))
+    return drv, fol, solids, (solid_tiles(solids[0], size), solid_tiles(solids[1], size))
+
+
+def print_overlap(
+    mech: dict[str, Any],
+    out_dir: Path,
+    runs: list[dict[str, Any]],
+    max_volumes: int = 72,
+    parts: tuple | None = None,
+) -> dict[str, Any] | None:
+    """Per run: at how many recorded samples the printed follower, at its simulated pose,
+    crosses the printed driver, and the overlap volume at up to `max_volumes` of those
+    (evenly spread; all of them when fewer). None when OUT/parts/ has no driver or
+    follower mesh. `parts`: `printed_parts`' result, if loaded already."""
+    parts = parts or printed_parts(mech, out_dir)
+    if parts is None:
+        return None
+    drv, fol, solids, tiles = parts
     out = []
     for r in runs:
         a = r["_arrays"]
