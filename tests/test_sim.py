@@ -251,7 +251,7 @@ def test_printed_parts_at_the_simulated_poses(built_from_parts) -> None:
     overlap, under the check's 0.5 mm³); the same run with the follower moved 1 mm is
     found overlapping by more, at the driver angle of a recorded sample."""
     from sim.cli import left_the_print
-    from sim.print_overlap import OVERLAP_LIMIT_MM3, print_overlap
+    from sim.print_overlap import OVERLAP_LIMIT_MM3, print_overlap, printed_parts
     from sim.run import RunSettings, run_check
 
     out, mech, built = built_from_parts
@@ -273,6 +273,10 @@ def test_printed_parts_at_the_simulated_poses(built_from_parts) -> None:
     bad_rep = print_overlap(mech, out, [moved])
     # ... and runs a moved one again with the printed follower
     assert left_the_print(bad_rep) and left_the_print({"runs": [r, *bad_rep["runs"]]})
+    # the CLI loads the parts once and poses them run by run: the same reports
+    parts = printed_parts(mech, out)
+    assert print_overlap(mech, out, [moved], parts=parts) == bad_rep
+    assert print_overlap(mech, out, [run], parts=parts) == rep
     bad = bad_rep["runs"][0]
     assert bad["max_mm3"] > OVERLAP_LIMIT_MM3 and bad["computed_over_limit"] > 0
     angles = np.degrees(run["_arrays"]["phi"])
