@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -30,17 +30,27 @@ from synth.mechanism_io import driver_poses
 OVERLAP_LIMIT_MM3 = 0.5  # mpcmech check's interference limit
 
 
-def printed_parts(mech: dict[str, Any], out_dir: Path) -> tuple | None:
-    """The printed driver and follower as `print_overlap` queries them (meshes, solids,
-    interference tiles), loaded once for several calls; None when OUT/parts/ has no driver
-    or follower mesh."""
+class PrintedParts(NamedTuple):
+    """The printed driver and follower as `print_overlap` queries them."""
+
+    driver: Any  # trimesh.Trimesh, driver frame (mm)
+    follower: Any  # trimesh.Trimesh, follower frame (mm)
+    solids: tuple[Any, Any]  # manifold3d solids (driver, follower)
+    tiles: tuple[list, list]  # `checks.solid_tiles` of each, for the overlap volumes
+
+
+def printed_parts(mech: dict[str, Any], out_dir: Path) -> PrintedParts | None:
+    """The printed parts loaded once for several `print_overlap` calls; None when
+    OUT/parts/ has no driver or follower mesh."""
     drv = load_part_mesh(out_dir, mech, "driver")
     fol = load_part_mesh(out_dir, mech, "follower")
     if drv is None or fol is None:
         return None
     solids = (manifold_of(drv), manifold_of(fol))
     size = CheckSettings().tile_mm
-    return drv, fol, solids, (solid_tiles(solids[0], size), solid_tiles(solids[1], size))
+    return PrintedParts(
+        drv, fol, solids, (solid_tiles(solids[0], size), solid_tiles(solids[1], size))
+    )
 
 
 def print_overlap(
@@ -48,7 +58,7 @@ def print_overlap(
     out_dir: Path,
     runs: list[dict[str, Any]],
     max_volumes: int = 72,
-    parts: tuple | None = None,
+    parts: PrintedParts | None = None,
 ) -> dict[str, Any] | None:
     """Per run: at how many recorded samples the printed follower, at its simulated pose,
     crosses the printed driver, and the overlap volume at up to `max_volumes` of those

@@ -47,7 +47,13 @@ def _dx_values(spec: str | None, unit_mm: float) -> tuple[float, ...] | None:
 )
 @click.option("--seed", default=0, show_default=True, help="random seed (results are reproducible)")
 @click.option("--samples", default=360, show_default=True, help="samples N over the period")
-@click.option("--k-min", type=int, default=None, help="smallest K tried (default N_dof + 1)")
+@click.option(
+    "--k-min",
+    type=int,
+    default=None,
+    help="smallest K tried (default N_dof + 1); with --carve-aware the result at each K "
+    "is the full search's",
+)
 @click.option("--k-max", type=int, default=None, help="largest K tried (default N_dof + 4)")
 @click.option(
     "--unit-mm",
