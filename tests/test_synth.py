@@ -98,10 +98,9 @@ def test_curves_stay_in_disjoint_z_bands(mech_1r1t: dict) -> None:
         assert below[1] < above[0]
 
 
-def test_no_mechanism_exits_3_and_writes_the_best_one(tmp_path: Path) -> None:
-    # One solve per band cannot give a 1R follower bands of both torque signs.
-    out = tmp_path / "fail"
-    res = subprocess.run(
+def _synth_fig11(out: Path, *args: str, timeout: float) -> subprocess.CompletedProcess[str]:
+    """`mpcmech synth examples/fig11_nonuniform_1r.yaml -o OUT ARGS` in a new process."""
+    return subprocess.run(
         [
             sys.executable,
             "-c",
@@ -110,20 +109,21 @@ def test_no_mechanism_exits_3_and_writes_the_best_one(tmp_path: Path) -> None:
             str(EXAMPLES / "fig11_nonuniform_1r.yaml"),
             "-o",
             str(out),
-            "--k-max",
-            "2",
-            "--max-attempts",
-            "1",
-            "--pool-size",
-            "1",
-            "--dx-mm",
-            "30",
-            "--workers",
-            "1",
-            "--quiet",
+            *args,
         ],
         capture_output=True,
         text=True,
+        timeout=timeout,
+    )
+
+
+def test_no_mechanism_exits_3_and_writes_the_best_one(tmp_path: Path) -> None:
+    # One solve per band cannot give a 1R follower bands of both torque signs.
+    out = tmp_path / "fail"
+    res = _synth_fig11(
+        out,
+        *("--k-max", "2", "--max-attempts", "1", "--pool-size", "1", "--dx-mm", "30"),
+        *("--workers", "1", "--quiet"),
         timeout=600,
     )
     assert res.returncode == 3, res.stderr
@@ -142,21 +142,7 @@ def test_no_mechanism_exits_3_and_writes_the_best_one(tmp_path: Path) -> None:
     ],
 )
 def test_k_range_bad_input_is_one_line_exit_2(tmp_path: Path, args: list, needle: str) -> None:
-    res = subprocess.run(
-        [
-            sys.executable,
-            "-c",
-            "from mpcmech.cli import main; main()",
-            "synth",
-            str(EXAMPLES / "fig11_nonuniform_1r.yaml"),
-            "-o",
-            str(tmp_path / "o"),
-            *args,
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    res = _synth_fig11(tmp_path / "o", *args, timeout=120)
     lines = [x for x in res.stderr.splitlines() if x.strip()]
     assert res.returncode == 2 and len(lines) == 1 and needle in lines[0], res.stderr
     assert not (tmp_path / "o").exists()

@@ -1032,11 +1032,6 @@ def link_sweep(swept: SweptBody, links: list[np.ndarray]) -> tuple[list[int], li
     return hits, cut
 
 
-def link_hits(swept: SweptBody, links: list[np.ndarray]) -> list[int]:
-    """`link_sweep`'s hit counts."""
-    return link_sweep(swept, links)[0]
-
-
 def _band_section_fill(ps: PairSamples, prm: GeometryParams) -> np.ndarray:
     """(N, 35, 3): a 5 × 7 grid over each band section (driver frame)."""
     nn, bb = sweeps.driver_frames(ps)
@@ -1105,7 +1100,7 @@ def choose_links(
     def score(links: list[np.ndarray]) -> list[tuple[int, float]]:
         """(hits, length) per link."""
         lengths = [float(np.linalg.norm(p[4:8].mean(0) - p[:4].mean(0))) for p in links]
-        return list(zip(link_hits(swept, links), lengths, strict=True))
+        return list(zip(link_sweep(swept, links)[0], lengths, strict=True))
 
     for k, ps in enumerate(pairs):
         n = len(ps.c1)
@@ -1368,7 +1363,7 @@ def reattach_pieces(
         # the least hit first; a link the carve cuts through does not join: try the next
         order = [int(j) for j in np.argsort(per, kind="stable") if not cut[int(j)]]
         for best in order[:attempts]:
-            kind, k, i, z_axis, pts = cands[int(best)]
+            kind, k, i, z_axis, pts = cands[best]
             fill = _spoke_fill(pts[:2], pts[2:4], pts[4:8])
             cutters, _ = carve_cutter(mech, carve, fill, prm)
             link = m3.Manifold.batch_boolean([hull(pts), *cutters], m3.OpType.Subtract)
@@ -1383,7 +1378,7 @@ def reattach_pieces(
             entry["tried"].append({
                 "kind": kind, "band": k, "sample": i,
                 "z_axis_mm": None if kind == "arm" else float(z_axis),
-                "swept_hits": per[int(best)], "severed": severed, "joined": bool(joined),
+                "swept_hits": per[best], "severed": severed, "joined": bool(joined),
             })
             if joined:
                 out, entry["joined"] = trial, True
