@@ -23,6 +23,9 @@ GEOMETRY_TOL_MM = 0.05  # collision geometry vs the parts, near the contacts
 # more of the printed driver than this off the servo's body: the one-body model is not
 # the print (a shred of a few mm³ the carve leaves does not change the motion)
 UNDRIVEN_LIMIT = 0.01
+# printed-follower model: more of the printed driver near the follower than this with no
+# piece in the model (the fit leaves out carve slivers thinner than its tolerance)
+MISSING_LIMIT = 0.01
 
 
 def _gravity(spec: str) -> tuple[float, float, float]:
@@ -230,6 +233,16 @@ def sim_command(
             f" clearance, the model's parts overlap by {phantom['max_depth_mm']:.3f} mm at"
             f" driver angle {phantom['at_driver_angle_deg']:.1f}° ({phantom['angles_penetrating']}"
             f" of {phantom['angles']} angles; limit {GEOMETRY_TOL_MM} mm)"
+        )
+    missing = err.get("missing_at_targets")
+    if missing and missing["fraction_uncovered"] > MISSING_LIMIT:
+        geo_fail.append(
+            "collision geometry: at the target poses the printed follower comes within"
+            f" {missing['reach_mm']} mm of printed driver surface the model has no piece for"
+            f" ({missing['uncovered']} of {missing['near']} samples, first at"
+            f" {missing['first_uncovered_mm']} mm, driver angle"
+            f" {missing['first_uncovered_at_driver_angle_deg']:.0f}°; limit"
+            f" {100 * MISSING_LIMIT:.0f} %)"
         )
     tiles = err.get("tiles_centerline", {})
     if tiles.get("p95_abs_mm", 0.0) > GEOMETRY_TOL_MM or tiles.get("max_phantom_mm", 0) > (

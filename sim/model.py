@@ -37,13 +37,15 @@ from sim.collision import (
     ridge_params,
 )
 from sim.part_pieces import (
+    PartTest,
     build_driver_patches,
     build_follower_pieces,
     load_driver_mesh,
     load_part_mesh,
+    missing_material,
 )
 from sim.printed_fit import fit_capsules
-from synth.mechanism_io import follower_poses
+from synth.mechanism_io import follower_poses, relative_poses
 
 MM = 1e-3  # m per mm
 
@@ -289,33 +291,80 @@ def initial_qpos(mech: dict[str, Any], model: mujoco.MjModel) -> np.ndarray:
 
 
 def phantom_contacts(
-    mech: dict[str, Any], model: mujoco.MjModel, n: int = 360
+    mech: dict[str, Any],
+    model: mujoco.MjModel,
+    n: int = 360,
+    printed: tuple[Any, Any] | None = None,
+    limit_mm: float = 0.05,
 ) -> dict[str, Any]:
     """Penetrating driver–follower contacts of the collision geometry with both parts at
     their target poses, at n driver angles. The printed parts keep their clearance there
-    (`mpcmech check`: no interference, every contact gap ≥ 0.05 mm), so any penetration
-    is material the model has and the print has not: the collision geometry's error
-    where it matters, measured in MuJoCo itself (mm)."""
+    (`mpcmech check`: every contact gap ≥ 0.05 mm, interference ≤ 0.5 mm³), so a
+    penetration is material the model has and the print has not: the collision
+    geometry's error where it matters, measured in MuJoCo itself (mm).
+
+    The check allows the print a little interference, though (a sliver of a few hundredths
+    of a mm³ where a far part of the follower grazes the carve between its poses). With
+    `printed` (driver, follower meshes in their own frames), a contact of depth D deeper
+    than `limit_mm` whose point is inside both printed parts or outside either by at most
+    D/2 + `limit_mm` (`PartTest.near_or_inside`; MuJoCo puts the point halfway between
+    the surfaces) is where the printed parts touch or overlap themselves, not a phantom:
+    a model piece standing h out of the printed driver across a printed gap c meets the
+    follower D = h − c deep with its point c + D/2 out of the printed driver, so it stays
+    a phantom wherever the print keeps a gap over `limit_mm`."""
     d = mujoco.MjData(model)
     deepest = np.zeros(n)
     geoms: set[str] = set()
+    found: list[list[tuple[float, np.ndarray, str, str]]] = [[] for _ in range(n)]
+    drv_body = int(model.body("driver").id)
     for j in range(n):
         d.qpos[:] = target_qpos(mech, model, j / n)
         mujoco.mj_kinematics(model, d)
         mujoco.mj_collision(model, d)
+        rot, pos = d.xmat[drv_body].reshape(3, 3), d.xpos[drv_body]
         for i in range(d.ncon):
             c = d.contact[i]
             if c.dist < 0.0:
-                deepest[j] = max(deepest[j], -c.dist / MM)
-                geoms.update((model.geom(c.geom1).name, model.geom(c.geom2).name))
+                at = rot.T @ (c.pos - pos) / MM  # driver frame, mm
+                g1, g2 = model.geom(c.geom1).name, model.geom(c.geom2).name
+                found[j].append((-c.dist / MM, at, g1, g2))
+    own = {"contacts_checked": 0, "contacts_in_print_overlap": 0}
+    if printed is not None and any(f[0] > limit_mm for fj in found for f in fj):
+        drv_test, fol_test = PartTest(printed[0], limit_mm), PartTest(printed[1], limit_mm)
+        g_inv = np.linalg.inv(relative_poses(mech, np.arange(n) / n))  # driver → follower
+        for j in range(n):
+            keep = []
+            for f in found[j]:
+                if f[0] > limit_mm:
+                    own["contacts_checked"] += 1
+                    in_fol = g_inv[j, :3, :3] @ f[1] + g_inv[j, :3, 3]
+                    # a contact's point is half its depth from either surface
+                    reach = 0.5 * f[0] + limit_mm
+                    if drv_test.near_or_inside(f[1], reach) and fol_test.near_or_inside(
+                        in_fol, reach
+                    ):
+                        own["contacts_in_print_overlap"] += 1
+                        continue
+                keep.append(f)
+            found[j] = keep
+    for j in range(n):
+        for depth, _, g1, g2 in found[j]:
+            deepest[j] = max(deepest[j], depth)
+            geoms.update((g1, g2))
     j = int(np.argmax(deepest))
-    return {
+    out = {
         "angles": n,
         "angles_penetrating": int((deepest > 1e-3).sum()),
         "max_depth_mm": float(deepest.max()),
         "at_driver_angle_deg": 360.0 * j / n if deepest[j] > 0 else None,
         "geoms": sorted(geoms)[:20],
     }
+    if deepest[j] > 0:
+        at = max(found[j], key=lambda f: f[0])[1]
+        out["at_mm"] = [round(float(x), 2) for x in at]
+    if printed is not None:
+        out["print_own_overlap"] = own
+    return out
 
 
 def build_model(
@@ -361,6 +410,7 @@ def build_model(
             params.half_width_mm,
             params.clearance_mm,
             capsules=None if follower_pieces and fol is not None else geo.capsules,
+            follower=fol if follower_pieces else None,
         )
         geo.tiles = []
         timings["driver_pieces_s"] = time.perf_counter() - t1
@@ -386,8 +436,15 @@ def build_model(
         geo.errors["capsule_fit"] = capsule_fit
     if measure:
         t1 = time.perf_counter()
-        geo.errors["phantom_at_targets"] = phantom_contacts(mech, model)
+        printed = (mesh, fol) if mesh is not None and fol is not None else None
+        geo.errors["phantom_at_targets"] = phantom_contacts(mech, model, printed=printed)
         timings["phantom_s"] = time.perf_counter() - t1
+        if geo.follower_patches is not None and mesh is not None:
+            t1 = time.perf_counter()
+            geo.errors["missing_at_targets"] = missing_material(
+                mech, mesh, fol, geo.driver_patches.patches
+            )
+            timings["missing_s"] = time.perf_counter() - t1
     geom_pair = np.full(model.ngeom, -1, dtype=int)
     geom_side = np.full(model.ngeom, -1, dtype=int)
     for g in range(model.ngeom):

@@ -45,7 +45,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError, cKDTree
 
 from synth.geometry.forking import fork_context
-from synth.geometry.mesh_queries import manifold_of, mesh_object
+from synth.geometry.mesh_queries import manifold_of, mesh_object, near_surface
 from synth.geometry.sweeps import ridge_section_points
 from synth.mechanism_io import pair_samples, relative_poses
 
@@ -120,6 +120,43 @@ def swept_capsule_axes(
     g = relative_poses(mech, np.arange(poses) / poses)
     swept = np.einsum("tab,jb->tja", g[:, :3, :3], axis) + g[:, None, :3, 3]
     return swept.reshape(-1, 3), max(float(c.radius) for c in capsules)
+
+
+def swept_part_points(
+    mech: dict[str, Any],
+    mesh: trimesh.Trimesh,
+    poses: int = 360,
+    edge_mm: float = 0.6,
+    voxel_mm: float = 0.5,
+    chunk: int = 20,
+) -> tuple[np.ndarray, float]:
+    """The surface of a printed follower (`mesh`, follower frame) swept over the motion:
+    one point per occupied `voxel_mm` cell (driver frame) of the part's vertices, its
+    faces first cut to edges ≤ `edge_mm`, posed at `poses` driver angles; and the slack:
+    a driver point within d of the follower's surface at any of the poses — or between
+    two of them — is within d + slack of a returned point.
+
+    slack = edge/√3 (a point of a face to its nearest corner) + half a cell's diagonal
+    + half the farthest any vertex moves from one pose to the next."""
+    v, _ = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, edge_mm)
+    g = relative_poses(mech, np.arange(poses) / poses)
+    # a cell (i, j, k) packed into one int64 (21 bits each, offset), so np.unique is 1-D
+    off, span = 1 << 20, 1 << 21
+    seen = np.zeros(0, dtype=np.int64)
+    step = 0.0
+    prev = v @ g[-1, :3, :3].T + g[-1, :3, 3]
+    for i in range(0, poses, chunk):
+        keys = []
+        for t in range(i, min(i + chunk, poses)):
+            w = v @ g[t, :3, :3].T + g[t, :3, 3]
+            step = max(step, float(np.sqrt(np.max(np.sum((w - prev) ** 2, axis=1)))))
+            prev = w
+            k = np.floor(w / voxel_mm).astype(np.int64) + off
+            keys.append((k[:, 0] * span + k[:, 1]) * span + k[:, 2])
+        seen = np.union1d(seen, np.unique(np.concatenate(keys)))
+    cell = np.stack([seen // (span * span), (seen // span) % span, seen % span], axis=1) - off
+    slack = edge_mm / np.sqrt(3.0) + 0.5 * np.sqrt(3.0) * voxel_mm + 0.5 * step
+    return (cell + 0.5) * voxel_mm, float(slack)
 
 
 def _face_radius(tri: np.ndarray) -> np.ndarray:
@@ -323,12 +360,13 @@ class PartTest:
                 return False
         return True
 
-    def near_or_inside(self, point: np.ndarray) -> bool:
-        """Inside the part, or outside it by at most tol."""
+    def near_or_inside(self, point: np.ndarray, tol_mm: float | None = None) -> bool:
+        """Inside the part, or outside it by at most `tol_mm` (default: tol)."""
         if self.inside(point):
             return True
         sphere = fcl.CollisionObject(fcl.Sphere(0.0), fcl.Transform(point))
-        return fcl.distance(sphere, self.surface, fcl.DistanceRequest()) <= self.tol
+        reach = self.tol if tol_mm is None else tol_mm
+        return fcl.distance(sphere, self.surface, fcl.DistanceRequest()) <= reach
 
     def triangle_fits(self, front: np.ndarray, inward: np.ndarray, depth: np.ndarray) -> bool:
         """One triangle and its copy `depth` (thin) behind: a flat prism stands out of the
@@ -421,6 +459,7 @@ def build_driver_patches(
     clearance_mm: float,
     settings: PatchSettings | None = None,
     capsules: list | None = None,
+    follower: trimesh.Trimesh | None = None,
 ) -> DriverPatches:
     """Convex pieces of the printed driver where the follower can reach it, each inside
     the part to `tol_mm` (`PartTest`): a face group that does not fit is halved; below
@@ -431,9 +470,17 @@ def build_driver_patches(
     `capsules` (`sim.collision.Capsule`, follower frame): the model's follower. Given,
     pieces are made only where these can reach (within `near_mm` of their swept
     surface), not wherever the whole grown ridge sweeps: a driver face that only the
-    ridge's flanks come near meets no follower geometry in MuJoCo."""
+    ridge's flanks come near meets no follower geometry in MuJoCo.
+
+    `follower` (the printed follower, follower frame; `mpcmech sim --printed-follower`):
+    pieces wherever the whole printed follower's surface comes within `near_mm` over the
+    motion (`swept_part_points`), not only its ridges: its plates, connectors and pads
+    meet the driver too when the follower strays (on the 3R, the cup's rim)."""
     s = settings or PatchSettings()
-    if capsules:
+    if follower is not None:
+        swept, slack = swept_part_points(mech, follower, s.poses)
+        reach = s.near_mm + slack
+    elif capsules:
         swept, reach = swept_capsule_axes(mech, capsules, s.poses)
         reach += s.near_mm
     else:
@@ -569,6 +616,72 @@ def build_follower_pieces(
     pts = driver_points[:: max(1, len(driver_points) // 20000)]
     swept = (np.einsum("tab,jb->tja", g[:, :3, :3], pts) + g[:, None, :3, 3]).reshape(-1, 3)
     return fit_pieces(mesh, cKDTree(swept), s.near_mm, *_curve_labels(mech, "c2"), s)
+
+
+def missing_material(
+    mech: dict[str, Any],
+    driver: trimesh.Trimesh,
+    follower: trimesh.Trimesh,
+    patches: list[Patch],
+    reach_mm: float = 0.5,
+    samples: int = 20000,
+    poses: int = 36,
+    tol_mm: float = 0.05,
+) -> dict[str, Any]:
+    """Printed driver surface the model has no piece for, where the printed follower comes
+    near: `samples` points on `driver` (random, seeded), and at `poses` target poses those
+    within `reach_mm` of `follower`'s surface (python-fcl, `near_surface`); a point is
+    covered when it lies inside a piece's hull grown by `tol_mm`. The counterpart of
+    `phantom_contacts` (material the model has and the print has not): here the print has
+    material the model's follower can meet and the model has none."""
+    pts, _ = trimesh.sample.sample_surface(driver, samples, seed=1)
+    pts = np.asarray(pts, float)
+    g = relative_poses(mech, np.arange(poses) / poses)
+    # nearest vertex of the follower cut to ≤ edge: within reach + edge/√3 when the surface is
+    edge = 0.6
+    v, _ = trimesh.remesh.subdivide_to_size(follower.vertices, follower.faces, edge)
+    vtree = cKDTree(v)
+    surface = mesh_object(follower)
+    first = np.full(len(pts), np.nan)
+    for t in range(poses):
+        gi = np.linalg.inv(g[t])
+        pf = pts @ gi[:3, :3].T + gi[:3, 3]
+        d, _ = vtree.query(pf, distance_upper_bound=reach_mm + edge / np.sqrt(3.0))
+        cand = np.nonzero(np.isfinite(d) & np.isnan(first))[0]
+        if len(cand):
+            hit = cand[near_surface(follower, pf[cand], reach_mm, surface)]
+            first[hit] = 360.0 * t / poses
+    near = np.nonzero(np.isfinite(first))[0]
+    cen = np.array([pc.vertices.mean(axis=0) for pc in patches]).reshape(-1, 3)
+    rad = max((float(np.linalg.norm(pc.vertices - c, axis=1).max())
+               for pc, c in zip(patches, cen, strict=True)), default=0.0)
+    tree = cKDTree(cen) if len(cen) else None
+    eqs: dict[int, np.ndarray] = {}
+    covered = np.zeros(len(near), dtype=bool)
+    for k, i in enumerate(near):
+        for j in tree.query_ball_point(pts[i], rad + tol_mm) if tree is not None else []:
+            if j not in eqs:
+                eqs[j] = ConvexHull(patches[j].vertices).equations
+            e = eqs[j]
+            if float((e[:, :3] @ pts[i] + e[:, 3]).max()) <= tol_mm:
+                covered[k] = True
+                break
+    miss = near[~covered]
+    out: dict[str, Any] = {
+        "method": "driver surface samples within reach of the printed follower at target "
+        "poses, inside no piece's hull grown by tol",
+        "samples": samples,
+        "poses": poses,
+        "reach_mm": reach_mm,
+        "tol_mm": tol_mm,
+        "near": int(len(near)),
+        "uncovered": int(len(miss)),
+        "fraction_uncovered": float(len(miss) / len(near)) if len(near) else 0.0,
+    }
+    if len(miss):
+        out["first_uncovered_mm"] = [round(float(x), 2) for x in pts[miss[0]]]
+        out["first_uncovered_at_driver_angle_deg"] = float(first[miss[0]])
+    return out
 
 
 def load_part_mesh(out_dir: Path, mech: dict[str, Any], part: str) -> trimesh.Trimesh | None:

@@ -241,7 +241,29 @@ def test_driver_pieces_from_the_printed_part_keep_the_clearance(
     monkeypatch.setattr(dp.PartTest, "fits", lambda self, *a: True)
     monkeypatch.setattr(sm, "fit_capsules", lambda caps, mesh: (caps, None))
     unfit = sm.build_model(mech, out)
-    assert unfit.geometry.errors["phantom_at_targets"]["max_depth_mm"] > 0.05
+    phantom = unfit.geometry.errors["phantom_at_targets"]
+    # the printed parts keep their gap there: phantoms stay phantoms with the print known
+    assert phantom["max_depth_mm"] > 0.05, phantom
+    assert phantom["print_own_overlap"]["contacts_checked"] > 0
+
+    # where the printed parts themselves overlap (here: the target moved 0.5 mm along
+    # the slide, into the groove walls), the model's penetration is the print's own
+    import synth.mechanism_io as mio
+
+    def pushed(m, t, motion=None):
+        out = real_poses(m, t, motion)
+        out[:, 2, 3] += 0.5
+        return out
+
+    real_poses = mio.follower_poses
+    monkeypatch.setattr(mio, "follower_poses", pushed)
+    monkeypatch.setattr(sm, "follower_poses", pushed)
+    printed = (sm.load_driver_mesh(out, mech), sm.load_part_mesh(out, mech, "follower"))
+    bare = sm.phantom_contacts(mech, built.model)
+    own = sm.phantom_contacts(mech, built.model, printed=printed)
+    assert bare["max_depth_mm"] > 0.2, bare
+    assert own["print_own_overlap"]["contacts_in_print_overlap"] > 0
+    assert own["max_depth_mm"] <= 0.05, own
 
 
 def test_printed_parts_at_the_simulated_poses(built_from_parts) -> None:
@@ -302,6 +324,7 @@ def test_printed_follower_pieces(geometry_1r1t) -> None:
     instead of the crest capsules. At the target poses no phantom material (≤ 0.05 mm);
     on a real run the printed parts at the simulated poses stay under the overlap limit."""
     import sim.model as sm
+    from sim.part_pieces import missing_material
     from sim.print_overlap import OVERLAP_LIMIT_MM3, print_overlap
     from sim.run import RunSettings, run_check
     from synth.mechanism_io import load_mechanism
@@ -314,6 +337,14 @@ def test_printed_follower_pieces(geometry_1r1t) -> None:
     names = [built.model.geom(g).name for g in range(built.model.ngeom)]
     assert not any(n.startswith("ridge") and "_p" not in n for n in names)  # no capsules
     assert built.geometry.errors["phantom_at_targets"]["max_depth_mm"] <= 0.05
+    # the driver pieces cover the printed driver wherever the whole printed follower
+    # comes near, not only its ridges (with the ridges' sweep alone 44 of 540 samples
+    # were left bare on the demo's 1R1T); and the measure sees bare driver surface
+    missing = built.geometry.errors["missing_at_targets"]
+    assert missing["near"] > 100 and missing["uncovered"] == 0, missing
+    drv, fol = sm.load_driver_mesh(out, mech), sm.load_part_mesh(out, mech, "follower")
+    kept = built.geometry.driver_patches.patches[::2]
+    assert missing_material(mech, drv, fol, kept)["uncovered"] > 0.1 * missing["near"]
     run = run_check(built, (0.0, 0.0, -9.81), RunSettings(periods=1, rpm=40.0))
     r = print_overlap(mech, out, [run])["runs"][0]
     assert r["samples"] > 300 and r["max_mm3"] <= OVERLAP_LIMIT_MM3, r

@@ -34,12 +34,19 @@ def manifold_of(mesh: trimesh.Trimesh) -> m3.Manifold:
     return m3.Manifold(m)
 
 
-def near_surface(mesh: trimesh.Trimesh, points: np.ndarray, reach_mm: float) -> np.ndarray:
+def near_surface(
+    mesh: trimesh.Trimesh,
+    points: np.ndarray,
+    reach_mm: float,
+    surface: fcl.CollisionObject | None = None,
+) -> np.ndarray:
     """Which of `points` (M,3) lie within `reach_mm` of the mesh's surface (bool mask): a
     ball of that radius at each point against the triangles' BVH (python-fcl; a collision
     query stops at the first triangle it meets). figure_eight_3r's driver and its 2160 c1
-    samples: 0.37 s, against 4.3 s for trimesh's closest_point, the same mask."""
-    surface = mesh_object(mesh)
+    samples: 0.37 s, against 4.3 s for trimesh's closest_point, the same mask. `surface`:
+    the mesh's `mesh_object`, when the caller queries it more than once (its BVH costs
+    ~0.5 s on a 180 000-triangle part)."""
+    surface = surface if surface is not None else mesh_object(mesh)
     ball = fcl.Sphere(float(reach_mm))
     request = fcl.CollisionRequest()
     return np.array(
