@@ -679,8 +679,9 @@ def missing_material(
         "fraction_uncovered": float(len(miss) / len(near)) if len(near) else 0.0,
     }
     if len(miss):
-        out["first_uncovered_mm"] = [round(float(x), 2) for x in pts[miss[0]]]
-        out["first_uncovered_at_driver_angle_deg"] = float(first[miss[0]])
+        m0 = miss[int(np.argmin(first[miss]))]  # the bare point the follower meets first
+        out["first_uncovered_mm"] = [round(float(x), 2) for x in pts[m0]]
+        out["first_uncovered_at_driver_angle_deg"] = float(first[m0])
     return out
 
 
