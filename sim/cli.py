@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import sys
@@ -12,6 +11,7 @@ from typing import Any
 
 import click
 
+from mpcmech import jsonio
 from mpcmech.errors import CheckFailed, InputError
 
 DEFAULT_GRAVITIES: tuple[tuple[float, float, float], ...] = (
@@ -324,7 +324,7 @@ def sim_command(
     write_plots(sim_dir, mech["class"], runs, built.servo.stall_torque_nm)
     write_summary(sim_dir, data)
     if as_json:
-        click.echo(json.dumps(data))
+        click.echo(jsonio.dumps(data))
     elif not quiet:
         click.echo(
             f"sim: {'pass' if data['pass'] else 'FAIL'}; max orientation error"

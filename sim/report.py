@@ -14,6 +14,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
+from mpcmech import jsonio  # noqa: E402
 from sim.run import rotation_angle_deg  # noqa: E402
 
 
@@ -188,7 +189,7 @@ def summary(
 def write_summary(out: Path, data: dict[str, Any]) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     path = out / "summary.json"
-    path.write_text(json.dumps(data, indent=2) + "\n")
+    path.write_text(jsonio.dumps(data, indent=2) + "\n")
     return path
 
 

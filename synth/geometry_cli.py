@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from pathlib import Path
 
 import click
 import numpy as np
 
+from mpcmech import jsonio
 from mpcmech.errors import CheckFailed, InputError
 from synth.mechanism_io import load_mechanism
 
@@ -109,7 +109,7 @@ def check_parts(
         "settings": dataclasses.asdict(st),
     }
     tmp = out / "check.json.tmp"
-    tmp.write_text(json.dumps(report, indent=1, default=float))
+    tmp.write_text(jsonio.dumps(report, indent=1))
     tmp.replace(out / "check.json")
     if rep.failures:
         raise CheckFailed(rep.first_line())
@@ -199,6 +199,6 @@ def check_command(out: str, wall: float, angles: int, wall_rays: int, as_json: b
             click.echo((p / "check.json").read_text())
         raise
     if as_json:
-        click.echo(json.dumps(rep, default=float))
+        click.echo(jsonio.dumps(rep))
     else:
         click.echo("check passed", err=True)

@@ -115,11 +115,21 @@ def build_and_check(out, **geometry_options) -> tuple[dict, bool]:
     from mpcmech.errors import CheckFailed
     from synth.geometry_cli import build_geometry, check_parts
 
+    def strict(path):
+        """The file as RFC 8259 JSON: no Infinity or NaN (jq and JSON.parse reject them)."""
+
+        def refuse(token):
+            raise AssertionError(f"{path}: {token} is not JSON")
+
+        return json.loads(path.read_text(), parse_constant=refuse)
+
     build_geometry(out, carve_poses=GEOMETRY_CARVE_POSES, **geometry_options)
+    strict(out / "mechanism.json")
     try:
-        return check_parts(out, angles=GEOMETRY_CHECK_ANGLES), True
+        check_parts(out, angles=GEOMETRY_CHECK_ANGLES)
+        return strict(out / "check.json"), True
     except CheckFailed:
-        return json.loads((out / "check.json").read_text()), False
+        return strict(out / "check.json"), False
 
 
 @pytest.fixture(scope="session")

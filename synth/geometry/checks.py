@@ -640,6 +640,9 @@ def _run_checks(
         if hits:
             d2[i] = abs(hits[0].distance * 2.0 - 1.0)
         ang[i] = _crest_normal_error(mfol, c2[i], n2[i], t2[i])
+    # no surface within 1 mm along the normal (inf): the c2 sample is buried under
+    # another part of the follower or lies off it; the distance along n2 is not known
+    no_ray = ~np.isfinite(d2)
     d2 = np.maximum(d2, dclose)
     c1 = np.concatenate([p.c1 for p in pairs])
     n1 = np.concatenate([p.n1 for p in pairs])
@@ -670,7 +673,9 @@ def _run_checks(
         )
     d1 = surface_distance(drv, c1)
     rep.results["curves"] = {
-        "c2_max_distance_mm": float(d2.max()),
+        # None (JSON null) when some sample has no surface within 1 mm along its normal
+        "c2_max_distance_mm": None if no_ray.any() else float(d2.max()),
+        "c2_samples_no_surface_within_1mm_along_normal": int(no_ray.sum()),
         "c2_fraction_within_mm": float(np.mean(d2 <= tol)),
         "c2_max_normal_error_deg": float(ang.max()),
         "c2_fraction_normal_within": float(np.mean(ang <= st.normal_tolerance_deg)),
@@ -693,8 +698,13 @@ def _run_checks(
             "follower",
             _angle(j, n),
             c2[i],
-            f"follower surface {d2[i]:.3f} mm from the c2 sample of pair {k} "
-            f"({int((d2 > tol).sum())} of {len(d2)} samples > {tol} mm)",
+            (
+                f"follower surface {d2[i]:.3f} mm from the c2 sample of pair {k} "
+                if not no_ray[i]
+                else f"no follower surface within 1 mm along the normal of the c2 sample of"
+                f" pair {k} (nearest surface {dclose[i]:.3f} mm) "
+            )
+            + f"({int((d2 > tol).sum())} of {len(d2)} samples > {tol} mm)",
         )
     i = int(np.argmax(ang))
     if ang[i] > st.normal_tolerance_deg:

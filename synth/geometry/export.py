@@ -12,6 +12,7 @@ import manifold3d as m3
 import numpy as np
 import trimesh
 
+from mpcmech import jsonio
 from synth.geometry.parts import UNPRINTABLE_MM3, points_near
 from synth.mechanism_io import driver_poses, follower_poses
 
@@ -267,5 +268,5 @@ def update_mechanism(path: Path, updates: dict[str, Any]) -> None:
     data = json.loads(path.read_text())
     data.update(_jsonable(updates))
     tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(data, indent=1))
+    tmp.write_text(jsonio.dumps(data, indent=1))
     os.replace(tmp, path)
