@@ -268,16 +268,22 @@ def test_driver_pieces_from_the_printed_part_keep_the_clearance(
 
 def test_printed_parts_at_the_simulated_poses(built_from_parts) -> None:
     """sim.print_overlap: the printed follower at the poses MuJoCo gives it, against the
-    printed driver at the simulated angles. On a real run (one period at 30 rpm) the
-    model keeps the follower out of the print's material (soft contacts: a little
-    overlap, under the check's 0.5 mm³); the same run with the follower moved 1 mm is
-    found overlapping by more, at the driver angle of a recorded sample."""
+    printed driver at the simulated angles. On a real run (one period at 30 rpm, gravity
+    along +x) the model keeps the follower out of the print's material (soft contacts: a
+    little overlap, under the check's 0.5 mm³); the same run with the follower moved 1 mm
+    is found overlapping by more, at the driver angle of a recorded sample.
+
+    Gravity along +x, not −z: this fixture is not carve-aware (its carved contacts hold
+    the follower over 0.40 of the period), and on the 2026-12-21 machine its −z run jams
+    at 196.8° with the capsules 1.8 mm³ into the printed driver from 16.6° on — the case
+    `mpcmech sim` runs again with the printed follower. The +x run keeps to the print
+    (at most 0.13 mm³) for the whole period."""
     from sim.cli import left_the_print
     from sim.print_overlap import OVERLAP_LIMIT_MM3, print_overlap, printed_parts
     from sim.run import RunSettings, run_check
 
     out, mech, built = built_from_parts
-    run = run_check(built, (0.0, 0.0, -9.81), RunSettings(periods=1, rpm=30.0))
+    run = run_check(built, (9.81, 0.0, 0.0), RunSettings(periods=1, rpm=30.0))
     rep = print_overlap(mech, out, [run])
     assert rep is not None
     r = rep["runs"][0]
@@ -345,7 +351,10 @@ def test_printed_follower_pieces(geometry_1r1t) -> None:
     drv, fol = sm.load_driver_mesh(out, mech), sm.load_part_mesh(out, mech, "follower")
     kept = built.geometry.driver_patches.patches[::2]
     assert missing_material(mech, drv, fol, kept)["uncovered"] > 0.1 * missing["near"]
-    run = run_check(built, (0.0, 0.0, -9.81), RunSettings(periods=1, rpm=40.0))
+    # gravity along +x: at −z this fixture (not carve-aware) jams at 197.9° with this
+    # model as with the capsules (196.8°), the printed parts then 0.012 mm³ into each
+    # other — a jam of the printed shapes, not of phantom material
+    run = run_check(built, (9.81, 0.0, 0.0), RunSettings(periods=1, rpm=40.0))
     r = print_overlap(mech, out, [run])["runs"][0]
     assert r["samples"] > 300 and r["max_mm3"] <= OVERLAP_LIMIT_MM3, r
 

@@ -144,11 +144,34 @@ def _sphere_pts(c: np.ndarray, r: float, n: int = 12) -> np.ndarray:
     return np.asarray(c) + r * pts
 
 
-def thick_polyline(points: np.ndarray, r: float) -> list[np.ndarray]:
-    """Convex pieces (point sets) of a polyline thickened to radius r."""
+def post_radii(
+    line: np.ndarray, pairs: list, prm: GeometryParams, r_max: float = 3.0
+) -> list[float]:
+    """Radius of each segment of the tag pad's post along `line` (mm): 3 mm, less where a
+    contact curve c2 passes near that segment, so that the post neither buries the crest
+    nor, carved out of the driver with the clearance, takes the driver's wall behind that
+    contact (the post keeps clearance + wall off every c2); never below a connector's
+    radius. A carve-aware 1R at 10 mm/unit has a c2 2.7 mm from the joint axis, where the
+    3 mm post rises: the crest was 0.37 mm under the post and the driver did not touch
+    there. Per segment, so the part of the post away from the contacts keeps its 3 mm."""
+    c2 = np.concatenate([ps.c2 for ps in pairs])
+    radii = []
+    for a, b in zip(line[:-1], line[1:], strict=True):
+        ab = b - a
+        u = np.clip((c2 - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+        d = float(np.linalg.norm(c2 - (a + u[:, None] * ab), axis=1).min())
+        room = d - prm.clearance_mm - prm.wall_mm
+        radii.append(float(np.clip(room, prm.connector_radius_mm, r_max)))
+    return radii
+
+
+def thick_polyline(points: np.ndarray, r: float | list[float]) -> list[np.ndarray]:
+    """Convex pieces (point sets) of a polyline thickened to radius r (one radius, or one
+    per segment)."""
+    rs = [r] * (len(points) - 1) if np.isscalar(r) else list(r)
     return [
-        np.concatenate([_sphere_pts(a, r), _sphere_pts(b, r)])
-        for a, b in zip(points[:-1], points[1:], strict=True)
+        np.concatenate([_sphere_pts(a, ri), _sphere_pts(b, ri)])
+        for a, b, ri in zip(points[:-1], points[1:], rs, strict=True)
     ]
 
 
@@ -1589,7 +1612,9 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     foot = anchor_top if cls in ("1R", "1R1T") and anchor_top[0] == 0.0 else core_top
     pad_c = np.array([foot[0], foot[1], pad_z])
     tag_f_pose = tag_pad_pose(pad_c, (0, 0, 1))
-    post = thick_polyline(np.array([core_top, foot, pad_c - [0, 0, 2.0]]), 3.0)
+    post_line = np.array([core_top, foot, pad_c - [0, 0, 2.0]])
+    post_r = post_radii(post_line, pairs, prm)
+    post = thick_polyline(post_line, post_r)
     pad = pad_points(tag_f_pose, side_f, 3.0)
     plan.pieces.add(post, "post")
     plan.pieces.add(pad, "pad")
@@ -1725,6 +1750,7 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
             }
             for k, ps in enumerate(pairs)
         ],
+        "tag_post_radii_mm": post_r,
         "tag_pads": [
             {
                 "id": t["id"],
