@@ -148,6 +148,11 @@ def test_round_loops_follower_passes_through_c2_and_driver_touches_every_contact
     assert g["fraction_ok"] == 1.0
     assert 0.05 <= g["min_mm"] and g["max_finite_mm"] <= 0.25
     assert rep["results"]["engaged_closure"]["E_valiTime"] == 1.0
+    # and the contacts the printed parts have keep the follower in form closure
+    pc = rep["results"]["printed_closure"]
+    assert pc["E_valiTime"] == 1.0 and pc["driver_bodies"] == 1
+    assert min(pc["per_pair_fraction"]) == 1.0
+    assert "printed_closure" not in {f["check"] for f in rep["failures"]}
 
 
 def test_round_loops_printed_play_is_held_and_within_the_first_order_play(round_loops_1r):
@@ -328,8 +333,45 @@ def test_shifted_follower_fails_with_location(built, tmp_path, capsys):
     assert inter["driver/follower"]["angle_deg"] is not None
     assert len(inter["driver/follower"]["location"]) == 3
     assert rep["results"]["curves"]["c2_fraction_within_mm"] < 0.2
+    # a crest off the follower's surface is no contact: closure with the printed contacts
+    # is lost where c2 is
+    assert "printed_closure" in kinds
+    assert rep["results"]["printed_closure"]["E_valiTime"] < 1.0
     assert rep["settings"]["wall_rays"] == 500
     assert {w["rays"] for w in rep["results"]["wall"].values()} == {500}
+
+
+def test_contacts_off_the_driven_body_do_not_count_for_printed_closure(built, tmp_path):
+    """The printed closure counts a driver contact only on the body the servo turns: with
+    the flange moved onto a separate block, every contact is on an undriven body, so none
+    counts and closure fails, while the gaps to the whole driver stay what they were."""
+    import manifold3d as m3
+
+    from synth.geometry import checks, export
+
+    src, rep0 = built
+    out = tmp_path / "m"
+    shutil.copytree(src, out)
+    mech = json.loads((out / "mechanism.json").read_text())
+    hub = mech["geometry"]["hub"]
+    hub["flange_z_mm"] = float(hub["flange_z_mm"]) + 500.0
+    (out / "mechanism.json").write_text(json.dumps(mech))
+    flange = checks._flange_point(mech["geometry"])
+    drv = trimesh.load_mesh(out / mech["parts"]["driver"])
+    block = export.to_trimesh(m3.Manifold.cube((10.0, 10.0, 10.0), True).translate(tuple(flange)))
+    trimesh.util.concatenate([drv, block]).export(out / mech["parts"]["driver"])
+    with pytest.raises(CheckFailed):
+        check_parts(out, angles=ANGLES)
+    rep = json.loads((out / "check.json").read_text())
+    pc = rep["results"]["printed_closure"]
+    assert pc["driver_bodies"] >= 2
+    assert pc["per_pair_fraction"] == [0.0] * len(pc["per_pair_fraction"])
+    assert pc["E_valiTime"] == 0.0
+    fail = [f for f in rep["failures"] if f["check"] == "printed_closure"]
+    assert fail and "the driven driver's surface" in fail[0]["message"]
+    assert fail[0]["angle_deg"] is not None
+    g0, g = rep0["results"]["contact_gap"], rep["results"]["contact_gap"]
+    assert g["fraction_ok"] == g0["fraction_ok"] and g["min_mm"] == g0["min_mm"]
 
 
 def test_carve_key_poses_keep_every_left_out_pose_within_the_bound():

@@ -17,12 +17,13 @@ import manifold3d as m3
 import numpy as np
 import trimesh
 
+from synth.closure import projected_normals
 from synth.geometry.forking import fork_context
 from synth.geometry.mesh_queries import bvh_model, manifold_of
 from synth.geometry.printed_play import PlaySettings, printed_play
 from synth.mechanism_io import driver_poses, follower_poses, pair_samples, relative_poses
 from synth.play import clearance_play
-from synth.undercut import carved_closure
+from synth.undercut import carved_closure, closure_of_alive
 
 
 @dataclass
@@ -34,6 +35,7 @@ class CheckSettings:
     gap_tolerance_mm: float = 0.05  # gap ≤ clearance + this; c1/c2 surface tolerances too
     min_gap_mm: float = 0.05  # below this the printed parts fuse at the contact
     normal_tolerance_deg: float = 5.0
+    closure_epsilon: float = 0.02  # dynamic form closure margin ε (synthesis's)
     angles: int = 360
     wall_rays: int = 4000
     normal_radius_mm: float = 0.2  # wall rays follow the surface normal averaged this far
@@ -110,6 +112,24 @@ def _transform(man: m3.Manifold, mat: np.ndarray) -> m3.Manifold:
     return man.transform(np.asarray(mat, float)[:3, :4])
 
 
+def driven_body(
+    bodies: list[trimesh.Trimesh], driven_at: np.ndarray
+) -> int:
+    """Index of the body the servo drives: the one holding `driven_at` (a point in the
+    driver's flange, part frame, mm), else the one nearest to it."""
+    p = np.asarray(driven_at, float).reshape(1, 3)
+    dist = [float(b.nearest.on_surface(p)[1][0]) for b in bodies]
+    inside = [bool(b.contains(p)[0]) for b in bodies]
+    return int(np.argmin([0.0 if c else d for c, d in zip(inside, dist, strict=True)]))
+
+
+def _bodies(mesh: trimesh.Trimesh) -> list[trimesh.Trimesh]:
+    """The mesh's bodies: its shells wound outward (an inward one is a void's wall)."""
+    with np.errstate(all="ignore"):  # zero-volume fragments: trimesh divides by 0
+        shells = mesh.split(only_watertight=False)
+        return [p for p in shells if float(p.volume) >= 0]
+
+
 def integrity(
     name: str,
     mesh: trimesh.Trimesh,
@@ -150,10 +170,7 @@ def integrity(
             where = small.bounds.mean(axis=0)
         driven = ""
         if driven_at is not None:
-            p = np.asarray(driven_at, float).reshape(1, 3)
-            dist = [float(b.nearest.on_surface(p)[1][0]) for b in split]
-            inside = [bool(b.contains(p)[0]) for b in split]
-            i = int(np.argmin([0.0 if c else d for c, d in zip(inside, dist, strict=True)]))
+            i = driven_body(split, driven_at)
             v_driven = float(split[i].volume)
             v_rest = float(sum(b.volume for j, b in enumerate(split) if j != i))
             r["driven_body_mm3"] = v_driven
@@ -172,6 +189,22 @@ def integrity(
             f"{bodies} separate bodies (smallest {abs(small.volume):.3g} mm³"
             f"{'' if driven else ' here'}){driven}{why_apart}",
         )
+
+
+def _contact_gaps(mdrv: m3.Manifold, c1: np.ndarray, n1: np.ndarray) -> np.ndarray:
+    """Gap (mm) at each designed contact: from the crest (c1) along −n1 to the driver's
+    surface, up to 3 mm (inf: no driver there; −1: the ray starts inside the driver)."""
+    gaps = np.full(len(c1), np.inf)
+    back = 1.0  # start inside the follower's crest, where no driver material should be
+    for i in range(len(c1)):
+        a = c1[i] + back * n1[i]
+        b = c1[i] - 3.0 * n1[i]
+        hits = mdrv.ray_cast(tuple(a), tuple(b))
+        if hits:
+            h = hits[0]
+            entering = float(np.dot(np.asarray(h.normal), -n1[i])) < 0
+            gaps[i] = h.distance * (back + 3.0) - back if entering else -back
+    return gaps
 
 
 def _flange_point(geo: dict[str, Any]) -> np.ndarray | None:
@@ -734,17 +767,7 @@ def _run_checks(
 
     # gap at each designed contact: from the crest (c1 at t_j) along −n1 to the driver
     t0 = time.perf_counter()
-    mdrv = manifold_of(drv)
-    gaps = np.full(len(c1), np.inf)
-    back = 1.0  # start inside the follower's crest, where no driver material should be
-    for i in range(len(c1)):
-        a = c1[i] + back * n1[i]
-        b = c1[i] - 3.0 * n1[i]
-        hits = mdrv.ray_cast(tuple(a), tuple(b))
-        if hits:
-            h = hits[0]
-            entering = float(np.dot(np.asarray(h.normal), -n1[i])) < 0
-            gaps[i] = h.distance * (back + 3.0) - back if entering else -back
+    gaps = _contact_gaps(manifold_of(drv), c1, n1)
     gmax = clearance + tol
     # every contact must leave the parts apart; the engaged ones must also touch
     ok = (gaps >= st.min_gap_mm) & ((gaps <= gmax) | ~engaged)
@@ -789,6 +812,42 @@ def _run_checks(
             c1[i],
             f"contact gap {g} > {gmax:.2f} mm on pair {k} ({int((far > gmax).sum())} of "
             f"{int(engaged.sum())} engaged contacts: the driver does not touch there)",
+        )
+    # form closure with the contacts the printed parts have: the follower's crest at c2
+    # with its normal, and the *driven* driver's surface at the clearance behind c1 (a
+    # band piece the carve cut off the body the servo turns pushes nothing)
+    gaps_driven = gaps
+    flange = _flange_point(geo)
+    bodies = _bodies(drv) if flange is not None else []
+    if len(bodies) > 1:
+        mdriven = manifold_of(bodies[driven_body(bodies, flange)])
+        gaps_driven = _contact_gaps(mdriven, c1, n1)
+    printed = (
+        (d2 <= tol)
+        & (ang <= st.normal_tolerance_deg)
+        & (gaps_driven >= st.min_gap_mm)
+        & (gaps_driven <= gmax)
+    )
+    gn = np.stack([projected_normals(mech["class"], p.p, p.n) for p in pairs], axis=1)
+    dist = closure_of_alive(gn, printed.reshape(k_pairs, n).T)  # (N,)
+    e_vali = float(np.mean(dist < -st.closure_epsilon))
+    rep.results["printed_closure"] = {
+        "E_valiTime": e_vali,
+        "E_maxDist": float(dist.max()),
+        "per_pair_fraction": [float(printed[k * n : (k + 1) * n].mean()) for k in range(k_pairs)],
+        "epsilon": st.closure_epsilon,
+        "driver_bodies": max(1, len(bodies)),
+    }
+    if e_vali < 1.0:
+        j = int(np.argmax(dist))
+        rep.fail(
+            "printed_closure",
+            "driver",
+            _angle(j, n),
+            None,
+            f"the contacts the printed parts have (crest on the follower, the driven "
+            f"driver's surface at the clearance) keep the follower in form closure over "
+            f"only {e_vali:.3f} of the period (E_maxDist {float(dist.max()):.3f}, worst here)",
         )
     rep.timings["gap_s"] = time.perf_counter() - t0
 
