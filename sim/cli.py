@@ -19,6 +19,21 @@ DEFAULT_GRAVITIES: tuple[tuple[float, float, float], ...] = (
     (9.81, 0.0, 0.0),  # on its side, along the line of centres
     (0.0, 0.0, 9.81),  # upside down
 )
+# A 1R follower's hinge is on +z: gravity along ±z loads only the hinge, so upright and
+# upside down are the same run (measured 2026-12-21 on a carve-aware 1R: the same errors
+# to every digit). Its third direction is on its other side, across the line of centres.
+DEFAULT_GRAVITIES_1R: tuple[tuple[float, float, float], ...] = (
+    (0.0, 0.0, -9.81),  # upright
+    (9.81, 0.0, 0.0),  # on its side, along the line of centres
+    (0.0, 9.81, 0.0),  # on its other side, across the line of centres
+)
+
+
+def default_gravities(cls: str) -> list[tuple[float, float, float]]:
+    """Three gravity directions in W (m/s²) that load the follower differently."""
+    return list(DEFAULT_GRAVITIES_1R if cls == "1R" else DEFAULT_GRAVITIES)
+
+
 GEOMETRY_TOL_MM = 0.05  # collision geometry vs the parts, near the contacts
 # more of the printed driver than this off the servo's body: the one-body model is not
 # the print (a shred of a few mm³ the carve leaves does not change the motion)
@@ -47,7 +62,8 @@ def _gravity(spec: str) -> tuple[float, float, float]:
     "gravity",
     multiple=True,
     metavar="X,Y,Z",
-    help="gravity in W, m/s² (repeatable; default: three directions -z, +x, +z)",
+    help="gravity in W, m/s² (repeatable; default: three directions -z, +x, +z; "
+    "1R: -z, +x, +y, since ±z only load its hinge)",
 )
 @click.option("--friction", type=click.FloatRange(min=0.0), default=0.3, show_default=True)
 @click.option(
@@ -111,8 +127,8 @@ def sim_command(
     from sim.run import RunSettings, run_check
     from synth.mechanism_io import load_mechanism
 
-    gravities = [_gravity(g) for g in gravity] or list(DEFAULT_GRAVITIES)
     mech = load_mechanism(out)
+    gravities = [_gravity(g) for g in gravity] or default_gravities(mech["class"])
     show = not quiet and sys.stderr.isatty()
 
     def say(msg: str) -> None:

@@ -411,3 +411,21 @@ def test_a_printed_driver_in_two_bodies_is_reported(tmp_path: Path) -> None:
     assert undriven_driver(checked(flange, np.zeros(3))) is None  # one body
     assert undriven_driver(checked(flange + cup, None)) is None  # no flange point recorded
     assert undriven_driver(check_results(tmp_path / "missing.json")) is None
+
+
+def test_default_gravities_load_a_1r_follower_three_ways() -> None:
+    """Gravity along the 1R hinge (z) loads only the hinge, so the default runs for a 1R
+    must not spend two of their three directions on ±z; 1R1T (the slide is on z) and 3R
+    keep upright and upside down."""
+    import numpy as np
+
+    from sim.cli import default_gravities
+
+    g = np.array(default_gravities("1R"))
+    assert len(g) == 3
+    across = g[:, :2]  # the part of each direction that turns or pushes the follower
+    assert (np.linalg.norm(across, axis=1) > 0).sum() == 2
+    assert abs(np.cross(across[1], across[2])) > 0  # two different sides
+    for cls in ("1R1T", "3R"):
+        z = np.array(default_gravities(cls))[:, 2]
+        assert (z < 0).any() and (z > 0).any()
