@@ -31,6 +31,7 @@ def build_geometry(
     preview: bool = True,
     quiet: bool = True,
     driver_connection: str = "auto",
+    band_width: float = 7.6,
 ) -> dict:
     """Build and write the parts of OUT/mechanism.json; returns timings and triangle counts."""
     from synth.geometry import export
@@ -44,6 +45,7 @@ def build_geometry(
         carve_poses=carve_poses,
         samples=samples,
         driver_connection=driver_connection,
+        band_width_mm=band_width,
     )
     t0 = time.perf_counter()
     parts = build_parts(mech, prm)
@@ -150,6 +152,15 @@ def check_parts(
     "follower cuts every spoke.",
 )
 @click.option(
+    "--band-width",
+    default=7.6,
+    show_default=True,
+    type=click.FloatRange(min=4.0),
+    help="Width of the driver's bands across the contact (mm). Narrower bands leave the "
+    "follower's sweep less to cut, hence fewer carved wedges (README, 2026-12-21); the "
+    "groove of the 2.8 mm ridge plus clearance must fit with a wall either side.",
+)
+@click.option(
     "--check/--no-check",
     "do_check",
     default=False,
@@ -163,13 +174,21 @@ def geometry_command(
     horn: str,
     carve_poses: int,
     driver_connection: str,
+    band_width: float,
     do_check: bool,
     quiet: bool,
 ) -> None:
     """Build printable parts for OUT/mechanism.json into OUT/parts/."""
     p = _out_dir(out)
     build_geometry(
-        p, clearance, wall, horn, carve_poses, quiet=quiet, driver_connection=driver_connection
+        p,
+        clearance,
+        wall,
+        horn,
+        carve_poses,
+        quiet=quiet,
+        driver_connection=driver_connection,
+        band_width=band_width,
     )
     if do_check:
         check_parts(p, wall)

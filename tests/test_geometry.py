@@ -312,6 +312,25 @@ def test_clearance_zero_fails(copy_of_synth_1r1t):
     assert rep["results"]["contact_gap"]["min_mm"] < 0.05
 
 
+def test_band_width_option_narrows_the_driver_bands(copy_of_synth_1r1t, built):
+    """`mpcmech geometry OUT --band-width 6` builds the driver's bands 6 mm across (not
+    7.6): recorded in geometry.driver_band, and the carved driver holds less material."""
+    out = copy_of_synth_1r1t
+    with pytest.raises(SystemExit) as exc:
+        main(["geometry", str(out), "--band-width", "6", "--carve-poses", str(CARVE), "--quiet"])
+    assert exc.value.code == 0
+    mech = json.loads((out / "mechanism.json").read_text())
+    assert mech["geometry"]["driver_band"]["width_mm"] == 6.0
+    src, _ = built
+    mech0 = json.loads((src / "mechanism.json").read_text())
+    assert mech0["geometry"]["driver_band"]["width_mm"] == 7.6
+    narrow = trimesh.load_mesh(out / mech["parts"]["driver"]).volume
+    wide = trimesh.load_mesh(src / mech0["parts"]["driver"]).volume
+    # the bands are a fifth of this driver (hub, cup and links the rest): 6 / 7.6 of their
+    # width takes ~4 % off the part (measured 2026-12-21: 87 491 against 91 816 mm³)
+    assert narrow < 0.98 * wide
+
+
 def test_shifted_follower_fails_with_location(built, tmp_path, capsys):
     src, _ = built
     out = tmp_path / "m"
