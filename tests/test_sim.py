@@ -425,7 +425,7 @@ def test_default_gravities_load_a_1r_follower_three_ways() -> None:
     assert len(g) == 3
     across = g[:, :2]  # the part of each direction that turns or pushes the follower
     assert (np.linalg.norm(across, axis=1) > 0).sum() == 2
-    assert abs(np.cross(across[1], across[2])) > 0  # two different sides
+    assert abs(np.linalg.det(across[1:])) > 0  # two different sides
     for cls in ("1R1T", "3R"):
         z = np.array(default_gravities(cls))[:, 2]
         assert (z < 0).any() and (z > 0).any()
