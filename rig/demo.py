@@ -161,9 +161,12 @@ def run_demo(
 
     stage(4, "physics: mpcmech sim")
     if _available("sim.cli"):
-        # A short physics run: the demo's budget is minutes, not the check's default periods.
-        code = _cli(["sim", str(out), "--periods", "1", *q])
-        echo(f"  sim exit code {code}")
+        # A short physics run: the demo's budget is minutes, not the check's default periods,
+        # and one gravity direction, the rig's own (upright), which the rig report compares
+        # with. The three directions took 367 of the demo's 476 s (2026-12-21: on the 1R1T
+        # the sim runs again with the printed follower, at a real-time factor of ~0.07).
+        code = _cli(["sim", str(out), "--periods", "1", "--gravity", "0,0,-9.81", *q])
+        echo(f"  sim exit code {code} (upright only; `mpcmech sim OUT` runs three directions)")
         if code not in (0, 3):
             notes.append(f"mpcmech sim exited {code}: the report has no MuJoCo prediction")
     else:
