@@ -112,9 +112,7 @@ def _transform(man: m3.Manifold, mat: np.ndarray) -> m3.Manifold:
     return man.transform(np.asarray(mat, float)[:3, :4])
 
 
-def driven_body(
-    bodies: list[trimesh.Trimesh], driven_at: np.ndarray
-) -> int:
+def driven_body(bodies: list[trimesh.Trimesh], driven_at: np.ndarray) -> int:
     """Index of the body the servo drives: the one holding `driven_at` (a point in the
     driver's flange, part frame, mm), else the one nearest to it."""
     p = np.asarray(driven_at, float).reshape(1, 3)
@@ -123,11 +121,17 @@ def driven_body(
     return int(np.argmin([0.0 if c else d for c, d in zip(inside, dist, strict=True)]))
 
 
-def _bodies(mesh: trimesh.Trimesh) -> list[trimesh.Trimesh]:
-    """The mesh's bodies: its shells wound outward (an inward one is a void's wall)."""
+def _shells(mesh: trimesh.Trimesh) -> tuple[list[trimesh.Trimesh], list[float]]:
+    """The mesh's connected shells and their signed volumes (mm³)."""
     with np.errstate(all="ignore"):  # zero-volume fragments: trimesh divides by 0
         shells = mesh.split(only_watertight=False)
-        return [p for p in shells if float(p.volume) >= 0]
+        return shells, [float(p.volume) for p in shells]
+
+
+def _bodies(mesh: trimesh.Trimesh) -> list[trimesh.Trimesh]:
+    """The mesh's bodies: its shells wound outward (an inward one is a void's wall)."""
+    shells, vols = _shells(mesh)
+    return [p for p, v in zip(shells, vols, strict=True) if v >= 0]
 
 
 def integrity(
@@ -143,9 +147,7 @@ def integrity(
     mm): a point in the material the servo drives (the driver's flange); with more than
     one body, the one nearest to it is the driven one, and what the others hold is
     reported as not driven (the carve can cut the hub itself: figure_eight_3r)."""
-    with np.errstate(all="ignore"):  # zero-volume fragments: trimesh divides by 0
-        shells = mesh.split(only_watertight=False)
-        vols = [float(p.volume) for p in shells]
+    shells, vols = _shells(mesh)
     split = [p for p, v in zip(shells, vols, strict=True) if v >= 0]
     bodies = len(split)
     r = {
