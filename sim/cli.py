@@ -13,6 +13,7 @@ import click
 
 from mpcmech import jsonio
 from mpcmech.errors import CheckFailed, InputError
+from synth.friction import DEFAULT_FRICTION
 
 DEFAULT_GRAVITIES: tuple[tuple[float, float, float], ...] = (
     (0.0, 0.0, -9.81),  # upright
@@ -65,7 +66,13 @@ def _gravity(spec: str) -> tuple[float, float, float]:
     help="gravity in W, m/s² (repeatable; default: three directions -z, +x, +z; "
     "1R: -z, +x, +y, since ±z only load its hinge)",
 )
-@click.option("--friction", type=click.FloatRange(min=0.0), default=0.3, show_default=True)
+@click.option(
+    "--friction",
+    type=click.FloatRange(min=0.0),
+    default=DEFAULT_FRICTION,
+    show_default=True,
+    help="Coulomb friction μ between driver and follower",
+)
 @click.option(
     "--clearance",
     type=click.FloatRange(min=0.0),

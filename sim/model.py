@@ -45,6 +45,7 @@ from sim.part_pieces import (
     missing_material,
 )
 from sim.printed_fit import fit_capsules
+from synth.friction import DEFAULT_FRICTION
 from synth.mechanism_io import follower_poses, relative_poses
 
 MM = 1e-3  # m per mm
@@ -73,7 +74,7 @@ class PhysicsParams:
     """Contact and integration settings (SI)."""
 
     timestep_s: float = 0.0005
-    friction: float = 0.3  # PLA on PLA, sliding
+    friction: float = DEFAULT_FRICTION  # PLA on PLA, sliding
     # contact stiffness: time constant 4 × timestep, critically damped; impedance high
     # from the first 0.1 mm of penetration so that contacts stay stiff at this scale
     solref: tuple[float, float] = (0.002, 1.0)

@@ -18,7 +18,8 @@ import mujoco
 import numpy as np
 
 from sim.model import MM, BuiltModel
-from synth.mechanism_io import follower_poses, mechanism_motion
+from synth.friction import friction_angle_deg, push_angle_deg
+from synth.mechanism_io import follower_poses, mechanism_motion, pair_samples
 
 # Acceptance limits per class (issue 4): orientation (deg), translation (mm)
 ORIENTATION_LIMIT_DEG = {"1R": 1.0, "1R1T": 1.0, "3R": 2.0}
@@ -117,6 +118,26 @@ def rotation_angle_deg(r: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip((tr - 1) / 2, -1.0, 1.0)))
 
 
+def _lock_note(mech: dict[str, Any], jam: dict[str, Any], mu: float) -> str:
+    """The designed contacts' push angles at the jam (synth.friction), recorded in `jam`,
+    and a clause for the message: every one inside the friction cone is a friction lock."""
+    n_s = 360
+    i = int(round(jam["driver_angle_deg"] / 360.0 * n_s)) % n_s
+    ps = pair_samples(mech, n_s)
+    beta = [float(push_angle_deg(mech["class"], s.p[i], s.n[i])) for s in ps]
+    phi = friction_angle_deg(mu)
+    jam["push_angle_deg"] = beta
+    jam["friction_angle_deg"] = phi
+    angles = " / ".join(f"{b:.1f}°" for b in beta)
+    if beta and max(beta) < phi:
+        return (
+            f"; the designed contacts push at {angles} from the joint's load-only "
+            f"directions there, all inside the friction cone ({phi:.1f}° at μ {mu:g}): "
+            "a friction lock"
+        )
+    return f"; push angles there {angles} (friction angle {phi:.1f}° at μ {mu:g})"
+
+
 def run_check(
     built: BuiltModel,
     gravity: tuple[float, float, float],
@@ -201,6 +222,7 @@ def run_check(
             if jam.get("diverged")
             else (
                 f"torque {jam['torque_nm']:.2f} N·m (limit {limit:.2f}), lag {jam['lag_deg']:.1f}°"
+                + _lock_note(mech, jam, built.physics.friction)
             )
         )
         fails.append(f"jam at driver angle {jam['driver_angle_deg']:.1f}°: {what}")

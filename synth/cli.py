@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 import time
@@ -84,6 +85,14 @@ def _dx_values(spec: str | None, unit_mm: float) -> tuple[float, ...] | None:
     "a clearance c leaves is about c / arm (0: the paper's angle bound only)",
 )
 @click.option(
+    "--gamma0-deg",
+    default=None,
+    type=float,
+    help="γ0 of the closure constraint (Eq. 29–30), degrees (default 10, the paper's). "
+    "1R/1R1T: every contact normal leaves the radial direction by at least γ0; above "
+    "the friction angle atan(μ) (16.7° at μ = 0.3) a contact cannot lock by friction",
+)
+@click.option(
     "--loop-length",
     default=None,
     help="c2 length range in paper units as 'min,max' (default 4π,6π; --carve-aware: "
@@ -108,6 +117,7 @@ def synth_command(
     max_attempts: int | None,
     carve_aware: bool,
     arm_min_mm: float,
+    gamma0_deg: float | None,
     loop_length: str | None,
     quiet: bool,
     force_progress: bool,
@@ -140,6 +150,12 @@ def synth_command(
         raise InputError("--arm-min-mm", None, "must not be negative")
     if arm_min_mm:
         settings = replace(settings, candidate=replace(settings.candidate, arm_min_mm=arm_min_mm))
+    if gamma0_deg is not None:
+        if not 0 < gamma0_deg < 85:
+            raise InputError("--gamma0-deg", None, "must be between 0 and 85 degrees")
+        settings = replace(
+            settings, candidate=replace(settings.candidate, gamma0=math.radians(gamma0_deg))
+        )
     if loop_length is not None:
         try:
             lo, hi = (float(v) for v in loop_length.split(","))

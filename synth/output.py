@@ -11,6 +11,7 @@ import numpy as np
 
 from synth.closure import hull_signed_distance, projected_normals
 from synth.conjugate import N_CTRL_FRAME, PairKinematics
+from synth.friction import DEFAULT_FRICTION, lock_summary
 from synth.motion import Motion
 from synth.play import clearance_play
 from synth.search import SearchResult, SearchSettings
@@ -137,7 +138,15 @@ def mechanism_dict(
         data["metrics"]["play_at_0.2mm"] = {
             k: v for k, v in play.items() if k != "rotation_deg_per_sample"
         }
+        # can a contact wedge by friction (synth.friction)? at the sim's default μ
+        data["metrics"]["friction_lock"] = lock_summary(
+            motion.cls,
+            np.asarray(data["samples"]["p"], dtype=float),
+            np.asarray(data["samples"]["n"], dtype=float),
+            DEFAULT_FRICTION,
+        )
     data["metrics"]["arm_min_mm"] = settings.candidate.arm_min_mm
+    data["metrics"]["gamma0_deg"] = math.degrees(settings.candidate.gamma0)
     data["metrics"]["loop_length_units"] = [
         settings.candidate.length_min,
         settings.candidate.length_max,
