@@ -237,6 +237,17 @@ def synth_command(
                 f"E_maxDist = {carved['E_maxDist']:.3f} (metrics.carved)",
                 err=True,
             )
+        lock = m.get("friction_lock")
+        if lock and max(lock["inside_friction_cone_fraction"]) > 0.0:
+            worst = max(lock["inside_friction_cone_fraction"])
+            phi = lock["friction_angle_deg"]
+            click.echo(
+                f"warning: a contact pushes inside the friction cone ({phi:.1f}° "
+                f"at μ {lock['friction']:g}) for up to {worst:.0%} of the period, least push "
+                f"angle {min(lock['push_angle_deg']['min']):.1f}°: it can wedge under load "
+                "(metrics.friction_lock; --gamma0-deg raises the bound)",
+                err=True,
+            )
         click.echo(f"wrote {path}")
     if data["status"] != "ok":
         raise CheckFailed(

@@ -146,3 +146,16 @@ def test_k_range_bad_input_is_one_line_exit_2(tmp_path: Path, args: list, needle
     lines = [x for x in res.stderr.splitlines() if x.strip()]
     assert res.returncode == 2 and len(lines) == 1 and needle in lines[0], res.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_a_contact_inside_the_friction_cone_is_warned_about(tmp_path: Path) -> None:
+    # at the paper's γ0 = 10° the 1R search sits at its bound, 11.5°: inside the friction
+    # cone of printed PLA (16.7° at μ 0.3), which `mpcmech synth` must say
+    out = tmp_path / "fig11"
+    res = _synth_fig11(out, "--dx-mm", "25", "--workers", "2", timeout=600)
+    assert res.returncode == 0, res.stderr
+    lock = json.loads((out / "mechanism.json").read_text())["metrics"]["friction_lock"]
+    assert lock["friction"] == 0.3
+    assert max(lock["inside_friction_cone_fraction"]) > 0.0
+    assert min(lock["push_angle_deg"]["min"]) < lock["friction_angle_deg"]
+    assert "pushes inside the friction cone (16.7° at μ 0.3)" in res.stderr
