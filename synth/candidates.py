@@ -69,6 +69,10 @@ class CandidateSettings:
     # clearance c leaves is about c / arm (0.2 mm at a 1 mm arm: 11°), and the paper's
     # angle bound γ0 alone allows arms of |p_xy|·sin γ0.
     arm_min_mm: float = 0.0
+    # least distance of a contact from the follower's joint (1R/1R1T: its axis, 3R: its
+    # pivot), mm (0: none): the printed pin, rod or ball and the connector down the
+    # axis stand there, and a c2 inside them is not on the printed follower
+    radius_min_mm: float = 0.0
 
 
 @dataclass
@@ -128,6 +132,7 @@ class PairProblem:
             s.unit_mm,
             s.axial_min + 0.02,
             1.02 * s.arm_min_mm,  # the solver's margin, as for γ0
+            1.02 * s.radius_min_mm,
         )
         f = w.smooth * e.smooth + w.tangent * e.tangent + w.normal * e.normal + w.planar * e.planar
         if self.avoid:
@@ -276,9 +281,9 @@ def seed_curve(
         amp = rng.uniform(*WP["amp"]) * half
         r = rng.uniform(*WP["r"]) * settings.length_min / (2 * math.pi)
         y0 = r * rng.uniform(*WP["y"]) * (1.0 if rng.random() < 0.5 else -1.0)
-        if settings.arm_min_mm > 0:
-            # the torque arm is about |p_y| here: start the path beyond the bound
-            arm = settings.arm_min_mm / settings.unit_mm
+        if settings.arm_min_mm > 0 or settings.radius_min_mm > 0:
+            # the torque arm is about |p_y| here: start the path beyond the bounds
+            arm = max(settings.arm_min_mm, settings.radius_min_mm) / settings.unit_mm
             y0 = math.copysign(max(abs(y0), arm * rng.uniform(1.1, 1.5)), y0)
         x0 = rng.uniform(*WP["x"]) * r
         ax = rng.uniform(*WP["ax"]) * r / m
@@ -534,7 +539,14 @@ def assess(
     f, c = problem.evaluate(x[None, :])
     geo = kin.geometry(x, spec)
     e = energies(
-        geo, spec, cls, settings.gamma0, settings.unit_mm, settings.axial_min, settings.arm_min_mm
+        geo,
+        spec,
+        cls,
+        settings.gamma0,
+        settings.unit_mm,
+        settings.axial_min,
+        settings.arm_min_mm,
+        settings.radius_min_mm,
     )
     # Relative-velocity constraint is reported separately; feasibility uses the rest
     # plus the acceptance bound of the product (0.05).

@@ -85,6 +85,14 @@ def _dx_values(spec: str | None, unit_mm: float) -> tuple[float, ...] | None:
     "a clearance c leaves is about c / arm (0: the paper's angle bound only)",
 )
 @click.option(
+    "--radius-min-mm",
+    default=0.0,
+    show_default=True,
+    type=float,
+    help="least distance of every contact from the follower's joint (1R/1R1T: its axis; "
+    "3R: its pivot), mm: keeps the curves off the printed pin, rod or ball",
+)
+@click.option(
     "--gamma0-deg",
     default=None,
     type=float,
@@ -117,6 +125,7 @@ def synth_command(
     max_attempts: int | None,
     carve_aware: bool,
     arm_min_mm: float,
+    radius_min_mm: float,
     gamma0_deg: float | None,
     loop_length: str | None,
     quiet: bool,
@@ -150,6 +159,12 @@ def synth_command(
         raise InputError("--arm-min-mm", None, "must not be negative")
     if arm_min_mm:
         settings = replace(settings, candidate=replace(settings.candidate, arm_min_mm=arm_min_mm))
+    if radius_min_mm < 0:
+        raise InputError("--radius-min-mm", None, "must not be negative")
+    if radius_min_mm:
+        settings = replace(
+            settings, candidate=replace(settings.candidate, radius_min_mm=radius_min_mm)
+        )
     if gamma0_deg is not None:
         if not 0 < gamma0_deg < 85:
             raise InputError("--gamma0-deg", None, "must be between 0 and 85 degrees")

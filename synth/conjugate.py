@@ -255,6 +255,7 @@ def energies(
     unit_mm: float,
     axial_min: float,
     arm_min_mm: float = 0.0,
+    radius_min_mm: float = 0.0,
 ) -> PairEnergies:
     """Energy terms of Eq. 21–23 and 19, normalized by the sample count."""
     n_s = geo.c2.shape[1]
@@ -287,16 +288,25 @@ def energies(
         if arm_min_mm > 0 and spec.torque_sign and cls in ("1R", "1R1T")
         else []
     )
+    # the contact's distance from the follower's joint (1R/1R1T: its axis; 3R: its pivot),
+    # where the printed joint (pin, rod, ball) and the connector down the axis stand
+    rad_c = (
+        [(radius_min_mm / unit_mm - (pn if cls == "3R" else pxy)) * (unit_mm / radius_min_mm)]
+        if radius_min_mm > 0
+        else []
+    )
     if cls == "3R":
         cc = (np.sum(n * p, axis=-1) / pn) ** 2 - sg**2  # Eq. 30
+        if rad_c:
+            cc = np.concatenate([cc, *rad_c], axis=-1)
     elif cls == "1R":
         # Torque arm about z is the horizontal distance: q is the tangential component
         # of n (the cosine of the pressure angle), the 1R analogue of Eq. 30.
         q = tau[..., 2] / pxy
         if spec.torque_sign:
-            cc = np.concatenate([sg - spec.torque_sign * q, *arm_c], axis=-1)
+            cc = np.concatenate([sg - spec.torque_sign * q, *arm_c, *rad_c], axis=-1)
         else:
-            cc = sg**2 - q**2
+            cc = np.concatenate([sg**2 - q**2, *rad_c], axis=-1)
     else:  # 1R1T: the (n_z, τ_z/|p_xy|) projection must stay away from zero, with signs if set
         q = tau[..., 2] / pxy
         parts = []
@@ -306,6 +316,7 @@ def energies(
             parts.append(axial_min - spec.axial_sign * n[..., 2])
         if not parts:
             parts.append(sg**2 - (q**2 + n[..., 2] ** 2))
+        parts += rad_c
         cc = np.concatenate(parts, axis=-1) if len(parts) > 1 else parts[0]
     return PairEnergies(
         smooth=smooth,

@@ -146,6 +146,7 @@ def mechanism_dict(
             DEFAULT_FRICTION,
         )
     data["metrics"]["arm_min_mm"] = settings.candidate.arm_min_mm
+    data["metrics"]["radius_min_mm"] = settings.candidate.radius_min_mm
     data["metrics"]["gamma0_deg"] = math.degrees(settings.candidate.gamma0)
     data["metrics"]["loop_length_units"] = [
         settings.candidate.length_min,

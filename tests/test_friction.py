@@ -54,7 +54,7 @@ def test_lock_summary_counts_the_period_inside_the_cone() -> None:
     assert math.isclose(s["push_angle_deg"]["median"][1], 40.0, abs_tol=1e-9)
 
 
-def test_gamma0_bounds_the_push_angle_in_a_real_synthesis(tmp_path) -> None:
+def test_gamma0_and_radius_bound_a_real_synthesis(tmp_path) -> None:
     # at the paper's γ0 = 10° the 1R search sits at its bound (push angles down to
     # 11.5°, inside the 16.7° friction cone at μ 0.3); with γ0 = 20° every contact
     # pushes at ≥ 20° (the solver's margin is 1.5°, its samples are the file's)
@@ -66,7 +66,9 @@ def test_gamma0_bounds_the_push_angle_in_a_real_synthesis(tmp_path) -> None:
     from synth.search import SearchSettings
 
     s = SearchSettings(dx_values=(5.0,), workers=2, seed=0)
-    s = replace(s, candidate=replace(s.candidate, gamma0=math.radians(20.0)))
+    s = replace(
+        s, candidate=replace(s.candidate, gamma0=math.radians(20.0), radius_min_mm=3.0)
+    )
     result = synthesize_example("fig11_nonuniform_1r", s, tmp_path)
     assert result.ok, result.reason
     mech = load_mechanism(tmp_path)
@@ -76,6 +78,9 @@ def test_gamma0_bounds_the_push_angle_in_a_real_synthesis(tmp_path) -> None:
     n = np.asarray(mech["samples"]["n"])
     beta = push_angle_deg("1R", p, n)
     assert beta.min() >= 20.0
+    # and every contact stays 3 mm off the hinge axis, where the printed pin stands
+    assert m["radius_min_mm"] == 3.0
+    assert np.hypot(p[..., 0], p[..., 1]).min() >= 3.0
     fl = m["friction_lock"]
     assert fl["inside_friction_cone_fraction"] == [0.0] * len(p)
     assert np.allclose(fl["push_angle_deg"]["min"], beta.min(axis=1))
