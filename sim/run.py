@@ -129,12 +129,14 @@ def _lock_note(mech: dict[str, Any], jam: dict[str, Any], mu: float) -> str:
     jam["push_angle_deg"] = beta
     jam["friction_angle_deg"] = phi
     angles = " / ".join(f"{b:.1f}°" for b in beta)
-    if beta and max(beta) < phi:
-        return (
-            f"; the designed contacts push at {angles} from the joint's load-only "
-            f"directions there, all inside the friction cone ({phi:.1f}° at μ {mu:g}): "
-            "a friction lock"
-        )
+    inside = [k for k, b in enumerate(beta) if b < phi]
+    head = f"; the designed contacts push at {angles} from the joint's load-only directions there"
+    cone = f"the friction cone ({phi:.1f}° at μ {mu:g})"
+    if beta and len(inside) == len(beta):
+        return f"{head}, all inside {cone}: a friction lock"
+    if inside:
+        which = ", ".join(str(k) for k in inside)
+        return f"{head}, pair {which} inside {cone}: it can wedge"
     return f"; push angles there {angles} (friction angle {phi:.1f}° at μ {mu:g})"
 
 

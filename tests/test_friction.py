@@ -99,9 +99,16 @@ def test_jam_note_gives_the_push_angles_at_the_jam(synth_1r1t_dir) -> None:
         want = [float(push_angle_deg("1R1T", s.p[i], s.n[i])) for s in ps]
         assert np.allclose(jam["push_angle_deg"], want)
         assert math.isclose(jam["friction_angle_deg"], friction_angle_deg(0.3))
-        locked = max(want) < friction_angle_deg(0.3)
-        assert ("a friction lock" in note) == locked
+        inside = [b < friction_angle_deg(0.3) for b in want]
+        assert ("a friction lock" in note) == all(inside)
+        assert ("inside the friction cone" in note) == any(inside)
         assert f"{want[0]:.1f}°" in note
-    # with no friction no contact can lock
-    jam = {"driver_angle_deg": 197.0}
-    assert "a friction lock" not in _lock_note(mech, jam, 0.0)
+    # with no friction no contact can lock; with a cone between the push angles some
+    # can wedge; with a cone wider than all of them it is a lock
+    lo, hi = min(want), max(want)
+    assert hi - lo > 1.0
+    jam = {"driver_angle_deg": 765.0}
+    assert "inside the friction cone" not in _lock_note(mech, jam, 0.0)
+    note = _lock_note(mech, jam, math.tan(math.radians(0.5 * (lo + hi))))
+    assert "it can wedge" in note and "a friction lock" not in note
+    assert "a friction lock" in _lock_note(mech, jam, math.tan(math.radians(hi + 1.0)))
