@@ -97,8 +97,9 @@ def _dx_values(spec: str | None, unit_mm: float) -> tuple[float, ...] | None:
     default=None,
     type=float,
     help="γ0 of the closure constraint (Eq. 29–30), degrees (default 10, the paper's). "
-    "1R/1R1T: every contact normal leaves the radial direction by at least γ0; above "
-    "the friction angle atan(μ) (16.7° at μ = 0.3) a contact cannot lock by friction",
+    "1R/1R1T: every contact normal's tangential part is at least sin γ0, so it pushes at "
+    "≥ γ0 from the hinge's plane; above the friction angle atan μ (16.7° at μ = 0.3) it "
+    "cannot wedge (README, 'Friction lock'). 3R: n within γ0 of perpendicular to p",
 )
 @click.option(
     "--loop-length",
