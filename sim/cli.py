@@ -54,6 +54,19 @@ def _gravity(spec: str) -> tuple[float, float, float]:
     return g  # type: ignore[return-value]
 
 
+def _friction_lock(mech: dict[str, Any], mu: float) -> dict[str, Any]:
+    """synth.friction.lock_summary of the designed contacts at 360 samples, at μ."""
+    import numpy as np
+
+    from synth.friction import lock_summary
+    from synth.mechanism_io import pair_samples
+
+    ps = pair_samples(mech, 360)
+    return lock_summary(
+        mech["class"], np.stack([s.p for s in ps]), np.stack([s.n for s in ps]), mu
+    )
+
+
 @click.command("sim")
 @click.argument("out", type=click.Path(file_okay=False, path_type=Path))
 @click.option("--periods", type=click.IntRange(min=1), default=5, show_default=True)
@@ -332,6 +345,8 @@ def sim_command(
                 else None
             ),
             "clearance_backlash": clearance_backlash(mech, params.clearance_mm),
+            # can a designed contact wedge at this run's friction (synth.friction)?
+            "friction_lock": _friction_lock(mech, physics.friction),
             "printed_play": vs_print,
             "print_overlap": overlap,
             "printed_driver_bodies": undriven,

@@ -132,6 +132,15 @@ def test_cli_report(cli_run: tuple[int, dict, str], mech_dir: Path) -> None:
     fm = summary["follower_model"]
     assert fm["asked"] == "auto"
     assert (fm["used"] == "printed follower") == (fm["capsule_runs_left_the_print"] is not None)
+    # the designed contacts' push angles against this run's friction cone (0.3)
+    lock = summary["friction_lock"]
+    k = len(load_mechanism(mech_dir)["pairs"])
+    assert lock["friction"] == 0.3 and len(lock["inside_friction_cone_fraction"]) == k
+    assert all(0.0 <= b <= 90.0 for b in lock["push_angle_deg"]["min"])
+    jam = summary["runs"][0]["jam_detail"]
+    if jam is not None and not jam.get("diverged"):
+        assert len(jam["push_angle_deg"]) == k
+        assert any(f.startswith("jam at") and "push" in f for f in summary["runs"][0]["failures"])
     # the exit code follows the verdict, and a failure is named in one line
     assert rc == (0 if summary["pass"] else 3), err
     if rc == 3:
