@@ -18,7 +18,7 @@ import mujoco
 import numpy as np
 
 from sim.model import MM, BuiltModel
-from synth.friction import friction_angle_deg, push_angle_deg
+from synth.friction import force_gain, friction_angle_deg, push_angle_deg
 from synth.mechanism_io import follower_poses, mechanism_motion, pair_samples
 
 # Acceptance limits per class (issue 4): orientation (deg), translation (mm)
@@ -137,7 +137,11 @@ def _lock_note(mech: dict[str, Any], jam: dict[str, Any], mu: float) -> str:
     if inside:
         which = ", ".join(str(k) for k in inside)
         return f"{head}, pair {which} inside {cone}: it can wedge"
-    return f"; push angles there {angles} (friction angle {phi:.1f}° at μ {mu:g})"
+    gain = float(force_gain(min(beta), mu)) if beta else 0.0
+    return (
+        f"; push angles there {angles} (friction angle {phi:.1f}° at μ {mu:g}; the"
+        f" smallest needs {gain:.0f}× the normal force of a push along the motion, synth.friction)"
+    )
 
 
 def run_check(

@@ -14,7 +14,11 @@ joint and do no work on its motion:
 Call that angle the contact's *push angle* β. If β < φ, the cone holds a force that
 only loads the joint, so the contact can carry any load without moving the follower:
 it wedges, and the driver stalls whenever the load (gravity, inertia) needs that
-contact to drive. The paper's γ0 = 10° bound on the closure constraint (Eq. 29–30) is
+contact to drive. Above φ it drives, but (hinge, contact at radius r, friction against
+the motion) its torque is N·r·(sin β − μ cos β), so a load torque T needs a normal force
+N = T·cos φ / (r·sin(β − φ)): `force_gain` grows without bound as β comes down to φ (61×
+at β − φ = 0.9°, 4× at 13°), and a contact just above the cone still jams a
+torque-limited servo. The paper's γ0 = 10° bound on the closure constraint (Eq. 29–30) is
 below the friction angle of printed PLA on PLA (μ ≈ 0.3, φ = 16.7°), so a mechanism that
 sits at the bound can jam by friction although it is in form closure.
 Frames: p, n in W with the follower joint at the origin, as in `synth.play`.
@@ -48,11 +52,21 @@ def push_angle_deg(cls: str, p: np.ndarray, n: np.ndarray) -> np.ndarray:
     return np.degrees(np.arcsin(np.clip(s, 0.0, 1.0)))
 
 
+def force_gain(beta_deg: np.ndarray, mu: float) -> np.ndarray:
+    """cos φ / sin(β − φ): the normal force per unit of driven load (torque / radius) at
+    push angle β; inf inside the friction cone (β ≤ φ)."""
+    phi = math.atan(mu)
+    d = np.radians(np.asarray(beta_deg, dtype=float)) - phi
+    with np.errstate(divide="ignore"):
+        return np.where(d > 0, math.cos(phi) / np.sin(np.maximum(d, 1e-300)), np.inf)
+
+
 def lock_summary(cls: str, p: np.ndarray, n: np.ndarray, mu: float) -> dict[str, object]:
     """Push angles of K pairs sampled over the period ((K, N, 3) arrays) against the
-    friction angle at μ, as JSON: per pair the least and median push angle and the
-    fraction of the period it is inside the friction cone, and the fraction of the
-    period at which *every* pair is (no contact can drive without wedging)."""
+    friction angle at μ, as JSON: per pair the least and median push angle, the least
+    margin β − φ, and the fraction of the period it is inside the friction cone, and the
+    fraction of the period at which *every* pair is (no contact can drive without
+    wedging)."""
     beta = push_angle_deg(cls, p, n)  # (K, N)
     phi = friction_angle_deg(mu)
     inside = beta < phi
@@ -63,6 +77,7 @@ def lock_summary(cls: str, p: np.ndarray, n: np.ndarray, mu: float) -> dict[str,
             "min": [float(b.min()) for b in beta],
             "median": [float(np.median(b)) for b in beta],
         },
+        "least_margin_deg": [float(b.min() - phi) for b in beta],
         "inside_friction_cone_fraction": [float(x) for x in inside.mean(axis=1)],
         "all_inside_fraction": float(inside.all(axis=0).mean()),
     }

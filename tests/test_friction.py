@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from synth.friction import friction_angle_deg, lock_summary, push_angle_deg
+from synth.friction import force_gain, friction_angle_deg, lock_summary, push_angle_deg
 
 
 def _unit(v: list[float]) -> np.ndarray:
@@ -40,6 +40,17 @@ def test_push_angle_per_joint_on_hand_made_contacts() -> None:
     assert math.isclose(friction_angle_deg(0.3), 16.699, abs_tol=1e-3)
 
 
+def test_force_gain_grows_to_the_cone() -> None:
+    # a push along the motion needs the load's force; without friction 1 / sin β; at
+    # the cone's edge it is unbounded and inside it no force drives
+    g = force_gain(np.array([90.0, 30.0, 17.0, 16.0]), 0.3)
+    assert math.isclose(g[0], 1.0, rel_tol=1e-12)
+    phi = math.atan(0.3)
+    assert math.isclose(g[1], math.cos(phi) / math.sin(math.radians(30.0) - phi))
+    assert g[2] > 50.0 and math.isinf(g[3])
+    assert math.isclose(force_gain(np.array(30.0), 0.0), 2.0, rel_tol=1e-12)
+
+
 def test_lock_summary_counts_the_period_inside_the_cone() -> None:
     t = np.linspace(0, 2 * math.pi, 8, endpoint=False)
     p = np.stack([10 * np.cos(t), 10 * np.sin(t), np.zeros_like(t)], axis=-1)
@@ -49,6 +60,8 @@ def test_lock_summary_counts_the_period_inside_the_cone() -> None:
     n1 = np.cos(np.radians(40)) * radial + np.sin(np.radians(40)) * tangent  # never
     s = lock_summary("1R", np.stack([p, p]), np.stack([n0, n1]), 0.3)
     assert s["inside_friction_cone_fraction"] == [0.5, 0.0]
+    phi = friction_angle_deg(0.3)
+    assert np.allclose(s["least_margin_deg"], [5.0 - phi, 40.0 - phi])
     assert s["all_inside_fraction"] == 0.0
     assert math.isclose(s["push_angle_deg"]["min"][0], 5.0, abs_tol=1e-9)
     assert math.isclose(s["push_angle_deg"]["median"][1], 40.0, abs_tol=1e-9)
