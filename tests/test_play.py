@@ -89,6 +89,7 @@ def test_synth_rejects_bad_arm_and_loop_length_with_one_line(tmp_path, capsys) -
     for args, field in (
         (["--arm-min-mm", "-1"], "--arm-min-mm"),
         (["--gamma0-deg", "0"], "--gamma0-deg"),
+        (["--radius-min-mm", "-2"], "--radius-min-mm"),
         (["--gamma0-deg", "90"], "--gamma0-deg"),
         (["--loop-length", "3,2"], "--loop-length"),
         (["--loop-length", "pi"], "--loop-length"),
