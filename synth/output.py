@@ -11,7 +11,9 @@ import numpy as np
 
 from synth.closure import hull_signed_distance, projected_normals
 from synth.conjugate import N_CTRL_FRAME, PairKinematics
+from synth.facing import mixed_facing_fraction
 from synth.friction import DEFAULT_FRICTION, lock_summary
+from synth.mechanism_io import pair_samples
 from synth.motion import Motion
 from synth.play import clearance_play
 from synth.search import SearchResult, SearchSettings
@@ -145,6 +147,13 @@ def mechanism_dict(
             np.asarray(data["samples"]["n"], dtype=float),
             DEFAULT_FRICTION,
         )
+        # does each c2 loop face one way round (synth.facing)? a printed ridge needs it
+        data["metrics"]["facing"] = {
+            "mixed_fraction": [
+                mixed_facing_fraction(ps.c2, ps.n2, ps.t2)
+                for ps in pair_samples(data, settings.samples)
+            ]
+        }
     data["metrics"]["arm_min_mm"] = settings.candidate.arm_min_mm
     data["metrics"]["radius_min_mm"] = settings.candidate.radius_min_mm
     data["metrics"]["gamma0_deg"] = math.degrees(settings.candidate.gamma0)

@@ -138,9 +138,12 @@ def test_round_loops_follower_passes_through_c2_and_driver_touches_every_contact
     # where the synthesized curves are round, the parts are what the design says: the
     # follower surface through every c2 sample with outward normal −n2, and the carved
     # driver at the clearance behind every designed contact (all engaged for this 1R)
-    _, rep = round_loops_1r
+    out, rep = round_loops_1r
     c = rep["results"]["curves"]
     assert c["c2_max_distance_mm"] <= 0.05
+    # and each of its loops faces one way round (synth.facing)
+    mixed = load_mechanism(out)["metrics"]["facing"]["mixed_fraction"]
+    assert mixed == [0.0] * len(mixed)
     assert c["c2_max_normal_error_deg"] <= 5.0
     assert c["c1_engaged_fraction"] == 1.0
     assert c["c1_max_distance_mm"] <= 0.25
