@@ -39,3 +39,13 @@ def mixed_facing_fraction(c2: np.ndarray, n2: np.ndarray, t2: np.ndarray) -> flo
     inward = np.einsum("ij,ij->i", n2, inward_normals(c2, t2)) > 0
     f = float(inward.mean())
     return min(f, 1.0 - f)
+
+
+def loop_extent_mm(c2: np.ndarray) -> tuple[float, float]:
+    """(length, width) of a loop: its extent along the first two principal axes of its
+    best-fit plane, in c2's units. A ridge can only keep both branches of a loop on the
+    printed surface where the loop is wider than the ridge."""
+    c0 = c2 - c2.mean(axis=0)
+    _, _, vt = np.linalg.svd(c0, full_matrices=False)
+    a, b = c0 @ vt[0], c0 @ vt[1]
+    return float(np.ptp(a)), float(np.ptp(b))

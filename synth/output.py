@@ -11,7 +11,7 @@ import numpy as np
 
 from synth.closure import hull_signed_distance, projected_normals
 from synth.conjugate import N_CTRL_FRAME, PairKinematics
-from synth.facing import mixed_facing_fraction
+from synth.facing import loop_extent_mm, mixed_facing_fraction
 from synth.friction import DEFAULT_FRICTION, lock_summary
 from synth.mechanism_io import pair_samples
 from synth.motion import Motion
@@ -148,11 +148,10 @@ def mechanism_dict(
             DEFAULT_FRICTION,
         )
         # does each c2 loop face one way round (synth.facing)? a printed ridge needs it
+        loops = pair_samples(data, settings.samples)
         data["metrics"]["facing"] = {
-            "mixed_fraction": [
-                mixed_facing_fraction(ps.c2, ps.n2, ps.t2)
-                for ps in pair_samples(data, settings.samples)
-            ]
+            "mixed_fraction": [mixed_facing_fraction(ps.c2, ps.n2, ps.t2) for ps in loops],
+            "width_mm": [loop_extent_mm(ps.c2)[1] for ps in loops],
         }
     data["metrics"]["arm_min_mm"] = settings.candidate.arm_min_mm
     data["metrics"]["radius_min_mm"] = settings.candidate.radius_min_mm

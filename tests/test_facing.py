@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from synth.facing import inward_normals, mixed_facing_fraction
+from synth.facing import inward_normals, loop_extent_mm, mixed_facing_fraction
 
 
 def _ellipse(n: int = 180, tilt: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
@@ -41,3 +41,9 @@ def test_mixed_facing_fraction() -> None:
     n3 = nu + 0.8 * np.cross(t, nu)
     n3 /= np.linalg.norm(n3, axis=1, keepdims=True)
     assert mixed_facing_fraction(c, n3, t) == 0.0
+
+
+def test_loop_extent_is_the_ellipse_axes() -> None:
+    # the tilted, slightly warped 12 × 6 mm ellipse of the tests above
+    length, width = loop_extent_mm(_ellipse(720)[0])
+    assert abs(length - 12.0) < 0.05 and abs(width - 6.0) < 0.1

@@ -142,8 +142,10 @@ def test_round_loops_follower_passes_through_c2_and_driver_touches_every_contact
     c = rep["results"]["curves"]
     assert c["c2_max_distance_mm"] <= 0.05
     # and each of its loops faces one way round (synth.facing)
-    mixed = load_mechanism(out)["metrics"]["facing"]["mixed_fraction"]
-    assert mixed == [0.0] * len(mixed)
+    facing = load_mechanism(out)["metrics"]["facing"]
+    assert facing["mixed_fraction"] == [0.0] * len(facing["mixed_fraction"])
+    # wider than the ridge (2 × 1.4 mm across), so both branches keep their crests
+    assert min(facing["width_mm"]) > 2 * 1.4
     assert c["c2_max_normal_error_deg"] <= 5.0
     assert c["c1_engaged_fraction"] == 1.0
     assert c["c1_max_distance_mm"] <= 0.25
