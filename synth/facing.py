@@ -19,12 +19,18 @@ from __future__ import annotations
 import numpy as np
 
 
+def _plane(c2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The loop about its centroid, and the first two principal axes of its best-fit
+    plane."""
+    c0 = c2 - c2.mean(axis=0)
+    _, _, vt = np.linalg.svd(c0, full_matrices=False)
+    return c0, vt[0], vt[1]
+
+
 def inward_normals(c2: np.ndarray, t2: np.ndarray) -> np.ndarray:
     """In-plane unit normals pointing into the loop, (N, 3), for a closed curve c2 (N, 3)
     with unit tangents t2, in the loop's best-fit plane."""
-    c0 = c2 - c2.mean(axis=0)
-    _, _, vt = np.linalg.svd(c0, full_matrices=False)
-    e1, e2 = vt[0], vt[1]
+    c0, e1, e2 = _plane(c2)
     e3 = np.cross(e1, e2)  # right-handed, so the result does not depend on SVD signs
     x, y = c0 @ e1, c0 @ e2
     area = 0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)  # > 0: counter-clockwise
@@ -45,7 +51,5 @@ def loop_extent_mm(c2: np.ndarray) -> tuple[float, float]:
     """(length, width) of a loop: its extent along the first two principal axes of its
     best-fit plane, in c2's units. A ridge can only keep both branches of a loop on the
     printed surface where the loop is wider than the ridge."""
-    c0 = c2 - c2.mean(axis=0)
-    _, _, vt = np.linalg.svd(c0, full_matrices=False)
-    a, b = c0 @ vt[0], c0 @ vt[1]
-    return float(np.ptp(a)), float(np.ptp(b))
+    c0, e1, e2 = _plane(c2)
+    return float(np.ptp(c0 @ e1)), float(np.ptp(c0 @ e2))
