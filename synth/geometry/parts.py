@@ -19,6 +19,7 @@ from scipy.spatial import ConvexHull, cKDTree
 from synth.geometry import sweeps
 from synth.geometry.forking import fork_context
 from synth.geometry.mesh_queries import near_surface
+from synth.geometry.routing import ConnectorRouter, RouteReport, segment_hits
 from synth.mechanism_io import (
     PairSamples,
     driver_poses,
@@ -103,6 +104,9 @@ class GeometryParams:
     # the follower turns and slides; one slanted into the boss wall swept a cone that
     # shaved a 0.18 mm wedge off a driver band on the carve-aware 1R)
     joint_roof_mm: float = 1.5
+    # connectors take a planned route where the fixed one (plate_anchor) crosses the
+    # driver's path (synth.geometry.routing)
+    route_connectors: bool = True
     horn: str = "x-series"
     horn_params: dict[str, float] = field(default_factory=dict)
     tag_follower_mm: float = 16.0
@@ -111,9 +115,11 @@ class GeometryParams:
     carve_stride: int = 6  # ridge samples per convex carve piece
     carve_fine_mm: float = 0.01  # over-carve bound of a window near a designed contact
     carve_coarse_mm: float = 0.15  # ... elsewhere
+    carve_near_mm: float = 0.03  # ... where it passes an engaged contact of another time
     # a window's hull is taken over key poses only: the others lie within this of the
     # path through the key poses (mm; near a designed contact / elsewhere), see carve_cutter
     carve_key_fine_mm: float = 0.003
+    carve_key_near_mm: float = 0.02  # as coarse: the gap may be 0.02 mm short there
     carve_key_coarse_mm: float = 0.02
     samples: int = 360
 
@@ -273,6 +279,7 @@ class FollowerPlan:
     info: dict[str, Any]
     carve_spans: list[tuple[int, int, int, int, int]]  # (carve piece, pair, i0, i1, N)
     web_fraction: list[float] = field(default_factory=list)  # per band (web_behind_crest)
+    connectors: list[dict[str, Any]] = field(default_factory=list)  # routing.RouteReport
 
 
 def crest_keepout(prm: GeometryParams) -> tuple[float, float]:
@@ -472,15 +479,40 @@ def _traces(
     return np.concatenate(zs), np.concatenate(bs)
 
 
-def _segment_hits(pts: np.ndarray, a: np.ndarray, b: np.ndarray, r: float) -> int:
-    """How many points lie within r of the segment a–b."""
-    d = b - a
-    s = np.clip((pts - a) @ d / max(float(d @ d), 1e-12), 0.0, 1.0)
-    return int(np.sum(np.linalg.norm(pts - a - s[:, None] * d, axis=1) < r))
+_segment_hits = segment_hits
+
+# In front of each crest, from 0.05 mm to this far along −n2: a connector there buries c2.
+CREST_FRONT_MM = 2.0
+
+
+def connector_router(
+    mech: dict[str, Any],
+    pairs: list[PairSamples],
+    prm: GeometryParams,
+    poses: int = 360,
+    traces: tuple[np.ndarray, np.ndarray] | None = None,
+) -> ConnectorRouter:
+    """The router of the follower's connectors (`routing.ConnectorRouter`): the driver's
+    paths over the period (`_traces`) and the space in front of every crest, on a 1 mm grid
+    over the follower's reach (the curves ± 12 mm, 30 mm below them for the joint)."""
+    contact, body = traces if traces is not None else _traces(mech, pairs, prm, poses)
+    s = np.linspace(0.05, CREST_FRONT_MM, 8)
+    crest = np.concatenate(
+        [(ps.c2[:, None, :] - s[None, :, None] * ps.n2[:, None, :]).reshape(-1, 3) for ps in pairs]
+    )
+    c2 = np.concatenate([ps.c2 for ps in pairs])
+    lo = c2.min(axis=0) - 12.0
+    hi = c2.max(axis=0) + 12.0
+    lo[2] -= 18.0
+    return ConnectorRouter(contact, body, crest, prm.connector_radius_mm + prm.clearance_mm, lo, hi)
 
 
 def choose_ribs(
-    mech: dict[str, Any], pairs: list[PairSamples], prm: GeometryParams, poses: int = 360
+    mech: dict[str, Any],
+    pairs: list[PairSamples],
+    prm: GeometryParams,
+    poses: int = 360,
+    traces: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[list[tuple[float, ...]], list[dict[str, Any]]]:
     """Rib angles per band: where no engaged driver contact, and if possible no driver band,
     passes through the rib.
@@ -500,7 +532,7 @@ def choose_ribs(
 
     if prm.plate_web_mm <= 0 or not ring_web(str(mech["class"])):
         return [() for _ in pairs], []
-    contact, body = _traces(mech, pairs, prm, poses)
+    contact, body = traces if traces is not None else _traces(mech, pairs, prm, poses)
     margin = prm.clearance_mm
     cand = np.arange(0.0, 360.0, 5.0)
     out: list[tuple[float, ...]] = []
@@ -593,9 +625,12 @@ def plan_follower(
     prm: GeometryParams,
     motion_translation: tuple[float, float],
     ribs: list[tuple[float, ...]] | None = None,
+    router: ConnectorRouter | None = None,
 ) -> FollowerPlan:
     """Convex pieces of the follower (before booleans) and of its clearance-grown copy.
-    `ribs`: per band, the plate's rib angles (`choose_ribs`)."""
+    `ribs`: per band, the plate's rib angles (`choose_ribs`). `router`: replaces a
+    connector's fixed route where a planned one keeps off more of the driver's path
+    (`routing.ConnectorRouter`); None: the fixed routes."""
     c = prm.clearance_mm
     a, b = prm.ridge_along_mm, prm.ridge_across_mm
     pieces, carve = Pieces(), Pieces()
@@ -666,10 +701,20 @@ def plan_follower(
     anchors = [plate_anchor(cc, nn, cls) for cc, nn in zip(cores, pns, strict=True)]
     r = prm.connector_radius_mm
     conn: list[np.ndarray] = []
+    routes: list[RouteReport] = []
+
+    def connect(line: np.ndarray) -> np.ndarray:
+        if router is None:
+            return line
+        rep = router.route(line)
+        routes.append(rep)
+        return rep.points
+
     # consecutive plates (sorted by height) joined by a three-segment polyline: from each
-    # core to its anchor (plate_anchor), between the anchors
+    # core to its anchor (plate_anchor), between the anchors — or the router's route
     for ia, ib in zip(order[:-1], order[1:], strict=True):
-        conn += thick_polyline(np.array([cores[ia], anchors[ia], anchors[ib], cores[ib]]), r)
+        line = np.array([cores[ia], anchors[ia], anchors[ib], cores[ib]])
+        conn += thick_polyline(connect(line), r)
     zlo = min(float(ps.c2[:, 2].min()) for ps in pairs) - a - prm.plate_thickness_mm
     bottom = cores[order[0]]
     joint: list[np.ndarray] = []
@@ -691,7 +736,7 @@ def plan_follower(
             u = bottom[:2] / max(float(np.linalg.norm(bottom[:2])), 1e-9)
             rw = 0.5 * (rb + 0.5 * prm.joint_pin_d_mm + prm.clearance_mm)
             end = np.array([rw * u[0], rw * u[1], z1 - 1.0])
-        conn += thick_polyline(np.array([bottom, foot, end]), r)
+        conn += thick_polyline(connect(np.array([bottom, foot, end])), r)
         info.update(
             {
                 "axis": [0, 0, 1],
@@ -707,7 +752,7 @@ def plan_follower(
     else:
         rs = prm.joint_ball_d_mm / 2 + prm.clearance_mm + prm.wall_mm + 1.0
         joint.append(_sphere_pts(np.zeros(3), rs, 24))
-        conn += thick_polyline(np.array([bottom, anchors[order[0]], [0, 0, 0]]), r)
+        conn += thick_polyline(connect(np.array([bottom, anchors[order[0]], [0.0, 0.0, 0.0]])), r)
         info.update(
             {
                 "center": [0, 0, 0],
@@ -722,7 +767,16 @@ def plan_follower(
     carve.add([dilate(p, c) for p in conn], "connector")
     carve.add([dilate(p, c) for p in joint], "joint")
     return FollowerPlan(
-        pieces, plates, carve, pns, cores, anchors, info, spans, web_fraction=web_fraction
+        pieces,
+        plates,
+        carve,
+        pns,
+        cores,
+        anchors,
+        info,
+        spans,
+        web_fraction=web_fraction,
+        connectors=[rep.as_dict() for rep in routes],
     )
 
 
@@ -1483,25 +1537,26 @@ def _key_poses(pos: np.ndarray, tol: float) -> np.ndarray:
 def _carve_points(
     todo: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
     rel: np.ndarray,
-    tols: tuple[float, float, float, float],
+    tols: tuple[tuple[float, float, float], tuple[float, float, float]],
 ) -> list[list[np.ndarray]]:
-    """Per piece (index, points, centre, near[P+1], fine[P+1]): the points whose hull is
-    each of its carve windows' cutter (`carve_cutter`), (key poses × hull vertices, 3)."""
-    fine_mm, coarse_mm, key_fine_mm, key_coarse_mm = tols
+    """Per piece (index, points, centre, near[P+1], level[P+1]): the points whose hull is
+    each of its carve windows' cutter (`carve_cutter`), (key poses × hull vertices, 3).
+    tols: the window and key-pose tolerances per level (coarse, near a contact, fine)."""
+    win_tol, key_tol = (np.asarray(t, float) for t in tols)
     out = []
     for i, p, c, near_i, fine_i in todo:
         # representative points: the centre and the three points farthest from it
         far = np.argsort(np.linalg.norm(p - c, axis=1))[-3:]
         rep = np.concatenate([c[None], p[far]])
         pos = np.einsum("jab,rb->jra", rel[:, :3, :3], rep) + rel[:, None, :3, 3]
-        tol = np.where(fine_i, fine_mm, coarse_mm)
+        tol = win_tol[fine_i]
         # the hull over a window is the hull of the piece's own hull vertices at each pose:
         # the other points only cost time (3-6× fewer points to pose and hull)
         ext = p[ConvexHull(p).vertices]
         windows = []
         for w, (j0, j1) in enumerate(_windows(pos, near_i, tol)):
-            is_fine = bool(fine_i[j0 : j1 + 1].any())
-            key = _key_poses(pos[j0 : j1 + 1], key_fine_mm if is_fine else key_coarse_mm)
+            level = int(fine_i[j0 : j1 + 1].max())
+            key = _key_poses(pos[j0 : j1 + 1], float(key_tol[level]))
             r = rel[j0 : j1 + 1][key]
             # scaled by 1 + 3e-4·((i + 2w) mod 4) about its centre (< 0.003 mm): neighbours
             # in space or time never share a face exactly (see plan_follower)
@@ -1513,12 +1568,16 @@ def _carve_points(
     return out
 
 
+CONTACT_NEAR_MM = 0.5  # carve_cutter: a piece this near an engaged contact is carved fine
+
+
 def carve_cutter(
     mech: dict[str, Any],
     carve: Pieces,
     driver_fill: np.ndarray,
     prm: GeometryParams,
     contact_piece: np.ndarray | None = None,
+    contacts: np.ndarray | None = None,
 ) -> tuple[list[m3.Manifold], dict[str, Any]]:
     """The follower grown by the clearance, *swept* over the whole period, in the driver
     frame, as a union of convex hulls: for each grown convex piece and each window of
@@ -1529,6 +1588,11 @@ def carve_cutter(
     ≤ `carve_fine_mm` where the piece carries a designed contact (contact_piece[i, j])
     and ≤ `carve_coarse_mm` elsewhere. Near = the piece's bounding sphere comes within
     1 mm (> half the fill spacing) of a point filling the uncarved driver (KD-tree).
+    `contacts` (M,3), driver frame: the engaged designed contacts; a piece whose bounding
+    sphere comes within `CONTACT_NEAR_MM` of one at a pose is carved fine there too (a
+    ridge passing an engaged contact of another time at 0.1 mm, coarse, over-carved it
+    by up to 0.15 mm: 0.25–0.35 mm gaps at 177 of 322 contacts of a pair, carve-aware
+    1R1T at 10 mm/unit, 2026-12-22).
 
     Each hull is taken over the window's *key poses* only (`_key_poses`): those whose
     polyline keeps the piece's points at every other pose of the window within
@@ -1555,8 +1619,20 @@ def carve_cutter(
     hulls: list[m3.Manifold] = []
     per_feature: dict[str, int] = {}
     tris_feature: dict[str, int] = {}
-    fine = np.zeros((m, nposes + 1), bool) if contact_piece is None else contact_piece
-    tols = (prm.carve_fine_mm, prm.carve_coarse_mm, prm.carve_key_fine_mm, prm.carve_key_coarse_mm)
+    # per piece and pose: 0 coarse, 1 near an engaged contact, 2 carries its designed one
+    fine = np.zeros((m, nposes + 1), np.int8)
+    if contacts is not None and len(contacts):
+        ctree = cKDTree(contacts)
+        for j in range(nposes + 1):
+            cj = cen @ rel[j][:3, :3].T + rel[j][:3, 3]
+            d, _ = ctree.query(cj, distance_upper_bound=float(rad.max()) + CONTACT_NEAR_MM)
+            fine[:, j] = d < rad + CONTACT_NEAR_MM
+    if contact_piece is not None:
+        fine[contact_piece] = 2
+    tols = (
+        (prm.carve_coarse_mm, prm.carve_near_mm, prm.carve_fine_mm),
+        (prm.carve_key_coarse_mm, prm.carve_key_near_mm, prm.carve_key_fine_mm),
+    )
     todo = [(int(i), pts[i], cen[i], near[i], fine[i]) for i in np.nonzero(near.any(axis=1))[0]]
     # The windows and key poses are Python loops over thousands of pieces (figure_eight_3r:
     # 6.3 s of the 12 s); they run in two forked processes (the workers only run numpy and
@@ -1583,6 +1659,7 @@ def carve_cutter(
         "pieces_by_feature": per_feature,
         "triangles_by_feature": tris_feature,
         "fine_mm": prm.carve_fine_mm,
+        "near_mm": prm.carve_near_mm,
         "coarse_mm": prm.carve_coarse_mm,
     }
     return hulls, info
@@ -1596,8 +1673,10 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     pairs = pair_samples(mech, prm.samples)
     d_x = float(mech["driver"]["axis_point"][0])
     tr = mech["motion"].get("translation_mm") or [0.0]
-    ribs, rib_report = choose_ribs(mech, pairs, prm)
-    plan = plan_follower(pairs, cls, prm, (float(min(tr)), float(max(tr))), ribs)
+    traces = _traces(mech, pairs, prm, 360)
+    ribs, rib_report = choose_ribs(mech, pairs, prm, traces=traces)
+    router = connector_router(mech, pairs, prm, traces=traces) if prm.route_connectors else None
+    plan = plan_follower(pairs, cls, prm, (float(min(tr)), float(max(tr))), ribs, router)
     timings["ribs_s"] = time.perf_counter() - t0
 
     # follower: ridges ∪ webs ∪ plates ∪ connectors ∪ joint ∪ post ∪ pad, then the joint
@@ -1672,7 +1751,10 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
         span = i1 - i0
         ij = (tj * n) % n
         fine[ip] = ((ij - (i0 - span)) % n) <= 3 * span
-    cutters, carve_info = carve_cutter(mech, plan.carve, dfill, prm, fine)
+    engaged_c1 = np.concatenate(
+        [ps.c1[_engaged(mech, k, len(ps.c1))] for k, ps in enumerate(pairs)]
+    )
+    cutters, carve_info = carve_cutter(mech, plan.carve, dfill, prm, fine, engaged_c1)
     timings["carve_hulls_s"] = time.perf_counter() - t2
     # subtracted in batches of 1000 hulls (in piece order, so each batch is a few pieces'
     # whole sweeps): 1.5× faster than one union of all of them, same result
@@ -1734,6 +1816,12 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
         "cup": None if cup is None else asdict(cup),
         "horn": {"preset": prm.horn, **hp},
         "joint": plan.info,
+        # per connection (consecutive plates, then the lowest plate to the joint)
+        "connectors": {
+            "radius_mm": prm.connector_radius_mm,
+            "routed": prm.route_connectors,
+            "connections": plan.connectors,
+        },
         "support": sup_info,
         "bands": [
             {
