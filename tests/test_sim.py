@@ -360,10 +360,12 @@ def test_printed_follower_pieces(geometry_1r1t) -> None:
     drv, fol = sm.load_driver_mesh(out, mech), sm.load_part_mesh(out, mech, "follower")
     kept = built.geometry.driver_patches.patches[::2]
     assert missing_material(mech, drv, fol, kept)["uncovered"] > 0.1 * missing["near"]
-    # gravity along +x: at −z this fixture (not carve-aware) jams at 197.9° with this
-    # model as with the capsules (196.8°), the printed parts then 0.012 mm³ into each
-    # other — a jam of the printed shapes, not of phantom material
-    run = run_check(built, (9.81, 0.0, 0.0), RunSettings(periods=1, rpm=40.0))
+    # gravity along +x, driven on through the jam (this fixture is not carve-aware and not
+    # in form closure once carved; where it jams moves with its printed shapes: 217.3°
+    # since the connectors are routed, 2026-12-22): the printed parts at every simulated
+    # pose, the stalled ones too, stay under the limit (0.0017 mm³ then) — a jam of the
+    # printed shapes, not of phantom material
+    run = run_check(built, (9.81, 0.0, 0.0), RunSettings(periods=1, rpm=40.0, stop_on_jam=False))
     r = print_overlap(mech, out, [run])["runs"][0]
     assert r["samples"] > 300 and r["max_mm3"] <= OVERLAP_LIMIT_MM3, r
 

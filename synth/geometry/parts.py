@@ -104,8 +104,8 @@ class GeometryParams:
     # the follower turns and slides; one slanted into the boss wall swept a cone that
     # shaved a 0.18 mm wedge off a driver band on the carve-aware 1R)
     joint_roof_mm: float = 1.5
-    # connectors take a planned route where the fixed one (plate_anchor) crosses the
-    # driver's path (synth.geometry.routing)
+    # 1R/1R1T connectors take a planned route where the fixed one (plate_anchor) crosses
+    # the driver's path (synth.geometry.routing); 3R keeps the fixed routes
     route_connectors: bool = True
     horn: str = "x-series"
     horn_params: dict[str, float] = field(default_factory=dict)
@@ -119,7 +119,7 @@ class GeometryParams:
     # a window's hull is taken over key poses only: the others lie within this of the
     # path through the key poses (mm; near a designed contact / elsewhere), see carve_cutter
     carve_key_fine_mm: float = 0.003
-    carve_key_near_mm: float = 0.02  # as coarse: the gap may be 0.02 mm short there
+    carve_key_near_mm: float = 0.01
     carve_key_coarse_mm: float = 0.02
     samples: int = 360
 
@@ -504,7 +504,24 @@ def connector_router(
     lo = c2.min(axis=0) - 12.0
     hi = c2.max(axis=0) + 12.0
     lo[2] -= 18.0
-    return ConnectorRouter(contact, body, crest, prm.connector_radius_mm + prm.clearance_mm, lo, hi)
+    # the joint, which `follower_joint_cut` hollows again: a connector across the 3R socket
+    # came out 0.14 mm thin where the cavity cut it (figure_eight_3r, 2026-12-22); 1R/1R1T:
+    # the bore under the lowest plate, wall included
+    g = np.arange(-1.0, 1.0001, 0.5 / 8.0)
+    cube = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    if mech["class"] == "3R":
+        rs = prm.joint_ball_d_mm / 2 + prm.clearance_mm + prm.wall_mm + 1.0
+        keep = rs * cube[np.linalg.norm(cube, axis=1) <= 1.0]
+    else:
+        rb = prm.joint_boss_d_mm / 2
+        zlo = float(c2[:, 2].min()) - prm.ridge_along_mm - prm.plate_thickness_mm - 1.0
+        z = np.arange(lo[2], zlo - prm.joint_roof_mm, 0.5)
+        sq = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2)
+        disc = rb * sq[np.linalg.norm(sq, axis=1) <= 1.0]
+        keep = np.concatenate([np.column_stack([disc, np.full(len(disc), zz)]) for zz in z])
+    return ConnectorRouter(
+        contact, body, crest, prm.connector_radius_mm + prm.clearance_mm, lo, hi, keepout=keep
+    )
 
 
 def choose_ribs(
@@ -1673,9 +1690,13 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     pairs = pair_samples(mech, prm.samples)
     d_x = float(mech["driver"]["axis_point"][0])
     tr = mech["motion"].get("translation_mm") or [0.0]
-    traces = _traces(mech, pairs, prm, 360)
+    # 3R keeps the fixed routes: its connectors must reach a pivot the driver surrounds,
+    # and routed ones cut a 904 mm³ band piece off figure_eight_3r's driver (2026-12-22)
+    routed = prm.route_connectors and cls in ("1R", "1R1T")
+    # the driver's paths in the follower frame, for the ribs and the routes (3R: neither)
+    traces = _traces(mech, pairs, prm, 360) if routed or ring_web(cls) else None
     ribs, rib_report = choose_ribs(mech, pairs, prm, traces=traces)
-    router = connector_router(mech, pairs, prm, traces=traces) if prm.route_connectors else None
+    router = connector_router(mech, pairs, prm, traces=traces) if routed else None
     plan = plan_follower(pairs, cls, prm, (float(min(tr)), float(max(tr))), ribs, router)
     timings["ribs_s"] = time.perf_counter() - t0
 
@@ -1819,7 +1840,7 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
         # per connection (consecutive plates, then the lowest plate to the joint)
         "connectors": {
             "radius_mm": prm.connector_radius_mm,
-            "routed": prm.route_connectors,
+            "routed": bool(prm.route_connectors and cls in ("1R", "1R1T")),
             "connections": plan.connectors,
         },
         "support": sup_info,

@@ -32,6 +32,7 @@ from scipy.sparse.csgraph import dijkstra
 _PENALTY = 200.0  # cost factor of a voxel the grown connector would not clear
 _STEP_FRACTION = 0.5  # segment samples every h/2 when shortening a path
 _BODY_STRIDE = 8
+_KEEPOUT_PENALTY = 1.0e4
 
 
 def segment_hits(pts: np.ndarray, a: np.ndarray, b: np.ndarray, r: float) -> int:
@@ -97,7 +98,9 @@ class ConnectorRouter:
     contact: follower-frame points of the engaged driver contacts over the period (their
     carve probes); body: of the driver's band bodies; crest: the space in front of every
     crest (a connector there buries c2). All (M,3), mm. `radius_mm`: the connector's
-    radius grown by the clearance. `lo`, `hi`: the box the routes may use; `voxel_mm`."""
+    radius grown by the clearance. `lo`, `hi`: the box the routes may use; `voxel_mm`.
+    `keepout`: points the routes keep off but that no hit count includes (the joint's
+    socket or bore, which the joint cut takes out of the follower again)."""
 
     def __init__(
         self,
@@ -108,6 +111,7 @@ class ConnectorRouter:
         lo: np.ndarray,
         hi: np.ndarray,
         voxel_mm: float = 1.0,
+        keepout: np.ndarray | None = None,
     ) -> None:
         self.contact, self.crest = contact, crest
         # band hits only rank routes that tie on contacts and crests: every 8th point
@@ -118,31 +122,40 @@ class ConnectorRouter:
         self.h = h
         self.lo = np.asarray(lo, float)
         self.shape = tuple(int(v) for v in np.ceil((np.asarray(hi) - self.lo) / h).astype(int) + 1)
+        # distance from a voxel centre to the nearest occupied voxel centre, less the
+        # half-diagonal (an obstacle point lies anywhere in its voxel): a lower bound
+        self.clear = self._distance([contact, body, crest])
+        self.keep_clear = self._distance([np.zeros((0, 3)) if keepout is None else keepout])
+        self._graph: csr_matrix | None = None
+
+    def _distance(self, clouds: list[np.ndarray]) -> np.ndarray:
         occupied = np.zeros(self.shape, bool)
-        for pts in (contact, body, crest):
-            idx = np.rint((pts - self.lo) / h).astype(np.int64)
+        for pts in clouds:
+            idx = np.rint((pts - self.lo) / self.h).astype(np.int64)
             ok = ((idx >= 0) & (idx < self.shape)).all(axis=1)
             i = idx[ok]
             occupied[i[:, 0], i[:, 1], i[:, 2]] = True
-        # distance from a voxel centre to the nearest occupied voxel centre, less the
-        # half-diagonal (an obstacle point lies anywhere in its voxel): a lower bound
-        self.clear = ndimage.distance_transform_edt(~occupied) * h - 0.5 * np.sqrt(3.0) * h
-        self._graph: csr_matrix | None = None
+        if not occupied.any():
+            return np.full(self.shape, np.inf)
+        return ndimage.distance_transform_edt(~occupied) * self.h - 0.5 * np.sqrt(3.0) * self.h
 
-    def clearance_at(self, pts: np.ndarray) -> np.ndarray:
-        """Lower bound of the distance from points (M,3) to the nearest visited place;
-        −inf outside the grid."""
+    def clearance_at(self, pts: np.ndarray, grid: np.ndarray | None = None) -> np.ndarray:
+        """Lower bound of the distance from points (M,3) to the nearest visited place
+        (`grid`: another distance grid, e.g. `keep_clear`); −inf outside the grid."""
+        g = self.clear if grid is None else grid
         idx = np.rint((pts - self.lo) / self.h).astype(np.int64)
         ok = ((idx >= 0) & (idx < self.shape)).all(axis=1)
         out = np.full(len(pts), -np.inf)
         i = idx[ok]
-        out[ok] = self.clear[i[:, 0], i[:, 1], i[:, 2]]
+        out[ok] = g[i[:, 0], i[:, 1], i[:, 2]]
         return out
 
     def _build_graph(self) -> csr_matrix:
         n = int(np.prod(self.shape))
         ids = np.arange(n).reshape(self.shape)
         cost = np.where(self.clear >= self.r, 1.0, _PENALTY) * self.h
+        # the keep-out (the joint) is as good as closed: a route only enters it at its end
+        cost = np.where(self.keep_clear >= self.r, cost, _KEEPOUT_PENALTY * self.h)
         rows, cols, w = [], [], []
         for ax in range(3):
             a = np.take(ids, np.arange(self.shape[ax] - 1), axis=ax).ravel()
@@ -159,22 +172,35 @@ class ConnectorRouter:
         idx = np.clip(np.rint((p - self.lo) / self.h).astype(int), 0, np.array(self.shape) - 1)
         return int(np.ravel_multi_index(tuple(idx), self.shape))
 
-    def _segment_clear(self, a: np.ndarray, b: np.ndarray) -> float:
-        m = max(2, int(np.ceil(np.linalg.norm(b - a) / (_STEP_FRACTION * self.h))) + 1)
-        s = np.linspace(0.0, 1.0, m)[:, None]
-        return float(self.clearance_at(a + s * (b - a)).min())
+    def _bad_length(self, a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+        """Lengths of the segment a–b (mm, sampled every h/2) nearer than the grown radius
+        to the keep-out and to a visited place."""
+        length = float(np.linalg.norm(b - a))
+        m = max(2, int(np.ceil(length / (_STEP_FRACTION * self.h))) + 1)
+        q = a + np.linspace(0.0, 1.0, m)[:, None] * (b - a)
+        keep = float(np.mean(self.clearance_at(q, self.keep_clear) < self.r)) * length
+        return keep, float(np.mean(self.clearance_at(q) < self.r)) * length
 
     def _shorten(self, path: np.ndarray) -> np.ndarray:
-        """Fewest straight segments through `path`'s points, each no closer to a visited
-        place than the path it replaces (or than the needed radius)."""
+        """Fewest straight segments through `path`'s points, each running no farther
+        inside the grown radius of a visited place than the stretch of path it replaces
+        (a path that must cross such a place near its ends, out of a plate, does not
+        license a shortcut through another one)."""
         out = [path[0]]
         i, last = 0, len(path) - 1
-        own = self.clearance_at(path)
+        def cum(grid: np.ndarray | None) -> np.ndarray:  # cum[j+1] − cum[i]: path i..j
+            bad = (self.clearance_at(path, grid) < self.r).astype(float) * self.h
+            return np.concatenate([[0.0], np.cumsum(bad)])
+
+        ck, cv = cum(self.keep_clear), cum(None)
         while i < last:
             j = last
             while j > i + 1:
-                need = min(self.r, float(own[i : j + 1].min()))
-                if self._segment_clear(path[i], path[j]) >= need:
+                keep, visited = self._bad_length(path[i], path[j])
+                if (
+                    keep <= ck[j + 1] - ck[i] + 1e-9
+                    and visited <= cv[j + 1] - cv[i] + 1e-9
+                ):
                     break
                 j -= 1
             out.append(path[j])
