@@ -113,7 +113,7 @@ class GeometryParams:
     tag_support_mm: float = 24.0
     carve_poses: int = 360
     carve_stride: int = 6  # ridge samples per convex carve piece
-    carve_fine_mm: float = 0.01  # over-carve bound of a window near a designed contact
+    carve_fine_mm: float = 0.01  # over-carve bound of a window carrying its designed contact
     carve_coarse_mm: float = 0.15  # ... elsewhere
     carve_near_mm: float = 0.03  # ... where it passes an engaged contact of another time
     # a window's hull is taken over key poses only: the others lie within this of the
@@ -479,8 +479,6 @@ def _traces(
     return np.concatenate(zs), np.concatenate(bs)
 
 
-_segment_hits = segment_hits
-
 # In front of each crest, from 0.05 mm to this far along −n2: a connector there buries c2.
 CREST_FRONT_MM = 2.0
 
@@ -504,9 +502,10 @@ def connector_router(
     lo = c2.min(axis=0) - 12.0
     hi = c2.max(axis=0) + 12.0
     lo[2] -= 18.0
-    # the joint, which `follower_joint_cut` hollows again: a connector across the 3R socket
-    # came out 0.14 mm thin where the cavity cut it (figure_eight_3r, 2026-12-22); 1R/1R1T:
-    # the bore under the lowest plate, wall included
+    # the joint, which `follower_joint_cut` hollows again (a route across it would be cut
+    # there): 3R the socket shell (a planned route ran 3.4 mm from figure_eight_3r's pivot,
+    # inside the cavity, before it was kept out; 3R is not routed by default), 1R/1R1T the
+    # boss under the lowest plate, up to the bore's top
     g = np.arange(-1.0, 1.0001, 0.5 / 8.0)
     cube = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
     if mech["class"] == "3R":
@@ -574,8 +573,8 @@ def choose_ribs(
         anchor = plate_anchor(core, pn, str(mech["class"]))
         rc = prm.connector_radius_mm + margin
         anchor_hits = {
-            "anchor_contact_hits": _segment_hits(contact, core, anchor, rc),
-            "anchor_band_hits": _segment_hits(body, core, anchor, rc),
+            "anchor_contact_hits": segment_hits(contact, core, anchor, rc),
+            "anchor_band_hits": segment_hits(body, core, anchor, rc),
         }
         if not grown.opened:  # a filled plate (a narrow loop): nothing to join
             out.append(())
@@ -1585,7 +1584,7 @@ def _carve_points(
     return out
 
 
-CONTACT_NEAR_MM = 0.5  # carve_cutter: a piece this near an engaged contact is carved fine
+CONTACT_NEAR_MM = 0.5  # carve_cutter: a piece this near an engaged contact: carve_near_mm
 
 
 def carve_cutter(
@@ -1606,7 +1605,8 @@ def carve_cutter(
     and ≤ `carve_coarse_mm` elsewhere. Near = the piece's bounding sphere comes within
     1 mm (> half the fill spacing) of a point filling the uncarved driver (KD-tree).
     `contacts` (M,3), driver frame: the engaged designed contacts; a piece whose bounding
-    sphere comes within `CONTACT_NEAR_MM` of one at a pose is carved fine there too (a
+    sphere comes within `CONTACT_NEAR_MM` of one at a pose is carved there with
+    `carve_near_mm` (key poses `carve_key_near_mm`) instead of the coarse bounds (a
     ridge passing an engaged contact of another time at 0.1 mm, coarse, over-carved it
     by up to 0.15 mm: 0.25–0.35 mm gaps at 177 of 322 contacts of a pair, carve-aware
     1R1T at 10 mm/unit, 2026-12-22).
