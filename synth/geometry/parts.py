@@ -19,7 +19,7 @@ from scipy.spatial import ConvexHull, cKDTree
 from synth.geometry import sweeps
 from synth.geometry.forking import fork_context
 from synth.geometry.mesh_queries import near_surface
-from synth.geometry.routing import ConnectorRouter, RouteReport, segment_hits
+from synth.geometry.routing import ConnectorRouter, RouteReport, polyline_hits
 from synth.mechanism_io import (
     PairSamples,
     driver_poses,
@@ -573,8 +573,8 @@ def choose_ribs(
         anchor = plate_anchor(core, pn, str(mech["class"]))
         rc = prm.connector_radius_mm + margin
         anchor_hits = {
-            "anchor_contact_hits": segment_hits(contact, core, anchor, rc),
-            "anchor_band_hits": segment_hits(body, core, anchor, rc),
+            "anchor_contact_hits": polyline_hits(contact, np.array([core, anchor]), rc),
+            "anchor_band_hits": polyline_hits(body, np.array([core, anchor]), rc),
         }
         if not grown.opened:  # a filled plate (a narrow loop): nothing to join
             out.append(())
@@ -1629,21 +1629,19 @@ def carve_cutter(
     pts = carve.points
     m = len(pts)
     near = np.zeros((m, nposes + 1), bool)
+    # per piece and pose: 0 coarse, 1 near an engaged contact, 2 carries its designed one
+    fine = np.zeros((m, nposes + 1), np.int8)
+    ctree = cKDTree(contacts) if contacts is not None and len(contacts) else None
     for j in range(nposes + 1):
         cj = cen @ rel[j][:3, :3].T + rel[j][:3, 3]
         d, _ = tree.query(cj, distance_upper_bound=float(rad.max()) + margin)
         near[:, j] = d < rad + margin
+        if ctree is not None:
+            d, _ = ctree.query(cj, distance_upper_bound=float(rad.max()) + CONTACT_NEAR_MM)
+            fine[:, j] = d < rad + CONTACT_NEAR_MM
     hulls: list[m3.Manifold] = []
     per_feature: dict[str, int] = {}
     tris_feature: dict[str, int] = {}
-    # per piece and pose: 0 coarse, 1 near an engaged contact, 2 carries its designed one
-    fine = np.zeros((m, nposes + 1), np.int8)
-    if contacts is not None and len(contacts):
-        ctree = cKDTree(contacts)
-        for j in range(nposes + 1):
-            cj = cen @ rel[j][:3, :3].T + rel[j][:3, 3]
-            d, _ = ctree.query(cj, distance_upper_bound=float(rad.max()) + CONTACT_NEAR_MM)
-            fine[:, j] = d < rad + CONTACT_NEAR_MM
     if contact_piece is not None:
         fine[contact_piece] = 2
     tols = (

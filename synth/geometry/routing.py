@@ -35,13 +35,6 @@ _BODY_STRIDE = 8
 _KEEPOUT_PENALTY = 1.0e4
 
 
-def segment_hits(pts: np.ndarray, a: np.ndarray, b: np.ndarray, r: float) -> int:
-    """How many points lie within r of the segment a–b."""
-    d = b - a
-    s = np.clip((pts - a) @ d / max(float(d @ d), 1e-12), 0.0, 1.0)
-    return int(np.sum(np.sum((pts - a - s[:, None] * d) ** 2, axis=1) < r * r))
-
-
 def polyline_hits(pts: np.ndarray, line: np.ndarray, r: float) -> int:
     """Points within r of any segment of `line` (each point counted once)."""
     if not len(pts):
@@ -128,11 +121,15 @@ class ConnectorRouter:
         self.keep_clear = self._distance([np.zeros((0, 3)) if keepout is None else keepout])
         self._graph: csr_matrix | None = None
 
+    def _cells(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Voxel indices (M,3) of points (M,3), and which of them lie in the grid."""
+        idx = np.rint((pts - self.lo) / self.h).astype(np.int64)
+        return idx, ((idx >= 0) & (idx < self.shape)).all(axis=1)
+
     def _distance(self, clouds: list[np.ndarray]) -> np.ndarray:
         occupied = np.zeros(self.shape, bool)
         for pts in clouds:
-            idx = np.rint((pts - self.lo) / self.h).astype(np.int64)
-            ok = ((idx >= 0) & (idx < self.shape)).all(axis=1)
+            idx, ok = self._cells(pts)
             i = idx[ok]
             occupied[i[:, 0], i[:, 1], i[:, 2]] = True
         if not occupied.any():
@@ -143,8 +140,7 @@ class ConnectorRouter:
         """Lower bound of the distance from points (M,3) to the nearest visited place
         (`grid`: another distance grid, e.g. `keep_clear`); −inf outside the grid."""
         g = self.clear if grid is None else grid
-        idx = np.rint((pts - self.lo) / self.h).astype(np.int64)
-        ok = ((idx >= 0) & (idx < self.shape)).all(axis=1)
+        idx, ok = self._cells(pts)
         out = np.full(len(pts), -np.inf)
         i = idx[ok]
         out[ok] = g[i[:, 0], i[:, 1], i[:, 2]]
