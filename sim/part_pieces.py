@@ -128,7 +128,6 @@ def swept_part_points(
     poses: int = 360,
     edge_mm: float = 0.6,
     voxel_mm: float = 0.5,
-    chunk: int = 20,
 ) -> tuple[np.ndarray, float]:
     """The surface of a printed follower (`mesh`, follower frame) swept over the motion:
     one point per occupied `voxel_mm` cell (driver frame) of the part's vertices, its
@@ -140,21 +139,25 @@ def swept_part_points(
     + half the farthest any vertex moves from one pose to the next."""
     v, _ = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, edge_mm)
     g = relative_poses(mech, np.arange(poses) / poses)
-    # a cell (i, j, k) packed into one int64 (21 bits each, offset), so np.unique is 1-D
-    off, span = 1 << 20, 1 << 21
-    seen = np.zeros(0, dtype=np.int64)
+    # the occupied cells as one boolean grid over the swept bounds (the posed corners of
+    # the part's box bound every posed vertex; a 100 mm part: 200³ cells, 8 MB): the
+    # same cells in the same (i, j, k) order as merging sorted cell keys pose by pose,
+    # 8.4 s instead of 25 s on the CI's 1R1T (np.union1d took 13 s of it)
+    lo_v, hi_v = v.min(axis=0), v.max(axis=0)
+    box = np.array([[(lo_v, hi_v)[(c >> a) & 1][a] for a in range(3)] for c in range(8)])
+    ends = np.einsum("tab,jb->tja", g[:, :3, :3], box) + g[:, None, :3, 3]
+    lo = np.floor(ends.reshape(-1, 3).min(axis=0) / voxel_mm).astype(np.int64) - 1
+    dims = np.floor(ends.reshape(-1, 3).max(axis=0) / voxel_mm).astype(np.int64) - lo + 2
+    grid = np.zeros(int(np.prod(dims)), bool)
+    stride = np.array([dims[1] * dims[2], dims[2], 1], np.int64)
     step = 0.0
     prev = v @ g[-1, :3, :3].T + g[-1, :3, 3]
-    for i in range(0, poses, chunk):
-        keys = []
-        for t in range(i, min(i + chunk, poses)):
-            w = v @ g[t, :3, :3].T + g[t, :3, 3]
-            step = max(step, float(np.sqrt(np.max(np.sum((w - prev) ** 2, axis=1)))))
-            prev = w
-            k = np.floor(w / voxel_mm).astype(np.int64) + off
-            keys.append((k[:, 0] * span + k[:, 1]) * span + k[:, 2])
-        seen = np.union1d(seen, np.unique(np.concatenate(keys)))
-    cell = np.stack([seen // (span * span), (seen // span) % span, seen % span], axis=1) - off
+    for t in range(poses):
+        w = v @ g[t, :3, :3].T + g[t, :3, 3]
+        step = max(step, float(np.sqrt(np.max(np.sum((w - prev) ** 2, axis=1)))))
+        prev = w
+        grid[(np.floor(w / voxel_mm).astype(np.int64) - lo) @ stride] = True
+    cell = np.argwhere(grid.reshape(dims)) + lo
     slack = edge_mm / np.sqrt(3.0) + 0.5 * np.sqrt(3.0) * voxel_mm + 0.5 * step
     return (cell + 0.5) * voxel_mm, float(slack)
 
@@ -375,13 +378,14 @@ class PartTest:
         pts = np.vstack([front, front + depth[:, None] * inward])
         return all(self.near_or_inside(p) for p in np.vstack([pts, pts.mean(axis=0)]))
 
-    def _eroded(self, pts: np.ndarray) -> np.ndarray | None:
-        """The hull of `pts` with every face plane moved tol inwards (its vertices), or
-        None when it is too thin for that (under 2·tol around its centre)."""
-        try:
-            h = ConvexHull(pts)
-        except QhullError:
-            return None
+    def _eroded(self, pts: np.ndarray, h: ConvexHull | None = None) -> np.ndarray | None:
+        """The hull of `pts` (`h` if given) with every face plane moved tol inwards (its
+        vertices), or None when it is too thin for that (under 2·tol around its centre)."""
+        if h is None:
+            try:
+                h = ConvexHull(pts)
+            except QhullError:
+                return None
         eq = h.equations.copy()
         eq[:, 3] += self.tol  # n·x + d ≤ −tol
         centre = pts[h.vertices].mean(axis=0)
@@ -409,13 +413,20 @@ class PartTest:
         core = self._eroded(pts)
         return self.inside(pts.mean(axis=0)) if core is None else self._core_fits(core)
 
-    def fits(self, front: np.ndarray, inward: np.ndarray, depth: np.ndarray) -> bool:
+    def fits(
+        self,
+        front: np.ndarray,
+        inward: np.ndarray,
+        depth: np.ndarray,
+        hull: ConvexHull | None = None,
+    ) -> bool:
         """The piece (front points and their copies `depth` behind), eroded by tol: every
         face plane of its hull moved tol inwards. Eroded, a piece whose side face lies in
         the plane of a neighbouring face (a box edge) no longer touches it; one that
-        reaches out of the part by more than tol still crosses the surface."""
+        reaches out of the part by more than tol still crosses the surface. `hull`: the
+        piece's hull if already taken."""
         pts = np.vstack([front, front + depth[:, None] * inward])
-        core = self._eroded(pts)
+        core = self._eroded(pts, hull)
         if core is None:
             # too thin to erode (a sliver triangle): sink it tol behind its surface and
             # pull its points tol towards its centre, so that a side lying in the plane
@@ -435,11 +446,31 @@ def _init_fit_worker(test: PartTest) -> None:
     _WORKER_TEST = test
 
 
-def _fits_chunk(job: tuple[str, list]) -> list[bool]:
+def fitted_hull(
+    test: PartTest, kind: str, front: np.ndarray, inward: np.ndarray, depth: np.ndarray
+) -> np.ndarray | None:
+    """The piece's hull vertices if it fits the part (`test.fits`, kind "piece", or
+    `test.triangle_fits`), else None: the hull is taken where the test runs, once for
+    both (in the fit workers; in the parent it took 6-7 s of a 62 s model build on the
+    CI's 1R1T)."""
+    if kind == "piece":
+        try:
+            h = ConvexHull(np.vstack([front, front + depth[:, None] * inward]))
+        except QhullError:
+            h = None
+        if not test.fits(front, inward, depth, h):
+            return None
+    elif not test.triangle_fits(front, inward, depth):
+        return None
+    if kind != "piece" or h is None:
+        h = _hull(front, -inward, depth)
+    return h.points[h.vertices]
+
+
+def _fits_chunk(job: tuple[str, list]) -> list[np.ndarray | None]:
     kind, items = job
     assert _WORKER_TEST is not None
-    f = _WORKER_TEST.fits if kind == "piece" else _WORKER_TEST.triangle_fits
-    return [f(*it) for it in items]
+    return [fitted_hull(_WORKER_TEST, kind, *it) for it in items]
 
 
 def _fit_pool(test: PartTest) -> ProcessPoolExecutor | None:
@@ -536,12 +567,10 @@ def fit_pieces(
         back[todo_f] = np.maximum(back[todo_f] * 0.5, 0.002)
     pool = _fit_pool(test)
 
-    def fits_all(kind: str, items: list) -> list[bool]:
-        """test.fits (kind "piece") or test.triangle_fits on every item, on both cores
-        where the platform forks."""
+    def fits_all(kind: str, items: list) -> list[np.ndarray | None]:
+        """`fitted_hull` of every item, on both cores where the platform forks."""
         if pool is None or len(items) < 64:
-            f = test.fits if kind == "piece" else test.triangle_fits
-            return [f(*it) for it in items]
+            return [fitted_hull(test, kind, *it) for it in items]
         half = (len(items) + 1) // 2
         parts = pool.map(_fits_chunk, [(kind, items[:half]), (kind, items[half:])])
         return [o for part in parts for o in part]
@@ -553,36 +582,37 @@ def fit_pieces(
         return front, inward, depth
 
     c1_tree = cKDTree(label_points)
-    done: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    done: list[tuple[tuple[np.ndarray, np.ndarray, np.ndarray], np.ndarray]] = []
     counts = {"split": 0, "thin": 0, "triangles": 0, "left_out_triangles": 0}
     groups = _grid_groups(faces, cen, fn, s.cell_mm)
     while groups:
         groups = _components(groups, adjacency, len(mesh.faces))
         pcs = [piece(g) for g in groups]
-        ok = fits_all("piece", pcs)
-        failed = [g for g, o in zip(groups, ok, strict=True) if not o]
-        done += [pc for pc, o in zip(pcs, ok, strict=True) if o]
+        hulls = fits_all("piece", pcs)
+        failed = [g for g, h in zip(groups, hulls, strict=True) if h is None]
+        done += [(pc, h) for pc, h in zip(pcs, hulls, strict=True) if h is not None]
         more = [len(g) > 1 and _extent(tri[g]) >= 2 * s.min_cell_mm for g in failed]
         counts["split"] += sum(more)
         groups = [h for g, m in zip(failed, more, strict=True) if m for h in _bisect(g, cen, fn)]
         rest = [g for g, m in zip(failed, more, strict=True) if not m]
         thins = [piece(g, thin=True) for g in rest]
-        ok = fits_all("piece", thins)
-        counts["thin"] += int(sum(ok))
-        done += [pt for pt, o in zip(thins, ok, strict=True) if o]
-        still = [g for g, o in zip(rest, ok, strict=True) if not o]
+        hulls = fits_all("piece", thins)
+        counts["thin"] += sum(h is not None for h in hulls)
+        done += [(pt, h) for pt, h in zip(thins, hulls, strict=True) if h is not None]
+        still = [g for g, h in zip(rest, hulls, strict=True) if h is None]
         ones = [piece(np.array([f]), thin=True) for g in still for f in g]
-        ok = fits_all("triangle", ones)
-        counts["triangles"] += int(sum(ok))
-        counts["left_out_triangles"] += len(ones) - int(sum(ok))
-        done += [one for one, o in zip(ones, ok, strict=True) if o]
+        hulls = fits_all("triangle", ones)
+        kept = sum(h is not None for h in hulls)
+        counts["triangles"] += kept
+        counts["left_out_triangles"] += len(ones) - kept
+        done += [(one, h) for one, h in zip(ones, hulls, strict=True) if h is not None]
     if pool is not None:
         pool.shutdown()
-    patches: list[Patch] = []
-    for front, inward, depth in done:
-        _, j = c1_tree.query(front.mean(axis=0))
-        h = _hull(front, -inward, depth)
-        patches.append(Patch(int(label_pair[j]), h.points[h.vertices], front, inward, depth))
+    label = label_pair[c1_tree.query([pc[0].mean(axis=0) for pc, _ in done])[1]] if done else []
+    patches = [
+        Patch(int(lab), h, front, inward, depth)
+        for lab, ((front, inward, depth), h) in zip(label, done, strict=True)
+    ]
     stats = {
         "pieces": len(patches),
         "faces_covered": int(len(faces)),

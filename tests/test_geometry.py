@@ -799,3 +799,26 @@ def test_link_sweep_says_cut_through_only_when_a_whole_section_is_swept() -> Non
     assert cut == [False] and hits[0] > 0
     hits, cut = link_sweep(Slab(30.0, 40.0), [link])  # beyond its end
     assert cut == [False] and hits == [0]
+
+
+def test_grown_polyline_pieces_hold_the_pieces_grown_by_the_clearance() -> None:
+    """`thick_polyline(..., grow_mm=c)` (the carve's connector and post pieces): each
+    piece's hull holds the hull of the ungrown piece grown by c — exactly: every facet of
+    the grown hull lies at least c beyond the ungrown piece's support in its normal — and
+    no facet lies farther out than c / inradius; it is tighter than `dilate`'s 26-point
+    growth, from 124 points instead of 3224."""
+    from scipy.spatial import ConvexHull
+
+    from synth.geometry.parts import dilate, sphere_inradius, thick_polyline
+
+    line = np.array([[0.0, 0.0, 0.0], [10.0, 2.0, -3.0], [12.0, 8.0, 1.0], [12.5, 8.2, 9.0]])
+    r, c = 1.8, 0.2
+    plain, grown = thick_polyline(line, r), thick_polyline(line, [r, 2.5, r], grow_mm=c)
+    plain[1] = thick_polyline(line, 2.5)[1]
+    for p, g in zip(plain, grown, strict=True):
+        eq = ConvexHull(g).equations  # n·x + d ≤ 0 inside, |n| = 1
+        out = -eq[:, 3] - (p @ eq[:, :3].T).max(axis=0)  # facet offset beyond p's support
+        assert out.min() >= c - 1e-9
+        assert out.max() <= c / sphere_inradius(12) + 1e-9
+        assert len(g) == len(p) < len(dilate(p, c))
+        assert ConvexHull(g).volume < ConvexHull(dilate(p, c)).volume

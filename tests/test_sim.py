@@ -440,3 +440,26 @@ def test_default_gravities_load_a_1r_follower_three_ways() -> None:
     for cls in ("1R1T", "3R"):
         z = np.array(default_gravities(cls))[:, 2]
         assert (z < 0).any() and (z > 0).any()
+
+
+def test_swept_part_points_are_the_cells_of_every_posed_vertex(synth_1r1t_dir: Path) -> None:
+    """`sim.part_pieces.swept_part_points` (one boolean grid over the swept bounds): the
+    cell of every vertex of the subdivided part at every pose, each once, in (i, j, k)
+    order, and the slack from the largest step between consecutive poses."""
+    import trimesh
+
+    from sim.part_pieces import swept_part_points
+    from synth.mechanism_io import relative_poses
+
+    mech = load_mechanism(synth_1r1t_dir)
+    part = trimesh.creation.icosphere(subdivisions=2, radius=6.0)
+    part.apply_translation([3.0, -2.0, 10.0])
+    pts, slack = swept_part_points(mech, part, poses=24, edge_mm=1.0, voxel_mm=0.5)
+    v, _ = trimesh.remesh.subdivide_to_size(part.vertices, part.faces, 1.0)
+    g = relative_poses(mech, np.arange(24) / 24)
+    w = np.einsum("tab,jb->tja", g[:, :3, :3], v) + g[:, None, :3, 3]
+    cells = np.unique(np.floor(w.reshape(-1, 3) / 0.5).astype(np.int64), axis=0)
+    assert len(cells) > 1000
+    assert np.array_equal(pts, (cells + 0.5) * 0.5)
+    step = np.linalg.norm(np.diff(w, axis=0, append=w[:1]), axis=2).max()
+    assert slack == pytest.approx(1.0 / np.sqrt(3.0) + 0.25 * np.sqrt(3.0) + 0.5 * step)

@@ -7,6 +7,7 @@ support in W (DESIGN.md). Millimetres throughout.
 
 from __future__ import annotations
 
+import functools
 import time
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
@@ -171,10 +172,33 @@ def post_radii(
     return radii
 
 
-def thick_polyline(points: np.ndarray, r: float | list[float]) -> list[np.ndarray]:
+@functools.cache
+def sphere_inradius(n: int) -> float:
+    """Inradius of the unit `_sphere_pts(·, 1, n)` polytope: its facets' least distance
+    from the centre (n = 12: 0.934)."""
+    eq = ConvexHull(_sphere_pts(np.zeros(3), 1.0, n)).equations
+    return float(-eq[:, 3].max())
+
+
+def grown_radius(r: float, grow_mm: float, n: int = 12) -> float:
+    """The vertex radius of a `_sphere_pts(·, ·, n)` ball that contains the ball of radius
+    r grown by grow_mm: scaled about its centre, every facet moves out by at least grow_mm
+    (it moves by its own distance × the scale − 1, and none is nearer than the inradius),
+    so the scaled polytope holds the Minkowski sum of the r one with a ball of grow_mm.
+    The hull of two such balls then holds the grown hull of the two r ones (the hull of a
+    union grown is the hull of the grown parts). Exact where `dilate` is up to 13 % over,
+    and with the piece's own points, not 26 times as many."""
+    return r + grow_mm / sphere_inradius(n) if grow_mm > 0 else r
+
+
+def thick_polyline(
+    points: np.ndarray, r: float | list[float], grow_mm: float = 0.0
+) -> list[np.ndarray]:
     """Convex pieces (point sets) of a polyline thickened to radius r (one radius, or one
-    per segment)."""
+    per segment); grow_mm > 0: those pieces grown by grow_mm (`grown_radius`), e.g. by
+    the clearance for the carve."""
     rs = [r] * (len(points) - 1) if np.isscalar(r) else list(r)
+    rs = [grown_radius(ri, grow_mm) for ri in rs]
     return [
         np.concatenate([_sphere_pts(a, ri), _sphere_pts(b, ri)])
         for a, b, ri in zip(points[:-1], points[1:], rs, strict=True)
@@ -716,7 +740,6 @@ def plan_follower(
     order = np.argsort([cc[2] for cc in cores])
     anchors = [plate_anchor(cc, nn, cls) for cc, nn in zip(cores, pns, strict=True)]
     r = prm.connector_radius_mm
-    conn: list[np.ndarray] = []
     routes: list[RouteReport] = []
 
     def connect(line: np.ndarray) -> np.ndarray:
@@ -728,12 +751,13 @@ def plan_follower(
 
     # consecutive plates (sorted by height) joined by a three-segment polyline: from each
     # core to its anchor (plate_anchor), between the anchors — or the router's route
+    lines: list[np.ndarray] = []
     for ia, ib in zip(order[:-1], order[1:], strict=True):
-        line = np.array([cores[ia], anchors[ia], anchors[ib], cores[ib]])
-        conn += thick_polyline(connect(line), r)
+        lines.append(connect(np.array([cores[ia], anchors[ia], anchors[ib], cores[ib]])))
     zlo = min(float(ps.c2[:, 2].min()) for ps in pairs) - a - prm.plate_thickness_mm
     bottom = cores[order[0]]
     joint: list[np.ndarray] = []
+    joint_grown: list[np.ndarray] = []
     info: dict[str, Any] = {"type": {"1R": "pin", "1R1T": "rod", "3R": "ball"}[cls]}
     rb = prm.joint_boss_d_mm / 2
     if cls in ("1R", "1R1T"):
@@ -742,6 +766,11 @@ def plan_follower(
         z1 = zlo - 1.0
         z0 = z1 - boss_len
         joint.append(np.concatenate([_circle_pts(rb, z0, 40), _circle_pts(rb, z1, 40)]))
+        # grown by c: the 40-gon's sides move out by c at the vertex radius rb + c/cos(π/40)
+        rg = rb + c / np.cos(np.pi / 40)
+        joint_grown.append(
+            np.concatenate([_circle_pts(rg, z0 - c, 40), _circle_pts(rg, z1 + c, 40)])
+        )
         bore_top = z1 - prm.joint_roof_mm
         foot = anchors[order[0]]
         if foot[0] == 0.0 and foot[1] == 0.0 and foot[2] > z1:
@@ -752,7 +781,7 @@ def plan_follower(
             u = bottom[:2] / max(float(np.linalg.norm(bottom[:2])), 1e-9)
             rw = 0.5 * (rb + 0.5 * prm.joint_pin_d_mm + prm.clearance_mm)
             end = np.array([rw * u[0], rw * u[1], z1 - 1.0])
-        conn += thick_polyline(connect(np.array([bottom, foot, end])), r)
+        lines.append(connect(np.array([bottom, foot, end])))
         info.update(
             {
                 "axis": [0, 0, 1],
@@ -768,7 +797,8 @@ def plan_follower(
     else:
         rs = prm.joint_ball_d_mm / 2 + prm.clearance_mm + prm.wall_mm + 1.0
         joint.append(_sphere_pts(np.zeros(3), rs, 24))
-        conn += thick_polyline(connect(np.array([bottom, anchors[order[0]], [0.0, 0.0, 0.0]])), r)
+        joint_grown.append(_sphere_pts(np.zeros(3), grown_radius(rs, c, 24), 24))
+        lines.append(connect(np.array([bottom, anchors[order[0]], [0.0, 0.0, 0.0]])))
         info.update(
             {
                 "center": [0, 0, 0],
@@ -778,10 +808,13 @@ def plan_follower(
                 "post_d_mm": prm.joint_pin_d_mm,
             }
         )
+    conn = [p for line in lines for p in thick_polyline(line, r)]
     pieces.add(conn, "connector")
     pieces.add(joint, "joint")
-    carve.add([dilate(p, c) for p in conn], "connector")
-    carve.add([dilate(p, c) for p in joint], "joint")
+    # the carve's connector and joint pieces grown by their own shapes (`grown_radius`),
+    # not `dilate`: 2.6× fewer carve triangles there on figure_eight_3r
+    carve.add([p for line in lines for p in thick_polyline(line, r, grow_mm=c)], "connector")
+    carve.add(joint_grown, "joint")
     return FollowerPlan(
         pieces,
         plates,
@@ -1717,7 +1750,8 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     plan.pieces.add(post, "post")
     plan.pieces.add(pad, "pad")
     plan.carve.add(
-        [dilate(p, prm.clearance_mm) for p in post] + [dilate(pad, prm.feature_clearance_mm)],
+        thick_polyline(post_line, post_r, grow_mm=prm.clearance_mm)
+        + [dilate(pad, prm.feature_clearance_mm)],
         "post",
     )
     follower = union([plan.pieces.solid(), *plan.plates])
