@@ -89,7 +89,7 @@ def build_geometry(
 
 
 def check_parts(
-    out: Path, min_wall: float = 1.2, angles: int = 360, wall_rays: int = 4000
+    out: Path, min_wall: float = 1.2, angles: int = 360, wall_rays: int | None = None
 ) -> dict:
     """Run the checks, write OUT/check.json; raise CheckFailed (exit 3) naming the place."""
     from synth.geometry.checks import CheckSettings, run_checks
@@ -200,15 +200,16 @@ def geometry_command(
 @click.option("--angles", default=360, show_default=True, type=click.IntRange(min=36))
 @click.option(
     "--wall-rays",
-    default=4000,
-    show_default=True,
+    default=None,
     type=click.IntRange(min=100),
-    help="Surface points whose wall is measured, per part. A random sample: a thin place "
-    "covering less than about 1/N of a part's surface can be missed; use 40000 before "
-    "printing.",
+    help="Surface points whose wall is measured, per part [default: 0.5 per mm² of the "
+    "part's surface, at least 4000]. A random sample: a thin place covering a fraction f "
+    "of the surface is missed with probability exp(-N f).",
 )
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout.")
-def check_command(out: str, wall: float, angles: int, wall_rays: int, as_json: bool) -> None:
+def check_command(
+    out: str, wall: float, angles: int, wall_rays: int | None, as_json: bool
+) -> None:
     """Check OUT/parts: integrity, walls, interference, contact gaps, curves → OUT/check.json."""
     p = _out_dir(out)
     try:

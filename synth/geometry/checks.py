@@ -37,7 +37,14 @@ class CheckSettings:
     normal_tolerance_deg: float = 5.0
     closure_epsilon: float = 0.02  # dynamic form closure margin ε (synthesis's)
     angles: int = 360
-    wall_rays: int = 4000
+    # wall rays per part: this many (`--wall-rays`), or None: `wall_rays_per_mm2` of the
+    # part's surface, at least `wall_rays_min`. A random sample: a thin place of area a on
+    # a surface A is missed with probability exp(-N a / A), so a fixed 4000 on the 71 000
+    # mm² driver of the 1R passed its band-edge wedges by chance (seed 0: none of 4000
+    # rays under 1.2 mm; seeds 1, 2 and 40 000 rays: found, 2026-12-22)
+    wall_rays: int | None = None
+    wall_rays_per_mm2: float = 0.5
+    wall_rays_min: int = 4000
     normal_radius_mm: float = 0.2  # wall rays follow the surface normal averaged this far
     tile_mm: float = 12.0  # interference: parts cut into boxes this size (bounding-box prefilter)
     play: PlaySettings = field(default_factory=PlaySettings)  # printed play (information)
@@ -360,10 +367,18 @@ def ray_wall_thickness(
     return centre, thick
 
 
+def wall_ray_count(mesh: trimesh.Trimesh, st: CheckSettings) -> int:
+    """`st.wall_rays`, or where None `st.wall_rays_per_mm2` of the part's surface area
+    (at least `st.wall_rays_min`)."""
+    if st.wall_rays is not None:
+        return int(st.wall_rays)
+    return max(st.wall_rays_min, int(np.ceil(st.wall_rays_per_mm2 * float(mesh.area))))
+
+
 def wall_thickness(name: str, mesh: trimesh.Trimesh, st: CheckSettings, rep: Report) -> None:
-    """Minimum wall thickness of a part by `ray_wall_thickness` at `st.wall_rays` points,
-    with the five thinnest places; fails below `st.min_wall_mm`."""
-    centre, thick = ray_wall_thickness(mesh, st.wall_rays, st.normal_radius_mm)
+    """Minimum wall thickness of a part by `ray_wall_thickness` at `wall_ray_count`
+    points, with the five thinnest places; fails below `st.min_wall_mm`."""
+    centre, thick = ray_wall_thickness(mesh, wall_ray_count(mesh, st), st.normal_radius_mm)
     order = np.argsort(thick)
     worst = [
         {"thickness_mm": float(thick[k]), "location": centre[k].round(3).tolist()}
