@@ -205,6 +205,45 @@ def test_round_loops_follower_has_no_thin_wall_at_the_ridge_base_corners(round_l
     assert at_corner == 0, f"{at_corner} of {len(thin)} thin places at the base corners"
 
 
+def test_round_loops_1r_passes_every_check(round_loops_1r):
+    """The carve-aware 1R at 10 mm/unit (`mpcmech synth examples/fig11_nonuniform_1r.yaml
+    --carve-aware --unit-mm 10`), default geometry options: every check passes, walls
+    included, at the tests' sampling (90 carve poses, 90 check angles)."""
+    _, rep = round_loops_1r
+    assert rep["pass"] and not rep["failures"], [f["message"] for f in rep["failures"]]
+    assert rep["results"]["printed_closure"]["E_valiTime"] == 1.0
+
+
+def test_round_loops_thin_rays_are_sharp_edges_away_from_the_contacts(round_loops_1r):
+    """The carve leaves sharp edges where its groove meets a band's side (61–68° on this
+    mechanism at full sampling): 40 000 rays find thin readings beside them, and the check
+    lists every one as an edge's tip (faces at 45° or more, the wall reached within one
+    wall across), none within 2 mm of a designed contact; so the wall check passes on
+    walls, and says how many edge rays it set aside."""
+    from synth.geometry.checks import edge_tips, wall_rays
+    from synth.geometry.mesh_queries import manifold_of
+
+    out, rep = round_loops_1r
+    mech = load_mechanism(out)
+    c1 = np.concatenate([ps.c1 for ps in pair_samples(mech, 720)])
+    thin_total = 0
+    for part in ("driver", "follower"):
+        mesh = trimesh.load_mesh(out / "parts" / f"{part}.stl")
+        man = manifold_of(mesh)
+        w = wall_rays(mesh, 40000, 0.2, seed=0, man=man)
+        thin = np.flatnonzero(w.thickness < 1.2)
+        thin_total += thin.size
+        tip = edge_tips(man, w, thin, 1.2, 45.0)
+        assert tip.all(), (part, w.thickness[thin[~tip]], w.points[thin[~tip]])
+        if part == "driver" and thin.size:
+            gap = np.linalg.norm(w.points[thin][:, None] - c1[None], axis=2).min(axis=1)
+            assert gap.min() > 2.0, gap.min()
+        wall = rep["results"]["wall"][part]
+        assert wall["min_mm"] >= 1.2 and wall["min_ray_mm"] <= wall["min_mm"]
+    assert thin_total > 0  # the edges are there to be told apart
+    assert not [f for f in rep["failures"] if f["check"] == "wall"]
+
+
 def test_round_loops_driver_is_one_body_held_by_a_cup(round_loops_1r):
     # the bands lie outside the ring the follower's column sweeps around the driver axis
     # (radius d_x), so radial spokes are cut there; the cup's arms come from outside

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import manifold3d as m3
 import numpy as np
+import pytest
 import trimesh
 
 from synth.geometry import checks
@@ -21,11 +22,14 @@ def test_a_plate_measures_its_thickness() -> None:
     assert abs(w["min_mm"] - 1.5) < 1e-3
 
 
-def test_a_knife_edge_still_measures_thin() -> None:
-    # a 10° wedge: near its edge the wall is genuinely thin
-    wedge = m3.CrossSection([[(0.0, 0.0), (20.0, 0.0), (20.0, 20.0 * np.tan(np.radians(10)))]])
+@pytest.mark.parametrize("angle_deg", [10.0, 30.0])
+def test_a_knife_edge_still_measures_thin(angle_deg: float) -> None:
+    # a 10° or 30° wedge: near its edge the wall is genuinely thin for more than the wall's
+    # own length (1.2 / tan 30° = 2.1 mm), so it is a wall, not a sharp edge's tip
+    tip = 20.0 * np.tan(np.radians(angle_deg))
+    wedge = m3.CrossSection([[(0.0, 0.0), (20.0, 0.0), (20.0, tip)]])
     part = m3.Manifold.extrude(wedge, 10.0)
-    w = _walls(part)
+    w = _walls(part, rays=10000)
     assert w["min_mm"] < 0.3
 
 
@@ -49,3 +53,27 @@ def test_a_step_facet_takes_the_normal_of_the_surface_around_it() -> None:
     assert abs(mesh.face_normals[fi[0]][0]) > 0.99  # the sliver itself faces sideways
     normal, coherence = checks.surface_normals(mesh, p, fi, 0.2)
     assert normal[0][2] > np.cos(np.radians(30)) and coherence[0] > 0.75
+
+
+def test_a_sharp_edge_is_listed_as_an_edge_not_failed() -> None:
+    # a 60° prism edge: rays next to it measure thin, but the material thinner than the
+    # wall ends within one wall of the edge (a tip a print rounds off), so the check lists
+    # those rays as an edge's, with the angle between its faces, and passes
+    tri = m3.CrossSection([[(0.0, 0.0), (20.0, 0.0), (10.0, 10.0 * np.sqrt(3.0))]])
+    w = _walls(m3.Manifold.extrude(tri, 10.0), rays=20000)
+    assert w["min_ray_mm"] < 0.5
+    assert w["edges"]["rays"] > 10
+    assert abs(w["edges"]["min_angle_deg"] - 60.0) < 2.0
+    assert w["min_mm"] >= 1.2
+
+
+def test_a_narrow_lip_is_a_wall_however_narrow() -> None:
+    # a 0.4 mm lip standing 1.0 mm out of a block's side, 10 mm long: narrower than the
+    # wall, but its faces are parallel, so it is a wall that breaks, not an edge
+    lip = m3.Manifold.cube((1.0, 10.0, 0.4)).translate((10.0, 0.0, 2.0))
+    part = m3.Manifold.cube((10.0, 10.0, 5.0)) + lip
+    rep = checks.Report()
+    checks.wall_thickness("p", to_trimesh(part), checks.CheckSettings(wall_rays=20000), rep)
+    w = rep.results["wall"]["p"]
+    assert abs(w["min_mm"] - 0.4) < 0.02
+    assert rep.failures and rep.failures[0].check == "wall"

@@ -46,6 +46,10 @@ class CheckSettings:
     wall_rays_per_mm2: float = 0.5
     wall_rays_min: int = 4000
     normal_radius_mm: float = 0.2  # wall rays follow the surface normal averaged this far
+    # a thin ray leaving through a face this steep to it is an edge's tip, not a wall, unless
+    # the part is thin all round it (`edge_tips`): at 45° the tip thinner than the wall is
+    # at most one wall long
+    edge_min_deg: float = 45.0
     tile_mm: float = 12.0  # interference: parts cut into boxes this size (bounding-box prefilter)
     play: PlaySettings = field(default_factory=PlaySettings)  # printed play (information)
 
@@ -304,12 +308,13 @@ def surface_normals(
 
 def _first_run(
     hits: list, direction: np.ndarray, length: float, inside: bool, merge_mm: float = 0.02
-) -> tuple[float, float] | None:
+) -> tuple[float, float, np.ndarray] | None:
     """(start, end) in mm of the first material run along a ray, from its hits (entering
-    where the hit normal faces the ray). Runs separated by less than `merge_mm` of air are
-    one wall: booleans leave crevices of ~0.002 mm between fused pieces (a facet pair
-    folded into the surface), which are no gap in a print."""
-    runs: list[list[float]] = [[0.0, np.inf]] if inside else []  # [start, end]; end inf: open
+    where the hit normal faces the ray), and the outward normal where the run ends. Runs
+    separated by less than `merge_mm` of air are one wall: booleans leave crevices of
+    ~0.002 mm between fused pieces (a facet pair folded into the surface), which are no
+    gap in a print."""
+    runs: list[list] = [[0.0, np.inf, None]] if inside else []  # [start, end, exit normal]
     for h in hits:
         t = h.distance * length
         is_open = bool(runs) and np.isinf(runs[-1][1])
@@ -317,20 +322,36 @@ def _first_run(
             if runs and not is_open and t - runs[-1][1] < merge_mm:
                 runs[-1][1] = np.inf  # reopen: the gap was a crevice
             elif not is_open:
-                runs.append([t, np.inf])
+                runs.append([t, np.inf, None])
         elif is_open:
             runs[-1][1] = t
+            runs[-1][2] = np.asarray(h.normal, float)
     if not runs or np.isinf(runs[0][1]):
         return None
-    return runs[0][0], runs[0][1]
+    return runs[0][0], runs[0][1], runs[0][2]
 
 
-def ray_wall_thickness(
-    mesh: trimesh.Trimesh, rays: int, normal_radius_mm: float, seed: int = 0
-) -> tuple[np.ndarray, np.ndarray]:
+@dataclass
+class WallRays:
+    """The wall rays of one part: where each starts (on the surface), the inward direction
+    it runs along, and the wall it measures (mm; inf where no run was found); where the run
+    ends, the outward normal there (NaN where none)."""
+
+    points: np.ndarray  # (n, 3) mm
+    directions: np.ndarray  # (n, 3) unit, into the part
+    thickness: np.ndarray  # (n,) mm
+    exit_normals: np.ndarray  # (n, 3)
+
+
+def wall_rays(
+    mesh: trimesh.Trimesh,
+    rays: int,
+    normal_radius_mm: float,
+    seed: int = 0,
+    man: m3.Manifold | None = None,
+) -> WallRays:
     """Wall thickness at `rays` area-sampled surface points: the length of the material run
-    along the inward surface normal. Returns (points (n, 3), thickness (n,) mm; inf where
-    no run was found).
+    along the inward surface normal.
 
     Where the surface has no acute edge within `normal_radius_mm` (coherence > 0.75:
     facets less than ~80° apart, so any edge there is obtuse), the line runs along the
@@ -341,7 +362,7 @@ def ray_wall_thickness(
     0.02 mm along the line do not end a wall (`_first_run`). Elsewhere (acute edges, thin
     fins, where the sides' normals cancel) the ray starts 1e-4 mm under the facet along the
     facet's normal, so a genuine knife still measures thin."""
-    man = manifold_of(mesh)
+    man = man if man is not None else manifold_of(mesh)
     # points uniformly on the surface (not face centres: a coarse facet's centre lies far
     # from its edges, where walls are thinnest)
     centre, fi = trimesh.sample.sample_surface(mesh, rays, seed=seed)
@@ -349,6 +370,8 @@ def ray_wall_thickness(
     smooth = coherence > 0.75
     facet = mesh.face_normals[fi]
     thick = np.full(len(fi), np.inf)
+    dirs = -np.asarray(facet, float)
+    exits = np.full((len(fi), 3), np.nan)
     out_mm, length = 0.05, 50.0
     for j in range(len(fi)):
         if smooth[j]:
@@ -357,14 +380,88 @@ def ray_wall_thickness(
             run = _first_run(man.ray_cast(tuple(a), tuple(a + length * d)), d, length, False)
             # the run must start at the surface point (~0.05 mm in), not further along
             if run is not None and run[0] < 2 * out_mm:
-                thick[j] = run[1] - run[0]
+                thick[j], dirs[j], exits[j] = run[1] - run[0], d, run[2]
                 continue
         a = centre[j] - 1e-4 * facet[j]
         d = -facet[j]
         run = _first_run(man.ray_cast(tuple(a), tuple(a + length * d)), d, length, True)
         if run is not None:
-            thick[j] = run[1] - run[0]
-    return centre, thick
+            thick[j], exits[j] = run[1] - run[0], run[2]
+    return WallRays(centre, dirs, thick, exits)
+
+
+def ray_wall_thickness(
+    mesh: trimesh.Trimesh, rays: int, normal_radius_mm: float, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """`wall_rays` as (points (n, 3), thickness (n,) mm; inf where no run was found)."""
+    w = wall_rays(mesh, rays, normal_radius_mm, seed)
+    return w.points, w.thickness
+
+
+def probe_across(
+    man: m3.Manifold,
+    point: np.ndarray,
+    direction: np.ndarray,
+    wall_mm: float,
+    probes: int = 8,
+) -> tuple[bool, bool]:
+    """(thick, thin): does the wall reach `wall_mm` somewhere `wall_mm` across the
+    surface from this thin place, and is it thinner than that somewhere there?
+
+    The surface is probed `wall_mm` away in `probes` directions across it: a line along
+    the same inward `direction`, from `wall_mm` outside that spot to `wall_mm` under it,
+    finds the surface there (its first entry, facing within 45° of this one) and the wall
+    behind it. A probe that finds no such surface (stepped off the part over an edge, or
+    into a thicker body) says nothing."""
+    d = np.asarray(direction, float) / np.linalg.norm(direction)
+    u = np.cross(d, [1.0, 0.0, 0.0] if abs(d[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(d, u)
+    length = 50.0
+    thick = thin = False
+    for ang in 2 * np.pi * np.arange(probes) / probes:
+        spot = point + wall_mm * (np.cos(ang) * u + np.sin(ang) * v)
+        a = spot - wall_mm * d
+        hits = man.ray_cast(tuple(a), tuple(a + length * d))
+        run = _first_run(hits, d, length, False)
+        if run is None or run[0] > 2 * wall_mm:
+            continue
+        entry = next(h for h in hits if float(np.dot(h.normal, d)) < 0)
+        if float(np.dot(entry.normal, -d)) < np.cos(np.radians(45.0)):
+            continue
+        if run[1] - run[0] >= wall_mm:
+            thick = True
+        else:
+            thin = True
+    return thick, thin
+
+
+def edge_tips(
+    man: m3.Manifold, w: WallRays, thin: np.ndarray, wall_mm: float, edge_min_deg: float
+) -> np.ndarray:
+    """Which of the thin rays `thin` (indices into `w`) are the tips of sharp edges, not
+    walls (bool per index).
+
+    A ray that leaves the part through a face at `edge_min_deg` or more to itself started
+    beside an edge whose faces meet at that angle (a wall's two faces are parallel: 0°);
+    at 45° the material thinner than `wall_mm` ends within `wall_mm` of the edge (width
+    t at depth t / tan 45°), a tip a print rounds off by a fraction of a nozzle width, not
+    a wall that breaks. So a thin ray is an edge's tip where its exit face is at least
+    that steep and the probes `wall_mm` across (`probe_across`) do not find the part thin
+    all round: either the wall reaches `wall_mm` there (the carve's groove rim meeting a
+    band's side at 61–68°), or no probe finds the surface at all — the thin reading was on
+    a feature smaller than `wall_mm` every way (on the carve-aware 1R a booleans' step
+    facet at a band's right-angle corner, whose own normal, 90° off the faces around it,
+    ran the ray along the band and out through its side after 0.15 mm). A lip or fin
+    (parallel faces) is a wall however narrow; a 10° knife is a wall. Meshmixer's
+    thickness tool has the same bound as its "min defect size"."""
+    cos_exit = np.einsum("ij,ij->i", np.nan_to_num(w.exit_normals[thin]), w.directions[thin])
+    steep = np.degrees(np.arccos(np.clip(cos_exit, -1.0, 1.0))) >= edge_min_deg
+    tip = np.zeros(len(thin), bool)
+    for i in np.flatnonzero(steep):
+        thick, thin_round = probe_across(man, w.points[thin[i]], w.directions[thin[i]], wall_mm)
+        tip[i] = thick or not thin_round
+    return tip
 
 
 def wall_ray_count(mesh: trimesh.Trimesh, st: CheckSettings) -> int:
@@ -376,27 +473,48 @@ def wall_ray_count(mesh: trimesh.Trimesh, st: CheckSettings) -> int:
 
 
 def wall_thickness(name: str, mesh: trimesh.Trimesh, st: CheckSettings, rep: Report) -> None:
-    """Minimum wall thickness of a part by `ray_wall_thickness` at `wall_ray_count`
-    points, with the five thinnest places; fails below `st.min_wall_mm`."""
-    centre, thick = ray_wall_thickness(mesh, wall_ray_count(mesh, st), st.normal_radius_mm)
-    order = np.argsort(thick)
-    worst = [
-        {"thickness_mm": float(thick[k]), "location": centre[k].round(3).tolist()}
-        for k in order[:5]
-    ]
+    """Minimum wall thickness of a part by `wall_rays` at `wall_ray_count` points, with
+    the five thinnest places; fails below `st.min_wall_mm` on walls. Thin rays at the tips
+    of sharp edges (`edge_tips`) are listed under `edges` with the least angle between
+    the faces there, not failed; `min_ray_mm` is the thinnest ray of either kind."""
+    man = manifold_of(mesh)
+    w = wall_rays(mesh, wall_ray_count(mesh, st), st.normal_radius_mm, man=man)
+    thick = w.thickness
+    thin = np.flatnonzero(thick < st.min_wall_mm)
+    edge = np.zeros(len(thick), bool)
+    edge[thin] = edge_tips(man, w, thin, st.min_wall_mm, st.edge_min_deg)
+    cos_exit = np.einsum("ij,ij->i", np.nan_to_num(w.exit_normals), w.directions)
+    face_deg = np.degrees(np.arccos(np.clip(cos_exit, -1.0, 1.0)))
+
+    def places(idx: np.ndarray) -> list[dict[str, Any]]:
+        return [
+            {"thickness_mm": float(thick[k]), "location": w.points[k].round(3).tolist()}
+            for k in idx[np.argsort(thick[idx])][:5]
+        ]
+
+    counted = np.where(edge, np.inf, thick)
+    worst = int(np.argmin(counted))
+    eidx = np.flatnonzero(edge)
     rep.results.setdefault("wall", {})[name] = {
-        "min_mm": float(thick[order[0]]),
+        "min_mm": float(counted[worst]),
         "rays": int(len(thick)),
-        "thinnest": worst,
+        "thinnest": places(np.flatnonzero(np.isfinite(counted))),
+        "min_ray_mm": float(thick.min()),
+        "edges": {
+            "rays": int(eidx.size),
+            "min_mm": float(thick[eidx].min()) if eidx.size else None,
+            "min_angle_deg": float(face_deg[eidx].min()) if eidx.size else None,
+            "thinnest": places(eidx),
+        },
     }
-    if thick[order[0]] < st.min_wall_mm:
-        n_bad = int((thick < st.min_wall_mm).sum())
+    if counted[worst] < st.min_wall_mm:
+        n_bad = int((counted < st.min_wall_mm).sum())
         rep.fail(
             "wall",
             name,
             None,
-            centre[order[0]],
-            f"wall {thick[order[0]]:.2f} mm < {st.min_wall_mm} mm ({n_bad} of {len(thick)} rays)",
+            w.points[worst],
+            f"wall {counted[worst]:.2f} mm < {st.min_wall_mm} mm ({n_bad} of {len(thick)} rays)",
         )
 
 
