@@ -118,6 +118,36 @@ def check_parts(
     return report
 
 
+def passed_summary(report: dict) -> str:
+    """The numbers a passing check rests on, in one line: least wall per part (and the
+    sharp edges' rays set aside), the worst interference, the contact gaps, the printed
+    closure and the printed play."""
+    res = report.get("results", {})
+    walls = res.get("wall", {})
+    edge_rays = sum((w.get("edges") or {}).get("rays", 0) for w in walls.values())
+    parts = []
+    if walls:
+        parts.append(
+            "walls ≥ "
+            + " / ".join(f"{w['min_mm']:.2f}" for w in walls.values())
+            + f" mm ({' / '.join(walls)}; {edge_rays} rays at sharp edges set aside)"
+        )
+    inter = res.get("interference") or {}
+    vols = [v for k, v in inter.items() if k.endswith("_max_mm3") and v is not None]
+    if vols:
+        parts.append(f"interference ≤ {max(vols):.3f} mm³ at {inter.get('angles')} angles")
+    gap = res.get("contact_gap") or {}
+    if gap.get("min_mm") is not None and gap.get("max_finite_mm") is not None:
+        parts.append(f"contact gaps {gap['min_mm']:.3f}–{gap['max_finite_mm']:.3f} mm")
+    pc = (res.get("printed_closure") or {}).get("E_valiTime")
+    if pc is not None:
+        parts.append(f"printed closure {pc:.3f}")
+    rot = (res.get("printed_play") or {}).get("rotation_deg") or {}
+    if rot.get("max") is not None:
+        parts.append(f"printed play max {rot['max']:.1f}° (information)")
+    return "; ".join(parts)
+
+
 @click.command("geometry")
 @click.argument("out", type=click.Path(file_okay=False))
 @click.option(
@@ -191,7 +221,9 @@ def geometry_command(
         band_width=band_width,
     )
     if do_check:
-        check_parts(p, wall)
+        rep = check_parts(p, wall)
+        if not quiet:
+            click.echo(f"check passed: {passed_summary(rep)}", err=True)
 
 
 @click.command("check")
@@ -221,4 +253,4 @@ def check_command(
     if as_json:
         click.echo(jsonio.dumps(rep))
     else:
-        click.echo("check passed", err=True)
+        click.echo(f"check passed: {passed_summary(rep)}", err=True)

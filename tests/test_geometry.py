@@ -209,9 +209,16 @@ def test_round_loops_1r_passes_every_check(round_loops_1r):
     """The carve-aware 1R at 10 mm/unit (`mpcmech synth examples/fig11_nonuniform_1r.yaml
     --carve-aware --unit-mm 10`), default geometry options: every check passes, walls
     included, at the tests' sampling (90 carve poses, 90 check angles)."""
+    from synth.geometry_cli import passed_summary
+
     _, rep = round_loops_1r
     assert rep["pass"] and not rep["failures"], [f["message"] for f in rep["failures"]]
     assert rep["results"]["printed_closure"]["E_valiTime"] == 1.0
+    # `mpcmech check` says what the pass rests on, in numbers
+    line = passed_summary(rep)
+    walls = rep["results"]["wall"]
+    assert f"walls ≥ {walls['follower']['min_mm']:.2f} / {walls['driver']['min_mm']:.2f}" in line
+    assert "rays at sharp edges set aside" in line and "printed closure 1.000" in line
 
 
 def test_round_loops_thin_rays_are_sharp_edges_away_from_the_contacts(round_loops_1r):
