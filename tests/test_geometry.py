@@ -222,7 +222,7 @@ def test_round_loops_1r_passes_every_check(round_loops_1r):
 
 
 def test_round_loops_thin_rays_are_sharp_edges_away_from_the_contacts(round_loops_1r):
-    """The carve leaves sharp edges where its groove meets a band's side (61–68° on this
+    """The carve leaves sharp edges where its groove meets a band's side (61–80° on this
     mechanism at full sampling): 40 000 rays find thin readings beside them, and the check
     lists every one as an edge's tip (faces at 45° or more, the wall reached within one
     wall across), none within 2 mm of a designed contact; so the wall check passes on

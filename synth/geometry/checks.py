@@ -449,7 +449,7 @@ def edge_tips(
     a wall that breaks. So a thin ray is an edge's tip where its exit face is at least
     that steep and the probes `wall_mm` across (`probe_across`) do not find the part thin
     all round: either the wall reaches `wall_mm` there (the carve's groove rim meeting a
-    band's side at 61–68°), or no probe finds the surface at all — the thin reading was on
+    band's side at 61–80°), or no probe finds the surface at all — the thin reading was on
     a feature smaller than `wall_mm` every way (on the carve-aware 1R a booleans' step
     facet at a band's right-angle corner, whose own normal, 90° off the faces around it,
     ran the ray along the band and out through its side after 0.15 mm). A lip or fin
