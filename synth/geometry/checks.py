@@ -342,6 +342,13 @@ class WallRays:
     thickness: np.ndarray  # (n,) mm
     exit_normals: np.ndarray  # (n, 3)
 
+    def exit_angle_deg(self, idx: np.ndarray | slice = slice(None)) -> np.ndarray:
+        """Angle between each ray and the outward normal where it leaves (degrees; 90
+        where it does not): for a ray beside an edge, the angle between the edge's faces
+        (a wall's parallel faces: 0)."""
+        cos = np.einsum("ij,ij->i", np.nan_to_num(self.exit_normals[idx]), self.directions[idx])
+        return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
 
 def wall_rays(
     mesh: trimesh.Trimesh,
@@ -455,8 +462,7 @@ def edge_tips(
     ran the ray along the band and out through its side after 0.15 mm). A lip or fin
     (parallel faces) is a wall however narrow; a 10° knife is a wall. Meshmixer's
     thickness tool has the same bound as its "min defect size"."""
-    cos_exit = np.einsum("ij,ij->i", np.nan_to_num(w.exit_normals[thin]), w.directions[thin])
-    steep = np.degrees(np.arccos(np.clip(cos_exit, -1.0, 1.0))) >= edge_min_deg
+    steep = w.exit_angle_deg(thin) >= edge_min_deg
     tip = np.zeros(len(thin), bool)
     for i in np.flatnonzero(steep):
         thick, thin_round = probe_across(man, w.points[thin[i]], w.directions[thin[i]], wall_mm)
@@ -483,8 +489,6 @@ def wall_thickness(name: str, mesh: trimesh.Trimesh, st: CheckSettings, rep: Rep
     thin = np.flatnonzero(thick < st.min_wall_mm)
     edge = np.zeros(len(thick), bool)
     edge[thin] = edge_tips(man, w, thin, st.min_wall_mm, st.edge_min_deg)
-    cos_exit = np.einsum("ij,ij->i", np.nan_to_num(w.exit_normals), w.directions)
-    face_deg = np.degrees(np.arccos(np.clip(cos_exit, -1.0, 1.0)))
 
     def places(idx: np.ndarray) -> list[dict[str, Any]]:
         return [
@@ -503,7 +507,7 @@ def wall_thickness(name: str, mesh: trimesh.Trimesh, st: CheckSettings, rep: Rep
         "edges": {
             "rays": int(eidx.size),
             "min_mm": float(thick[eidx].min()) if eidx.size else None,
-            "min_angle_deg": float(face_deg[eidx].min()) if eidx.size else None,
+            "min_angle_deg": float(w.exit_angle_deg(eidx).min()) if eidx.size else None,
             "thinnest": places(eidx),
         },
     }
