@@ -130,10 +130,11 @@ def mechanism_dict(
         # closure with the rest (synth.undercut): what the printed pair can really do.
         carved = carved_closure(data, n_samples=settings.samples, epsilon=settings.epsilon)
         data["metrics"]["carved"] = carved
-        # [K][N]: whether contact k at t_i is on the printed (carved) driver — the
-        # contacts the form closure of metrics.carved relies on. A key beyond DESIGN.md's
-        # table (additive): consumers that ignore it see the designed contacts as before.
-        data["samples"]["engaged"] = carved["alive"]
+        # [K][N]: whether contact k at t_i is on the printed (carved) driver. The form
+        # closure of metrics.carved relies on those whose crest the follower's ridge does
+        # not bury either (`carved["alive"]`). A key beyond DESIGN.md's table
+        # (additive): consumers that ignore it see the designed contacts as before.
+        data["samples"]["engaged"] = carved["driver_kept"]
         # the play the default 0.2 mm clearance leaves with those contacts (synth.play):
         # the orientation error a printed mechanism can show under any load
         play = clearance_play(data, 0.2, np.asarray(carved["alive"], dtype=bool))

@@ -54,6 +54,7 @@ from synth.undercut import (
     band_plate,
     carved_closure_of,
     closure_of_alive,
+    crest_cover_depth,
     depth_in_ridge,
     own_band_alive,
     probe,
@@ -91,6 +92,11 @@ class SearchSettings:
     # closure of the contacts the carve leaves, and a mechanism meets the targets only if
     # those alone keep it in form closure.
     carve_aware: bool = False
+    # carve-aware pools: drop a candidate whose ridge buries more of its own crest than
+    # this fraction of the period (1.0: keep all; the combination counts the buried
+    # contacts lost either way). Measured 2026-12-22 on rocker_slide at 10 mm/unit: of 16
+    # feasible candidates with loops of π/2-π units 0-40 % buried, of π-2π 0-19 %.
+    max_crest_buried: float = 1.0
 
 
 def carve_aware_settings(settings: SearchSettings) -> SearchSettings:
@@ -279,7 +285,19 @@ class _Pools:
                 )
             results = self._map(tasks)
             attempts += n
-            accepted.extend(c for c in results if c.feasible)
+            ok = [c for c in results if c.feasible]
+            if s.carve_aware and s.max_crest_buried < 1.0:
+                # a loop that runs back beside itself closer than its ridge reaches
+                # buries its own crest (synth.undercut.crest_cover_depth): the
+                # combination scores those contacts lost; a loop buried over more than
+                # `max_crest_buried` of the period only takes a pool slot
+                kin = _kinematics(self.motion, d_x, s.samples, s.unit_mm)
+                ok = [
+                    c
+                    for c in ok
+                    if _crest_buried(kin, c, s.unit_mm).mean() <= s.max_crest_buried
+                ]
+            accepted.extend(ok)
             self.progress(
                 f"d_x={d_x * s.unit_mm:.1f} mm band {band_key}: {len(accepted)} candidates "
                 f"from {attempts} solves"
@@ -321,6 +339,12 @@ def driver_to_follower(kin: PairKinematics, unit_mm: float) -> np.ndarray:
     """(N,4,4) driver frame → follower frame at the samples: M2⁻¹ D, mm."""
     d = driver_poses_about((kin.d_x * unit_mm, 0.0, 0.0), kin.t)
     return np.linalg.inv(kin.motion.poses()) @ d
+
+
+def _crest_buried(kin: PairKinematics, c: Candidate, unit_mm: float) -> np.ndarray:
+    """(N,) which crest samples of the candidate its own printed ridge buries."""
+    ps = _samples(kin, c, unit_mm)
+    return crest_cover_depth(ps.c2, ps, own=True) > TOLERANCE_MM
 
 
 def _alive(

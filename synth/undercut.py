@@ -28,8 +28,14 @@ plate, the slab `mpcmech geometry` joins the ridge loop with (`sweeps.plate_outl
 contacts on round loops: where the loop is wide, the plate's face sweeps through the
 driver's contacts of other times (hence the ring, not a filled plate). The ribs that join
 hub and ring are placed by geometry where no engaged contact passes
-(`synth.geometry.parts.choose_ribs`), so they are not counted here. Lengths in
-millimetres.
+(`synth.geometry.parts.choose_ribs`), so they are not counted here.
+
+A contact also needs its crest on the printed follower: where a loop folds or runs back
+beside itself closer than its ridge reaches (a hairpin narrower than the ridge), one
+branch's ridge buries the other's crest c2 (`crest_cover_depth`), and no follower surface
+passes through c2 there. Such a contact is counted lost too (since 2026-12-22; before,
+the carve-aware search kept hairpin loops whose crests the geometry check then found
+inside the follower). Lengths in millimetres.
 """
 
 from __future__ import annotations
@@ -159,6 +165,73 @@ def depth_in_ridge(
     return depth.reshape(shape)
 
 
+# Sections this near the crest sample along the curve (mm) are its own neighbourhood, not
+# a fold: `crest_cover_depth` skips them.
+_CREST_NEIGHBOUR_MM = 0.25
+
+
+def crest_cover_depth(
+    z: np.ndarray,
+    crest: PairSamples,
+    along_mm: float = RIDGE_ALONG_MM,
+    across_mm: float = RIDGE_ACROSS_MM,
+    own: bool = False,
+) -> np.ndarray:
+    """(M,) how deep the follower-frame points z (M,3) lie inside the ridge on `crest` as
+    printed (ungrown), mm; −inf where no section reaches them.
+
+    Unlike `depth_in_ridge` (nearest section only, which a crest sample itself always is),
+    every section counts whose plane slab — half the sample spacing either side — holds
+    the point. `own`: z are the crest's own samples c2, and each skips the sections
+    within `_CREST_NEIGHBOUR_MM` of it along the curve. A crest sample covered this way
+    is inside the printed follower: where the loop folds or runs back beside itself
+    closer than the ridge is wide (a hairpin), the ridge of one branch buries the crest
+    of the other, and the contact designed there does not exist on the part."""
+    a, b = along_mm, across_mm
+    c2 = crest.c2
+    seg = np.linalg.norm(np.roll(c2, -1, axis=0) - c2, axis=1)
+    half = 0.5 * np.maximum(seg, np.roll(seg, 1)) + 1e-3  # slab half-thickness per section
+    arc = np.concatenate([[0.0], np.cumsum(seg)[:-1]])
+    length = float(seg.sum())
+    b2 = np.cross(crest.t2, crest.n2)
+    depth = np.full(len(z), -np.inf)
+    # a point inside a section lies within sqrt((2a)² + b²) of its crest sample
+    pairs = cKDTree(z).query_ball_tree(cKDTree(c2), r=float(np.hypot(2 * a, b)) + 1e-6)
+    jj = np.repeat(np.arange(len(z)), [len(q) for q in pairs])
+    ii = np.fromiter((i for q in pairs for i in q), dtype=int, count=len(jj))
+    if not len(jj):
+        return depth
+    d = z[jj] - c2[ii]
+    keep = np.abs(np.sum(d * crest.t2[ii], axis=1)) <= half[ii]
+    if own:
+        gap = np.abs(arc[jj] - arc[ii])
+        keep &= np.minimum(gap, length - gap) > _CREST_NEIGHBOUR_MM
+    jj, ii, d = jj[keep], ii[keep], d[keep]
+    u = np.sum(d * crest.n2[ii], axis=1)
+    w = np.sum(d * b2[ii], axis=1)
+    inside = np.abs(w) < b
+    dep = np.where(
+        inside, a * np.sqrt(np.clip(1.0 - (w / b) ** 2, 0.0, None)) - np.abs(u - a), -np.inf
+    )
+    np.maximum.at(depth, jj, dep)
+    return depth
+
+
+def crests_buried(
+    ps: list[PairSamples],
+    along_mm: float = RIDGE_ALONG_MM,
+    across_mm: float = RIDGE_ACROSS_MM,
+    tol_mm: float = TOLERANCE_MM,
+) -> np.ndarray:
+    """(K, N) bool: crest samples c2 that some band's printed ridge buries deeper than
+    `tol_mm` (`crest_cover_depth`; their own band's neighbourhood excepted)."""
+    out = np.zeros((len(ps), len(ps[0].c2)), bool)
+    for k, p in enumerate(ps):
+        for kk, q in enumerate(ps):
+            out[k] |= crest_cover_depth(p.c2, q, along_mm, across_mm, own=kk == k) > tol_mm
+    return out
+
+
 def depth_in_band(
     z: np.ndarray,
     crest: PairSamples,
@@ -186,7 +259,9 @@ def own_band_alive(
     ring: bool = True,
 ) -> np.ndarray:
     """(N,) bool: which designed driver contacts c1_j of one pair its own ridge and plate
-    leave (their probes, `probe`, against the band grown by the clearance).
+    leave (their probes, `probe`, against the band grown by the clearance), and whose
+    crest c2_j the ridge does not bury where the loop runs back beside itself
+    (`crest_cover_depth`).
 
     c1, n1 (N,3) driver frame, c2/n2/t2 (N,3) follower frame, mm, at t_j = j/N;
     driver_to_follower (N,4,4) = (D⁻¹ M2)⁻¹ at the same t. The search uses this per
@@ -209,7 +284,8 @@ def own_band_alive(
     plate = band_plate(crest, along_mm, c, ring)
     depth = depth_in_band(z, crest, plate, along_mm, across_mm, c)
     depth[np.arange(n), np.arange(n)] = -np.inf
-    return depth.max(axis=0) <= tol_mm
+    buried = crest_cover_depth(c2, crest, along_mm, across_mm, own=True) > tol_mm
+    return (depth.max(axis=0) <= tol_mm) & ~buried
 
 
 def carve_depth(
@@ -305,7 +381,9 @@ def carved_closure_of(
     depth = carve_depth_of(ps, g, along_mm, across_mm, clearance_mm, ring_web(cls))
     k = depth.shape[0]
     worst = depth.max(axis=1)  # (K, N) over all ridges
-    alive = worst <= tol_mm
+    kept = worst <= tol_mm  # the printed driver keeps the contact
+    buried = crests_buried(ps, along_mm, across_mm, tol_mm)
+    alive = kept & ~buried  # ... and the printed follower has its crest
     gn = np.stack([projected_normals(cls, p.p, p.n) for p in ps], axis=1)  # (N,K,D)
     dist = closure_of_alive(gn, alive.T)
     own = np.array([depth[i, i] for i in range(k)])
@@ -331,6 +409,7 @@ def carved_closure_of(
                 "max_undercut_own_mm": worst_mm(own[i]),
                 "max_undercut_other_mm": worst_mm(other[i]),
                 "lost_fraction": float(1.0 - alive[i].mean()),
+                "crest_buried_fraction": float(buried[i].mean()),
             }
             for i in range(k)
         ],
@@ -338,4 +417,5 @@ def carved_closure_of(
         "E_valiTime": float(np.mean(dist < -epsilon)),
         "E_maxDist": float(np.max(dist)),
         "alive": alive.tolist(),
+        "driver_kept": kept.tolist(),
     }

@@ -43,17 +43,6 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 # module that needs a synthesized mechanism (synthesis takes most of a CI run). Each
 # consumer copies the folder so the stages it runs do not see each other's outputs.
 CI_SYNTH_BUDGET = {"pool_size": 8, "max_attempts": 16, "dx_values": (5.0,), "workers": 2, "seed": 0}
-# The carve-aware profile (synth.search.carve_aware_settings) on the same example at d_x =
-# 30 mm only: each (d_x, K) step draws its own random stream there, so this is the
-# mechanism the full carve-aware search returns there. Since the plates count in the
-# carve (2026-12-16) K = 6 misses (carved E_valiTime 0.956) and K = 7 is ok (377 s).
-# On the AMD EPYC machine of 2026-12-19 the same code and seed miss at K = 7 and 8 (carved
-# E_valiTime 0.994): at this margin the search's outcome depends on the machine's
-# floating point (SLSQP paths diverge); K = 9 is ok there (carved 1.000, E_maxDist
-# -0.026, 281 s), so the budget allows K <= 9. It starts at K = 7 (`k_min`): the pools and
-# each K's random stream do not depend on the K tried before, so K = 7-9 come out as in
-# the full search, and K = 3-6 (carved E_valiTime 0.41-0.99 there, ~100 s) are skipped.
-CARVE_AWARE_BUDGET = {"dx_values": (6.0,), "k_min": 7, "k_max": 9, "workers": 2, "seed": 0}
 
 
 def synthesize_example(example: str, settings, out):
@@ -69,16 +58,6 @@ def synthesize_example(example: str, settings, out):
     result = synthesize(motion, settings)
     write_mechanism(out, mechanism_dict(motion, result, settings))
     return result
-
-
-@pytest.fixture(scope="session")
-def carve_aware_1r1t_dir(tmp_path_factory: pytest.TempPathFactory):
-    from synth.search import SearchSettings, carve_aware_settings
-
-    out = tmp_path_factory.mktemp("carve_aware") / "1r1t"
-    settings = carve_aware_settings(SearchSettings(**CARVE_AWARE_BUDGET))
-    synthesize_example("rocker_slide_1r1t", settings, out)
-    return out
 
 
 @pytest.fixture(scope="session")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import CARVE_AWARE_BUDGET, synthesize_example
+from conftest import synthesize_example
 
 from synth.mechanism_io import (
     PairSamples,
@@ -22,6 +22,7 @@ from synth.undercut import (
     band_plate,
     carve_depth,
     carved_closure,
+    crest_cover_depth,
     own_band_alive,
 )
 
@@ -207,24 +208,32 @@ def test_mechanism_json_reports_the_carved_closure(synth_1r1t_dir):
 
 
 def test_carve_aware_result_is_in_form_closure_with_the_contacts_the_carve_leaves(
-    carve_aware_1r1t_dir,
+    wide_loops_1r,
 ):
-    """The search accepts a mechanism only if the contacts no ridge sweeps through keep
-    the follower in form closure; mechanism.json says which contacts those are."""
-    mech = load_mechanism(carve_aware_1r1t_dir)
+    """The search accepts a mechanism only if the contacts the carve leaves (no ridge or
+    plate sweeps through them, no ridge buries their crest) keep the follower in form
+    closure; mechanism.json says which contacts those are."""
+    mech = wide_loops_1r
     assert mech["status"] == "ok", mech.get("reason")
-    # K from the budget's k_min up (the search does not try fewer pairs)
-    assert CARVE_AWARE_BUDGET["k_min"] <= len(mech["pairs"]) <= CARVE_AWARE_BUDGET["k_max"]
     assert mech["metrics"]["carved"]["lost_fraction_any"] > 0.0  # the carve does cut
     carved = mech["metrics"]["carved"]
     assert carved["E_valiTime"] == 1.0
     assert carved["E_maxDist"] <= -mech["metrics"]["epsilon"]
-    engaged = np.asarray(mech["samples"]["engaged"], dtype=bool)
+    engaged = np.asarray(mech["samples"]["engaged"], dtype=bool)  # the driver keeps them
     assert engaged.shape == (len(mech["pairs"]), len(mech["samples"]["t"]))
-    assert np.array_equal(engaged, np.asarray(carved["alive"], dtype=bool))
+    assert np.array_equal(engaged, np.asarray(carved["driver_kept"], dtype=bool))
+    # a contact counts for the closure where the driver keeps it and no ridge buries its
+    # crest on the follower
+    from synth.undercut import crests_buried
+
+    buried = crests_buried(pair_samples(mech, len(mech["samples"]["t"])))
+    alive = np.asarray(carved["alive"], dtype=bool)
+    assert np.array_equal(alive, engaged & ~buried)
+    for p, b in zip(carved["pairs"], buried, strict=True):
+        assert p["crest_buried_fraction"] == float(b.mean())
     # recomputed from the file alone, as the geometry check does
     again = carved_closure(mech, len(mech["samples"]["t"]))
-    assert np.array_equal(np.asarray(again["alive"], dtype=bool), engaged)
+    assert np.array_equal(np.asarray(again["alive"], dtype=bool), alive)
     assert again["E_valiTime"] == carved["E_valiTime"]
 
 
@@ -251,7 +260,8 @@ def test_search_cross_band_masks_agree_with_the_reported_carve(synth_1r1t_dir):
     # the own-ridge mask of the search is the diagonal of the same measurement
     for a in range(k):
         own = own_band_alive(ps[a].c1, ps[a].n1, ps[a].c2, ps[a].n2, ps[a].t2, g)
-        assert np.array_equal(own, depth[a, a] <= TOLERANCE_MM)
+        buried = crest_cover_depth(ps[a].c2, ps[a], own=True) > TOLERANCE_MM
+        assert np.array_equal(own, (depth[a, a] <= TOLERANCE_MM) & ~buried)
 
 
 @pytest.fixture(scope="module")
@@ -292,7 +302,7 @@ def test_ribs_keep_every_engaged_contact_the_ring_keeps(wide_loops_1r):
         with_ribs = Plate(plate_outline(ps, RIDGE_ALONG_MM, c, web=web), ring.half * 2)
         assert report[k]["contact_hits"] == [0] * len(ribs[k]), report[k]
         for kd, drv in enumerate(pairs):
-            alive = np.asarray(mech["metrics"]["carved"]["alive"][kd], bool)
+            alive = np.asarray(mech["metrics"]["carved"]["driver_kept"][kd], bool)
             q = probe(drv.c1[alive], drv.n1[alive])
             z = np.einsum("tab,jb->tja", g[:, :3, :3], q) + g[:, None, :3, 3]
             if kd == k:  # the designed touch and its neighbours are on the ridge
@@ -321,3 +331,84 @@ def test_a_plate_the_crest_keepouts_empty_holds_no_point():
     plate = Plate(PlateOutline(np.zeros(3), e[2], e[0], e[1], m3.CrossSection(), []))
     z = np.random.default_rng(0).uniform(-3, 3, (50, 3))
     assert np.all(np.isneginf(plate.depth(z)))
+
+
+def _loop_samples(c2: np.ndarray, n2: np.ndarray) -> PairSamples:
+    """A hand-made crest loop (follower frame, mm) with its unit tangents."""
+    t2 = np.roll(c2, -1, axis=0) - np.roll(c2, 1, axis=0)
+    t2 /= np.linalg.norm(t2, axis=1, keepdims=True)
+    z = np.zeros_like(c2)
+    return PairSamples(np.arange(len(c2)) / len(c2), c2, n2, t2, z, z, z, c2, n2, (0.0, 0.0))
+
+
+def _stadium(gap_mm: float, length_mm: float = 10.0, step_mm: float = 0.05) -> np.ndarray:
+    """A stadium loop in the xy plane: straight branches `gap_mm` apart, round ends."""
+    r = 0.5 * gap_mm
+    perim = 2 * length_mm + 2 * np.pi * r
+    s = np.arange(0.0, perim, step_mm)
+    pts = []
+    for si in s:
+        if si < length_mm:
+            pts.append([si, -r])
+        elif si < length_mm + np.pi * r:
+            a = (si - length_mm) / r - 0.5 * np.pi
+            pts.append([length_mm + r * np.cos(a), r * np.sin(a)])
+        elif si < 2 * length_mm + np.pi * r:
+            pts.append([length_mm - (si - length_mm - np.pi * r), r])
+        else:
+            a = (si - 2 * length_mm - np.pi * r) / r + 0.5 * np.pi
+            pts.append([r * np.cos(a), r * np.sin(a)])
+    p = np.asarray(pts)
+    return np.column_stack([p, np.zeros(len(p))])
+
+
+def _printed_ridge_depth(ps: PairSamples, pts: np.ndarray) -> np.ndarray:
+    """Signed depth (mm, > 0 inside) of `pts` in the ridge the geometry stage prints on
+    `ps`: hulls of consecutive half-ellipse sections, unioned by manifold3d."""
+    import trimesh
+
+    from synth.geometry import sweeps
+    from synth.geometry.parts import hull, union
+
+    sec = sweeps.ridge_section_points(ps, slice(None), RIDGE_ALONG_MM, RIDGE_ACROSS_MM)
+    n = len(sec)
+    solid = union([hull(np.concatenate([sec[i], sec[(i + 1) % n]])) for i in range(n)])
+    m = solid.to_mesh()
+    mesh = trimesh.Trimesh(np.asarray(m.vert_properties)[:, :3], np.asarray(m.tri_verts))
+    return trimesh.proximity.signed_distance(mesh, pts)
+
+
+def test_a_hairpin_loop_buries_its_own_crest_where_the_printed_ridge_does():
+    from synth.undercut import crest_cover_depth, crests_buried
+
+    # the ridge on the loop's rim (n2 in the plane, into the loop): branches 1 mm apart
+    # are closer than the ridge reaches inward (2 × 2.4 mm), so each buries the other
+    c2 = _stadium(1.0)
+    # into the loop: towards the nearest point of its centre line (0..10 mm on x)
+    axis = np.column_stack([np.clip(c2[:, 0], 0.0, 10.0), np.zeros((len(c2), 2))])
+    inward = (axis - c2) / np.linalg.norm(axis - c2, axis=1, keepdims=True)
+    ps = _loop_samples(c2, inward)
+    depth = crest_cover_depth(ps.c2, ps, own=True)
+    buried = crests_buried([ps])[0]
+    printed = _printed_ridge_depth(ps, ps.c2)
+    in_print = printed > TOLERANCE_MM
+    # the branches: every crest buried, in the model and in the printed ridge
+    mid = (c2[:, 0] > 1.0) & (c2[:, 0] < 9.0)
+    assert buried[mid].all() and in_print[mid].all()
+    assert (depth[mid] > 0.5).all()  # 1.0 mm along n2 on the straight branches
+    agree = (buried == in_print).mean()
+    assert agree >= 0.95
+
+    # a round loop 10 mm across with the same ridge: no crest buried, none in the print
+    a = np.linspace(0, 2 * np.pi, 628, endpoint=False)
+    ring = np.column_stack([5 * np.cos(a), 5 * np.sin(a), np.zeros_like(a)])
+    ps_ring = _loop_samples(ring, -ring / 5.0)
+    assert not crests_buried([ps_ring]).any()
+    assert (_printed_ridge_depth(ps_ring, ring) <= TOLERANCE_MM).all()
+
+    # the ridge standing out of the loop's plane (n2 = −z): side by side 1 mm apart the
+    # ridges merge below their crests, but no crest is inside the other ridge
+    up = np.tile([0.0, 0.0, -1.0], (len(c2), 1))
+    ps_up = _loop_samples(c2, up)
+    assert not crests_buried([ps_up])[0][mid].any()
+    assert (_printed_ridge_depth(ps_up, c2[mid]) <= TOLERANCE_MM).all()

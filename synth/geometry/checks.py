@@ -823,7 +823,7 @@ def _run_checks(
     # Elsewhere the carve leaves the driver deeper by design, and closure comes from the
     # engaged ones (metrics.carved).
     carved = carved_closure(mech, n)
-    engaged = np.asarray(carved["alive"], dtype=bool).reshape(-1)
+    engaged = np.asarray(carved["driver_kept"], dtype=bool).reshape(-1)
     rep.results["engaged_closure"] = {
         "E_valiTime": carved["E_valiTime"],
         "E_maxDist": carved["E_maxDist"],

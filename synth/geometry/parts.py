@@ -470,8 +470,10 @@ def web_behind_crest(
 
 def _engaged(mech: dict[str, Any], k: int, n: int) -> np.ndarray:
     """(n,) bool: which of pair k's contacts the printed driver keeps
-    (`metrics.carved.alive` at the synthesis sampling, all when it is absent)."""
-    alive = (mech.get("metrics") or {}).get("carved", {}).get("alive")
+    (`metrics.carved.driver_kept` at the synthesis sampling; `alive` in files written
+    before 2026-12-22, when the two were the same; all when absent)."""
+    carved = (mech.get("metrics") or {}).get("carved", {})
+    alive = carved.get("driver_kept", carved.get("alive"))
     if alive is None:
         return np.ones(n, bool)
     a = np.asarray(alive[k], bool)
