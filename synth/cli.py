@@ -246,10 +246,18 @@ def synth_command(
             deepest = max(
                 max(p["max_undercut_own_mm"], p["max_undercut_other_mm"]) for p in carved["pairs"]
             )
+            buried = max(p.get("crest_buried_fraction", 0.0) for p in carved["pairs"])
+            what = (
+                "the follower's ridges sweep through designed driver contacts "
+                f"(up to {deepest:.2f} mm)"
+                if deepest > 0.0
+                else "designed contacts are lost"
+            )
+            if buried > 0.0:
+                what += f" and bury their own crests (up to {buried:.0%} of a pair's period)"
             click.echo(
-                "warning: the follower's ridges sweep through designed driver contacts "
-                f"(up to {deepest:.2f} mm); "
-                f"with the contacts the carve leaves, E_valiTime = {carved['E_valiTime']:.3f}, "
+                f"warning: {what}; with the contacts the printed parts keep, "
+                f"E_valiTime = {carved['E_valiTime']:.3f}, "
                 f"E_maxDist = {carved['E_maxDist']:.3f} (metrics.carved)",
                 err=True,
             )
