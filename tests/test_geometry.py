@@ -108,6 +108,19 @@ def test_follower_surface_through_every_c2(built):
     assert c["c2_max_normal_error_deg"] <= 5.0
 
 
+def test_crests_the_ridges_bury_are_off_the_printed_follower(built):
+    # synthesis's model of crests buried by their own ridge (synth.undercut) against the
+    # printed follower: on the demo's 1R1T (360 angles) 47 of its 51 buried crests are
+    # off the part, and they are 47 of the 75 crests off
+    out, rep = built
+    c = rep["results"]["curves"]
+    assert c["c2_buried_by_a_ridge"] > 0  # this 1R1T's loops run back beside themselves
+    assert c["c2_off_where_buried"] >= 0.8 * c["c2_buried_by_a_ridge"]
+    assert c["c2_off_where_buried"] <= c["c2_off"]
+    msg = next(f["message"] for f in rep["failures"] if f["check"] == "c2_normal")
+    assert "a ridge buries the crest" in msg
+
+
 def test_follower_surface_through_c2_where_it_does_not_fold(built):
     # most crest samples are on the surface, with the outward normal −n2
     _, rep = built

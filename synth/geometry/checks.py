@@ -23,7 +23,7 @@ from synth.geometry.mesh_queries import bvh_model, manifold_of
 from synth.geometry.printed_play import PlaySettings, printed_play
 from synth.mechanism_io import driver_poses, follower_poses, pair_samples, relative_poses
 from synth.play import clearance_play
-from synth.undercut import carved_closure, closure_of_alive
+from synth.undercut import carved_closure, closure_of_alive, crests_buried
 
 
 @dataclass
@@ -844,6 +844,10 @@ def _run_checks(
             f"{carved['E_valiTime']:.3f} of the period (E_maxDist {carved['E_maxDist']:.3f})",
         )
     d1 = surface_distance(drv, c1)
+    # crests a ridge of the follower buries by design (synth.undercut.crest_cover_depth):
+    # the part cannot have c2 on its surface there, whatever the geometry stage does
+    buried = crests_buried(pairs).reshape(-1)
+    off = (d2 > tol) | (ang > st.normal_tolerance_deg)
     rep.results["curves"] = {
         # None (JSON null) when some sample has no surface within 1 mm along its normal
         "c2_max_distance_mm": None if no_ray.any() else float(d2.max()),
@@ -856,8 +860,20 @@ def _run_checks(
         if engaged.any()
         else None,
         "c1_engaged_fraction": float(engaged.mean()),
+        "c2_buried_by_a_ridge": int(buried.sum()),
+        "c2_off_where_buried": int((off & buried).sum()),
+        "c2_off": int(off.sum()),
         "samples": int(len(c2)),
     }
+
+    def buried_note(bad: np.ndarray) -> str:
+        nb = int((bad & buried).sum())
+        return (
+            f"; {nb} of them where the loop runs back beside itself and a ridge buries the "
+            f"crest (metrics.carved crest_buried_fraction)"
+            if nb
+            else ""
+        )
 
     def where(i: int) -> tuple[int, int]:
         return i // n, i % n
@@ -876,7 +892,9 @@ def _run_checks(
                 else f"no follower surface within 1 mm along the normal of the c2 sample of"
                 f" pair {k} (nearest surface {dclose[i]:.3f} mm) "
             )
-            + f"({int((d2 > tol).sum())} of {len(d2)} samples > {tol} mm)",
+            + f"({int((d2 > tol).sum())} of {len(d2)} samples > {tol} mm"
+            + buried_note(d2 > tol)
+            + ")",
         )
     i = int(np.argmax(ang))
     if ang[i] > st.normal_tolerance_deg:
@@ -887,7 +905,9 @@ def _run_checks(
             _angle(j, n),
             c2[i],
             f"follower normal {ang[i]:.1f}° from −n2 on pair {k} "
-            f"({int((ang > st.normal_tolerance_deg).sum())} of {len(ang)} samples)",
+            f"({int((ang > st.normal_tolerance_deg).sum())} of {len(ang)} samples"
+            + buried_note(ang > st.normal_tolerance_deg)
+            + ")",
         )
     d1e = np.where(engaged, d1, -np.inf)
     i = int(np.argmax(d1e))
