@@ -412,3 +412,38 @@ def test_a_hairpin_loop_buries_its_own_crest_where_the_printed_ridge_does():
     ps_up = _loop_samples(c2, up)
     assert not crests_buried([ps_up])[0][mid].any()
     assert (_printed_ridge_depth(ps_up, c2[mid]) <= TOLERANCE_MM).all()
+
+
+def test_carve_aware_pools_drop_loops_that_bury_their_crests():
+    # SearchSettings.max_crest_buried: the same first wave of solves (same seeds, nothing
+    # to avoid yet) with and without the filter; the filtered pool is exactly the
+    # unfiltered one less the candidates buried over more than the bound
+    from dataclasses import replace
+    from pathlib import Path
+
+    from synth.motion import load_motion
+    from synth.search import (
+        SearchSettings,
+        _crest_buried,
+        _kinematics,
+        _Pools,
+        carve_aware_settings,
+        default_band_height,
+    )
+
+    root = Path(__file__).resolve().parents[1]
+    motion = load_motion(root / "examples" / "rocker_slide_1r1t.yaml")
+    base = carve_aware_settings(SearchSettings(unit_mm=10.0, seed=0, workers=1))
+    base = replace(base, max_attempts=4, probe_attempts=4, pool_size=4)
+    h = default_band_height(motion.cls)
+    band = (-0.5 * h, 0.5 * h)
+    kept = {}
+    for bound in (1.0, 0.10):
+        s = replace(base, max_crest_buried=bound)
+        kept[bound] = _Pools(motion, s, None, lambda msg: None).pool(5.0, band, 0)
+    kin = _kinematics(motion, 5.0, base.samples, base.unit_mm)
+    frac = [float(_crest_buried(kin, c, base.unit_mm).mean()) for c in kept[1.0]]
+    assert len(kept[1.0]) >= 2
+    assert any(f > 0.10 for f in frac)  # these rocking loops do bury their crests
+    expect = [c for c, f in zip(kept[1.0], frac, strict=True) if f <= 0.10]
+    assert [c.x.tobytes() for c in kept[0.10]] == [c.x.tobytes() for c in expect]
