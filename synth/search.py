@@ -54,7 +54,7 @@ from synth.undercut import (
     band_plate,
     carved_closure_of,
     closure_of_alive,
-    crest_cover_depth,
+    crests_buried,
     depth_in_ridge,
     own_band_alive,
     probe,
@@ -343,8 +343,7 @@ def driver_to_follower(kin: PairKinematics, unit_mm: float) -> np.ndarray:
 
 def _crest_buried(kin: PairKinematics, c: Candidate, unit_mm: float) -> np.ndarray:
     """(N,) which crest samples of the candidate its own printed ridge buries."""
-    ps = _samples(kin, c, unit_mm)
-    return crest_cover_depth(ps.c2, ps, own=True) > TOLERANCE_MM
+    return crests_buried([_samples(kin, c, unit_mm)])[0]
 
 
 def _alive(

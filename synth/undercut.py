@@ -284,7 +284,7 @@ def own_band_alive(
     plate = band_plate(crest, along_mm, c, ring)
     depth = depth_in_band(z, crest, plate, along_mm, across_mm, c)
     depth[np.arange(n), np.arange(n)] = -np.inf
-    buried = crest_cover_depth(c2, crest, along_mm, across_mm, own=True) > tol_mm
+    buried = crests_buried([crest], along_mm, across_mm, tol_mm)[0]
     return (depth.max(axis=0) <= tol_mm) & ~buried
 
 
