@@ -57,7 +57,9 @@ from synth.undercut import (
     crests_buried,
     depth_in_ridge,
     own_band_alive,
+    pose_substeps,
     probe,
+    refine_poses,
     ring_web,
 )
 
@@ -509,6 +511,9 @@ class _CrossCarve:
         ring: bool = True,
     ) -> None:
         self.samples, self.idx, self.tol, self.ring = samples, idx, tol_mm, ring
+        # poses close enough that no probe steps over a plate between two (undercut.py)
+        every = np.concatenate([probe(ps.c1[idx], ps.n1[idx]) for band in samples for ps in band])
+        g_df = refine_poses(g_df, pose_substeps(g_df, every))
         self.rot, self.trans = g_df[:, :3, :3], g_df[:, :3, 3]
         self.cache: dict[tuple[int, int, int, int], np.ndarray] = {}
         self.plates: dict[tuple[int, int], Plate] = {}

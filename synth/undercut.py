@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 from matplotlib.path import Path
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from synth.closure import hull_signed_distance, projected_normals
 from synth.geometry.sweeps import PlateOutline, PlateWeb, plate_outline
@@ -58,6 +59,13 @@ CLEARANCE_MM = 0.2  # geometry's default carve clearance (GeometryParams.clearan
 PLATE_WEB_MM = 2.0
 PLATE_HUB_MM = 3.5
 TOLERANCE_MM = 0.05  # deeper than this inside a ridge or plate counts as carved away
+# Largest step, in the follower frame, of a probe between two poses the model tests (mm).
+# At the synthesis' N = 360 samples a probe on a large driver moves several millimetres
+# per sample (fig11 at 40 mm/unit, d_x 200 mm: up to 3.5 mm), more than a grown plate is
+# thick (2.8 mm): probes passed through plates between samples, and contacts counted kept
+# had the printed carve's hole around them (2026-12-22, sixth session: 210 of 1125 engaged
+# c1 off the driver). The poses between samples are interpolated (`refine_poses`).
+CARVE_STEP_MM = 0.25
 _FAR_MM = 3.0  # depth_in_ridge: −inf this far beyond the section's reach
 _BOUNDARY_STEP_MM = 0.05  # outline resampling for the distance to the plate's rim
 
@@ -124,6 +132,35 @@ def band_plate(
         plate_outline(ps, along_mm, grow, web=web, crest_keepout_mm=keep),
         PLATE_THICKNESS_MM + 2 * grow,
     )
+
+
+def pose_substeps(g: np.ndarray, points: np.ndarray, step_mm: float = CARVE_STEP_MM) -> int:
+    """Poses per sample interval that keep every driver-frame point's step in the follower
+    frame within `step_mm`: g (N,4,4) driver frame → follower frame at t_i = i/N over the
+    period, points (P,3) mm."""
+    z = np.einsum("tab,pb->tpa", g[:, :3, :3], points) + g[:, None, :3, 3]
+    step = float(np.linalg.norm(np.roll(z, -1, axis=0) - z, axis=-1).max())
+    return max(1, int(np.ceil(step / step_mm)))
+
+
+def refine_poses(g: np.ndarray, substeps: int) -> np.ndarray:
+    """(N·s, 4, 4): the periodic pose samples g (N,4,4) with s − 1 poses between each two,
+    rotation by slerp and translation linear. A point at r mm from the relative rotation
+    axis leaves the true path by at most r·Δθ²/8 (0.008 mm at 200 mm and Δθ = 1°)."""
+    if substeps <= 1:
+        return g
+    n = len(g)
+    rot = Rotation.from_matrix(g[:, :3, :3])
+    nxt = Rotation.from_matrix(np.roll(g[:, :3, :3], -1, axis=0))
+    rv = (rot.inv() * nxt).as_rotvec()  # (N,3): each interval's rotation
+    f = np.arange(substeps) / substeps
+    out = np.tile(np.eye(4), (n * substeps, 1, 1))
+    step = Rotation.from_rotvec((f[None, :, None] * rv[:, None, :]).reshape(-1, 3))
+    base = Rotation.from_matrix(np.repeat(g[:, :3, :3], substeps, axis=0))
+    out[:, :3, :3] = (base * step).as_matrix()
+    t0, t1 = g[:, :3, 3], np.roll(g[:, :3, 3], -1, axis=0)
+    out[:, :3, 3] = (t0[:, None] + f[None, :, None] * (t1 - t0)[:, None]).reshape(-1, 3)
+    return out
 
 
 def probe(c1: np.ndarray, n1: np.ndarray, clearance_mm: float = CLEARANCE_MM) -> np.ndarray:
@@ -279,13 +316,14 @@ def own_band_alive(
         n=n2,
         z_band=(0.0, 0.0),
     )
-    g, c = driver_to_follower, clearance_mm
-    z = np.einsum("tab,jb->tja", g[:, :3, :3], probe(c1, n1, c)) + g[:, None, :3, 3]
+    c = clearance_mm
+    q = probe(c1, n1, c)
+    s = pose_substeps(driver_to_follower, q)
+    g = refine_poses(driver_to_follower, s)
     plate = band_plate(crest, along_mm, c, ring)
-    depth = depth_in_band(z, crest, plate, along_mm, across_mm, c)
-    depth[np.arange(n), np.arange(n)] = -np.inf
+    depth = _probe_depth(g, q, crest, plate, along_mm, across_mm, c, own_every=s)
     buried = crests_buried([crest], along_mm, across_mm, tol_mm)[0]
-    return (depth.max(axis=0) <= tol_mm) & ~buried
+    return (depth <= tol_mm) & ~buried
 
 
 def carve_depth(
@@ -295,16 +333,20 @@ def carve_depth(
     across_mm: float = RIDGE_ACROSS_MM,
     ps: list[PairSamples] | None = None,
     clearance_mm: float = CLEARANCE_MM,
+    step_mm: float = CARVE_STEP_MM,
 ) -> np.ndarray:
     """(K_driver, K_ridge, N): deepest, over the period, that the probe of driver contact j
     of pair k (`probe`) lies inside the ridge or plate of pair k' grown by the clearance —
     how far the carve cuts behind the designed driver surface (mm; the designed touch
-    τ = t_j itself excluded).
+    τ = t_j itself excluded). The period is tested at poses no probe moves more than
+    `step_mm` between (`pose_substeps`).
     `ps`: the pairs already sampled at n_samples, if the caller has them."""
     ps = ps if ps is not None else pair_samples(mech, n_samples)
     t = np.arange(n_samples) / n_samples
     g = np.linalg.inv(relative_poses(mech, t))  # driver frame → follower frame, [τ]
-    return carve_depth_of(ps, g, along_mm, across_mm, clearance_mm, ring_web(mech["class"]))
+    return carve_depth_of(
+        ps, g, along_mm, across_mm, clearance_mm, ring_web(mech["class"]), step_mm
+    )
 
 
 def carve_depth_of(
@@ -314,22 +356,53 @@ def carve_depth_of(
     across_mm: float,
     clearance_mm: float = CLEARANCE_MM,
     ring: bool = True,
+    step_mm: float = CARVE_STEP_MM,
 ) -> np.ndarray:
     """`carve_depth` on sampled pairs; g (N,4,4): driver frame → follower frame at t_i;
-    `ring`: ring-web plates (`ring_web`)."""
+    `ring`: ring-web plates (`ring_web`); the poses between the samples interpolated
+    (`refine_poses`) so that no probe steps more than `step_mm`."""
     n_samples = len(g)
     c = clearance_mm
     out = np.full((len(ps), len(ps), n_samples), -np.inf)
     plates = [band_plate(p, along_mm, c, ring) for p in ps]
-    for k, drv in enumerate(ps):
-        # z[τ, j] = G(τ) q_j
-        z = np.einsum("tab,jb->tja", g[:, :3, :3], probe(drv.c1, drv.n1, c)) + g[:, None, :3, 3]
+    probes = [probe(p.c1, p.n1, c) for p in ps]
+    s = pose_substeps(g, np.concatenate(probes), step_mm)
+    gf = refine_poses(g, s)
+    for k, q in enumerate(probes):
         for kk, rid in enumerate(ps):
-            depth = depth_in_band(z, rid, plates[kk], along_mm, across_mm, c)
-            if kk == k:
-                depth[np.arange(n_samples), np.arange(n_samples)] = -np.inf
-            out[k, kk] = depth.max(axis=0)
+            out[k, kk] = _probe_depth(
+                gf, q, rid, plates[kk], along_mm, across_mm, c, own_every=s if kk == k else 0
+            )
     return out
+
+
+def _probe_depth(
+    g: np.ndarray,
+    q: np.ndarray,
+    crest: PairSamples,
+    plate: Plate,
+    along_mm: float,
+    across_mm: float,
+    grow: float,
+    own_every: int = 0,
+    chunk: int = 720,
+) -> np.ndarray:
+    """(N,): the deepest, over the poses g (M,4,4), that the probes q (N,3) lie inside
+    `crest`'s band (ridge grown by `grow`, and `plate`); `own_every` s > 0: probe j's
+    own designed touch, pose j·s, is left out. Poses in chunks (M can be 14 × 360)."""
+    n = len(q)
+    best = np.full(n, -np.inf)
+    for i0 in range(0, len(g), chunk):
+        gg = g[i0 : i0 + chunk]
+        z = np.einsum("tab,jb->tja", gg[:, :3, :3], q) + gg[:, None, :3, 3]  # z[τ, j]
+        depth = depth_in_band(z, crest, plate, along_mm, across_mm, grow)
+        if own_every:
+            j = np.arange(n)
+            tau = j * own_every - i0
+            ok = (tau >= 0) & (tau < len(gg))
+            depth[tau[ok], j[ok]] = -np.inf
+        best = np.maximum(best, depth.max(axis=0))
+    return best
 
 
 def carved_closure(

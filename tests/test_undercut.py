@@ -39,9 +39,10 @@ def _printed_plate(ps, grow: float = 0.0):
     return trimesh.Trimesh(np.asarray(m.vert_properties)[:, :3], np.asarray(m.tri_verts))
 
 
-def _brute_depth(mech, k_drv: int, k_ridge: int, j: int, n: int) -> float:
+def _brute_depth(mech, k_drv: int, k_ridge: int, j: int, n: int, fine: int = 8) -> float:
     """Deepest the probe of driver contact j of pair k_drv (c1 − c·n1, where the carved
-    surface lies) gets inside band k_ridge grown by the clearance c, pose by pose: the
+    surface lies) gets inside band k_ridge grown by the clearance c, pose by pose at
+    `fine` exact poses per sample interval (the motion itself, not interpolated): the
     ridge against a 4× finer crest, with the grown section ellipse evaluated directly; the
     plate as the signed distance to the printed plate's mesh grown by c."""
     import trimesh
@@ -57,10 +58,10 @@ def _brute_depth(mech, k_drv: int, k_ridge: int, j: int, n: int) -> float:
     q = drv.c1[j] - c * drv.n1[j]
     best = -np.inf
     zs = []
-    for i in range(n):
-        if k_drv == k_ridge and i == j:
+    for i in range(n * fine):
+        if k_drv == k_ridge and i == j * fine:
             continue
-        t = np.array([i / n])
+        t = np.array([i / (n * fine)])
         pose = np.linalg.inv(follower_poses(mech, t)[0]) @ driver_poses(mech, t)[0]
         z = pose[:3, :3] @ q + pose[:3, 3]
         zs.append(z)
@@ -171,6 +172,10 @@ def test_web_plate_is_a_ring_with_hub_and_ribs_as_printed():
 
 
 def test_carve_depth_matches_a_pose_by_pose_measurement(synth_1r1t_dir):
+    # The model tests the period between the N samples too (interpolated poses, no probe
+    # stepping more than CARVE_STEP_MM); the reference poses the motion exactly 8× per
+    # sample interval. At N = 120 a probe steps up to a few mm per sample, so a model
+    # testing the samples alone passes through plates and ridges the carve cuts with.
     mech = load_mechanism(synth_1r1t_dir)
     n = 120
     depth = carve_depth(mech, n)
@@ -191,6 +196,31 @@ def test_carve_depth_matches_a_pose_by_pose_measurement(synth_1r1t_dir):
             assert abs(ref - got) < 0.15, (kd, kr, j, ref, got)
             compared += 1
     assert compared >= 6
+
+
+def test_interpolated_poses_follow_the_motion_between_samples(synth_1r1t_dir):
+    # refine_poses fills the poses between two samples by slerp and linear translation;
+    # the carve model's probes must lie where the exact motion puts them (≪ its 0.05 mm
+    # tolerance), or the refinement would test a different path than the carve cuts
+    from synth.undercut import pose_substeps, probe, refine_poses
+
+    mech = load_mechanism(synth_1r1t_dir)
+    n = 360  # the synthesis' and the check's sampling
+    ps = pair_samples(mech, n)
+    q = np.concatenate([probe(p.c1, p.n1) for p in ps])
+    g = np.linalg.inv(relative_poses(mech, np.arange(n) / n))
+    s = pose_substeps(g, q)
+    assert s > 1  # this mechanism at N = 360 needs poses between the samples
+    fine = refine_poses(g, s)
+    assert fine.shape == (n * s, 4, 4)
+    assert np.allclose(fine[::s], g)  # the samples themselves are kept
+    exact = np.linalg.inv(relative_poses(mech, np.arange(n * s) / (n * s)))
+    za = np.einsum("tab,pb->tpa", fine[:, :3, :3], q) + fine[:, None, :3, 3]
+    zb = np.einsum("tab,pb->tpa", exact[:, :3, :3], q) + exact[:, None, :3, 3]
+    assert np.linalg.norm(za - zb, axis=-1).max() < 0.01
+    # and the refined poses step no probe further than asked
+    step = np.linalg.norm(np.roll(za, -1, axis=0) - za, axis=-1).max()
+    assert step <= 0.25 + 1e-9
 
 
 def test_mechanism_json_reports_the_carved_closure(synth_1r1t_dir):
