@@ -28,7 +28,7 @@ from synth.mechanism_io import (
     pair_samples,
     relative_poses,
 )
-from synth.undercut import ring_web
+from synth.undercut import pose_substeps, refine_poses, ring_web
 
 HORN_PRESETS: dict[str, dict[str, float]] = {
     # Dynamixel X-series horn (HN11/HN12-I101 family): 8 × M2.5 on a Ø16 mm circle around a
@@ -480,13 +480,19 @@ def _engaged(mech: dict[str, Any], k: int, n: int) -> np.ndarray:
     return a[np.round(np.arange(n) * len(a) / n).astype(int) % len(a)]
 
 
+# _traces: largest step of an engaged contact's probe between two trace points (mm); the
+# router tests its 1 mm grid against the traces, a connector is ≥ 1.5 mm thick
+TRACE_STEP_MM = 0.5
+
+
 def _traces(
     mech: dict[str, Any], pairs: list[PairSamples], prm: GeometryParams, poses: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """Follower-frame paths of the driver over the period: (engaged contacts' probes
     c1_j − c·n1_j, where the carved surface lies (`synth.undercut.probe`), not within 2
-    samples of their own time; points of the band bodies, a 5 × 7 section grid at every
-    3rd sample, at every 2nd pose)."""
+    samples of their own time, at poses close enough that no probe steps more than
+    `TRACE_STEP_MM`; points of the band bodies, a 5 × 7 section grid at every 3rd sample,
+    at every 2nd pose)."""
     t = np.arange(poses) / poses
     g = np.linalg.inv(relative_poses(mech, t))  # driver frame → follower frame
     zs, bs = [np.zeros((0, 3))], [np.zeros((0, 3))]
@@ -495,8 +501,13 @@ def _traces(
         j = np.flatnonzero(_engaged(mech, k, n))
         if j.size:
             q = ps.c1[j] - prm.clearance_mm * ps.n1[j]
-            z = np.einsum("tab,jb->tja", g[:, :3, :3], q) + g[:, None, :3, 3]
-            dt = np.abs(t[:, None] - j[None, :] / n)
+            # a probe on a large driver steps mm per pose: a connector or rib placed
+            # between two of its trace points would still carve it at a pose between
+            s = pose_substeps(g, q, TRACE_STEP_MM)
+            gf = refine_poses(g, s)
+            tf = np.arange(len(gf)) / len(gf)
+            z = np.einsum("tab,jb->tja", gf[:, :3, :3], q) + gf[:, None, :3, 3]
+            dt = np.abs(tf[:, None] - j[None, :] / n)
             zs.append(z[np.minimum(dt, 1.0 - dt) > 2.0 / n])
         body = _band_section_fill(ps, prm)[::3].reshape(-1, 3)
         gb = g[::2]
