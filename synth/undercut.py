@@ -333,20 +333,17 @@ def carve_depth(
     across_mm: float = RIDGE_ACROSS_MM,
     ps: list[PairSamples] | None = None,
     clearance_mm: float = CLEARANCE_MM,
-    step_mm: float = CARVE_STEP_MM,
 ) -> np.ndarray:
     """(K_driver, K_ridge, N): deepest, over the period, that the probe of driver contact j
     of pair k (`probe`) lies inside the ridge or plate of pair k' grown by the clearance —
     how far the carve cuts behind the designed driver surface (mm; the designed touch
     τ = t_j itself excluded). The period is tested at poses no probe moves more than
-    `step_mm` between (`pose_substeps`).
+    `CARVE_STEP_MM` between (`pose_substeps`).
     `ps`: the pairs already sampled at n_samples, if the caller has them."""
     ps = ps if ps is not None else pair_samples(mech, n_samples)
     t = np.arange(n_samples) / n_samples
     g = np.linalg.inv(relative_poses(mech, t))  # driver frame → follower frame, [τ]
-    return carve_depth_of(
-        ps, g, along_mm, across_mm, clearance_mm, ring_web(mech["class"]), step_mm
-    )
+    return carve_depth_of(ps, g, along_mm, across_mm, clearance_mm, ring_web(mech["class"]))
 
 
 def carve_depth_of(
@@ -356,17 +353,16 @@ def carve_depth_of(
     across_mm: float,
     clearance_mm: float = CLEARANCE_MM,
     ring: bool = True,
-    step_mm: float = CARVE_STEP_MM,
 ) -> np.ndarray:
     """`carve_depth` on sampled pairs; g (N,4,4): driver frame → follower frame at t_i;
     `ring`: ring-web plates (`ring_web`); the poses between the samples interpolated
-    (`refine_poses`) so that no probe steps more than `step_mm`."""
+    (`refine_poses`) so that no probe steps more than `CARVE_STEP_MM`."""
     n_samples = len(g)
     c = clearance_mm
     out = np.full((len(ps), len(ps), n_samples), -np.inf)
     plates = [band_plate(p, along_mm, c, ring) for p in ps]
     probes = [probe(p.c1, p.n1, c) for p in ps]
-    s = pose_substeps(g, np.concatenate(probes), step_mm)
+    s = pose_substeps(g, np.concatenate(probes))
     gf = refine_poses(g, s)
     for k, q in enumerate(probes):
         for kk, rid in enumerate(ps):
