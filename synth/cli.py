@@ -107,6 +107,14 @@ def _dx_values(spec: str | None, unit_mm: float) -> tuple[float, ...] | None:
     help="c2 length range in paper units as 'min,max' (default 4π,6π; --carve-aware: "
     "π/2,π); e.g. '3.14,12.57'",
 )
+@click.option(
+    "--max-crest-buried",
+    default=None,
+    type=float,
+    help="--carve-aware: drop a candidate loop whose own ridge buries more than this "
+    "fraction of its crest samples (0: none; the geometry check wants every c2 on the "
+    "printed follower); default 1 (keep all, the buried contacts count lost)",
+)
 @click.option("--quiet", is_flag=True, help="no progress output")
 @click.option(
     "--progress", "force_progress", is_flag=True, help="progress even when not a terminal"
@@ -129,6 +137,7 @@ def synth_command(
     radius_min_mm: float,
     gamma0_deg: float | None,
     loop_length: str | None,
+    max_crest_buried: float | None,
     quiet: bool,
     force_progress: bool,
     as_json: bool,
@@ -182,6 +191,12 @@ def synth_command(
         settings = replace(
             settings, candidate=replace(settings.candidate, length_min=lo, length_max=hi)
         )
+    if max_crest_buried is not None:
+        if not 0.0 <= max_crest_buried <= 1.0:
+            raise InputError("--max-crest-buried", None, "must be a fraction in [0, 1]")
+        if not carve_aware:
+            raise InputError("--max-crest-buried", None, "needs --carve-aware")
+        settings = replace(settings, max_crest_buried=max_crest_buried)
     for name, k in (("--k-min", k_min), ("--k-max", k_max)):
         if k is not None and k < motion.dof + 1:
             raise InputError(

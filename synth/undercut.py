@@ -179,6 +179,9 @@ def depth_in_ridge(
     sample; −inf where the point is beside the section (|w| ≥ b + grow), and where it lies
     more than `_FAR_MM` beyond the whole section's reach from the crest's bounding box
     (there the measure is < −`_FAR_MM`; it is only ever compared with the tolerance).
+    Where the nearest sample lies on a fold (`fold_samples`: the loop runs back within
+    reach of itself), another branch's section can hold the point while the nearest does
+    not, so there every section whose slab holds the point counts (`crest_cover_depth`).
     """
     shape = z.shape[:-1]
     z = z.reshape(-1, 3)
@@ -198,8 +201,47 @@ def depth_in_ridge(
         u = np.sum(d * n2, axis=1)
         w = np.sum(d * b2, axis=1)
         half = a * np.sqrt(np.clip(1.0 - (w / b) ** 2, 0.0, None))
-        depth[sel] = np.where(np.abs(w) < b, half - np.abs(u - along_mm), -np.inf)
+        dep = np.where(np.abs(w) < b, half - np.abs(u - along_mm), -np.inf)
+        on_fold = fold_samples(crest.c2, 2.0 * _section_reach(along_mm, across_mm, grow))[m]
+        if on_fold.any():
+            cover = crest_cover_depth(
+                zs[on_fold], crest, along_mm, across_mm, grow=grow, front_only=True
+            )
+            dep[on_fold] = np.maximum(dep[on_fold], cover)
+        depth[sel] = dep
     return depth.reshape(shape)
+
+
+def _section_reach(along_mm: float, across_mm: float, grow: float = 0.0) -> float:
+    """How far from its crest sample a point of the grown section ellipse can lie (mm):
+    the ellipse's centre is a along n2, its semi-axes a + grow and b + grow."""
+    return float(np.hypot(2.0 * along_mm + grow, across_mm + grow))
+
+
+# A fold: the loop comes back within reach of a sample along an arc this much longer than
+# the straight way (a circle's half turn: π/2 = 1.57; a quarter turn: 1.11)
+_FOLD_ARC_RATIO = 1.3
+_FOLD_ARC_MM = 1.0
+
+
+def fold_samples(c2: np.ndarray, reach_mm: float) -> np.ndarray:
+    """(N,) bool: the samples of the closed curve c2 (N,3) that another part of the curve
+    comes back near — within `reach_mm`, along an arc more than `_FOLD_ARC_RATIO` times
+    the straight distance plus `_FOLD_ARC_MM` (a hairpin, or the far side of a small
+    loop). There the nearest crest sample to a point need not be the section that holds
+    it (on t9b's 1R1T, pair 4, a branch 110 samples along the loop covered 27 of the
+    contacts the nearest-section measure kept, 2026-12-22)."""
+    seg = np.linalg.norm(np.roll(c2, -1, axis=0) - c2, axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(seg)[:-1]])
+    length = float(seg.sum())
+    tree = cKDTree(c2)
+    near = tree.sparse_distance_matrix(tree, reach_mm, output_type="ndarray")
+    i, j, dist = near["i"], near["j"], near["v"]
+    gap = np.abs(arc[i] - arc[j])
+    gap = np.minimum(gap, length - gap)
+    out = np.zeros(len(c2), bool)
+    out[i[gap > _FOLD_ARC_RATIO * dist + _FOLD_ARC_MM]] = True
+    return out
 
 
 # Sections this near the crest sample along the curve (mm) are its own neighbourhood, not
@@ -213,9 +255,14 @@ def crest_cover_depth(
     along_mm: float = RIDGE_ALONG_MM,
     across_mm: float = RIDGE_ACROSS_MM,
     own: bool = False,
+    grow: float = 0.0,
+    front_only: bool = False,
 ) -> np.ndarray:
     """(M,) how deep the follower-frame points z (M,3) lie inside the ridge on `crest` as
-    printed (ungrown), mm; −inf where no section reaches them.
+    printed (`grow` 0) or grown by `grow` as `depth_in_ridge` grows it, mm; −inf where no
+    section reaches them. `front_only`: only the half of each section ellipse on the crest's
+    side of its centre (the printed ridge; behind its base the follower is web or plate,
+    which the caller counts, or nothing).
 
     Unlike `depth_in_ridge` (nearest section only, which a crest sample itself always is),
     every section counts whose plane slab — half the sample spacing either side — holds
@@ -225,6 +272,7 @@ def crest_cover_depth(
     closer than the ridge is wide (a hairpin), the ridge of one branch buries the crest
     of the other, and the contact designed there does not exist on the part."""
     a, b = along_mm, across_mm
+    ag, bg = a + grow, b + grow
     c2 = crest.c2
     seg = np.linalg.norm(np.roll(c2, -1, axis=0) - c2, axis=1)
     half = 0.5 * np.maximum(seg, np.roll(seg, 1)) + 1e-3  # slab half-thickness per section
@@ -232,8 +280,8 @@ def crest_cover_depth(
     length = float(seg.sum())
     b2 = np.cross(crest.t2, crest.n2)
     depth = np.full(len(z), -np.inf)
-    # a point inside a section lies within sqrt((2a)² + b²) of its crest sample
-    pairs = cKDTree(z).query_ball_tree(cKDTree(c2), r=float(np.hypot(2 * a, b)) + 1e-6)
+    # a point inside a section lies within sqrt((2a + grow)² + (b + grow)²) of its crest sample
+    pairs = cKDTree(z).query_ball_tree(cKDTree(c2), r=_section_reach(a, b, grow) + 1e-6)
     jj = np.repeat(np.arange(len(z)), [len(q) for q in pairs])
     ii = np.fromiter((i for q in pairs for i in q), dtype=int, count=len(jj))
     if not len(jj):
@@ -246,9 +294,9 @@ def crest_cover_depth(
     jj, ii, d = jj[keep], ii[keep], d[keep]
     u = np.sum(d * crest.n2[ii], axis=1)
     w = np.sum(d * b2[ii], axis=1)
-    inside = np.abs(w) < b
+    inside = (np.abs(w) < bg) & ((u <= a) if front_only else True)
     dep = np.where(
-        inside, a * np.sqrt(np.clip(1.0 - (w / b) ** 2, 0.0, None)) - np.abs(u - a), -np.inf
+        inside, ag * np.sqrt(np.clip(1.0 - (w / bg) ** 2, 0.0, None)) - np.abs(u - a), -np.inf
     )
     np.maximum.at(depth, jj, dep)
     return depth

@@ -335,10 +335,10 @@ def test_ribs_keep_every_engaged_contact_the_ring_keeps(wide_loops_1r):
             alive = np.asarray(mech["metrics"]["carved"]["driver_kept"][kd], bool)
             q = probe(drv.c1[alive], drv.n1[alive])
             z = np.einsum("tab,jb->tja", g[:, :3, :3], q) + g[:, None, :3, 3]
-            if kd == k:  # the designed touch and its neighbours are on the ridge
+            if kd == k:  # the designed touch itself is on the ridge (its neighbours
+                # too, but a rib under a crest on the plate's face carves them as well)
                 j = np.flatnonzero(alive)
-                dt = np.abs(np.arange(360)[:, None] - j[None, :])
-                z = z[np.minimum(dt, 360 - dt) > 2]
+                z = z[np.arange(360)[:, None] != j[None, :]]
             kept = ~(ring.depth(z) > TOLERANCE_MM)
             assert not (with_ribs.depth(z)[kept] > TOLERANCE_MM).any(), (k, kd)
         # the connectors leave the plate at the joint axis, in the plate's plane
@@ -477,3 +477,38 @@ def test_carve_aware_pools_drop_loops_that_bury_their_crests():
     assert any(f > 0.10 for f in frac)  # these rocking loops do bury their crests
     expect = [c for c, f in zip(kept[1.0], frac, strict=True) if f <= 0.10]
     assert [c.x.tobytes() for c in kept[0.10]] == [c.x.tobytes() for c in expect]
+
+
+def test_the_ridge_of_a_hairpins_other_branch_counts_in_front_of_a_crest():
+    # On a hairpin narrower than the ridge reaches, each branch's printed ridge stands out
+    # beyond the other branch's crest: a driver point just in front of one crest is inside
+    # the other branch's ridge although its nearest crest sample is on its own branch
+    # (whose section alone leaves it outside). depth_in_ridge must see it as the printed
+    # ridge does (t9b's 1R1T: 27 engaged contacts the nearest section kept, carved).
+    from synth.undercut import depth_in_ridge, fold_samples
+
+    c2 = _stadium(1.0)
+    axis = np.column_stack([np.clip(c2[:, 0], 0.0, 10.0), np.zeros((len(c2), 2))])
+    inward = (axis - c2) / np.linalg.norm(axis - c2, axis=1, keepdims=True)
+    ps = _loop_samples(c2, inward)
+    mid = (c2[:, 0] > 2.0) & (c2[:, 0] < 8.0)
+    assert fold_samples(c2, 10.0)[mid].all()
+    # in front of the straight branches' crests, 0.1-1.2 mm out of the loop
+    s = np.linspace(0.1, 1.2, 12)
+    front = (c2[mid][:, None, :] - s[None, :, None] * inward[mid][:, None, :]).reshape(-1, 3)
+    printed = _printed_ridge_depth(ps, front)
+    model = depth_in_ridge(front, ps, RIDGE_ALONG_MM, RIDGE_ACROSS_MM)
+    inside = printed > TOLERANCE_MM
+    assert inside.mean() > 0.5  # the other branch's ridge reaches 1.4 mm past this crest
+    assert (model[inside] > 0.0).all()
+    clear = printed < -TOLERANCE_MM
+    assert not (model[clear] > TOLERANCE_MM).any()
+
+    # a round loop 10 mm across: its far side is within the fold test's reach (so every
+    # section is tried), and the points in front of its crest stay outside
+    a = np.linspace(0, 2 * np.pi, 628, endpoint=False)
+    ring = np.column_stack([5 * np.cos(a), 5 * np.sin(a), np.zeros_like(a)])
+    ps_ring = _loop_samples(ring, -ring / 5.0)
+    assert not fold_samples(ring, 6.0).any()
+    out = (ring[:, None, :] * (1.0 + s[None, :, None] / 5.0)).reshape(-1, 3)
+    assert (depth_in_ridge(out, ps_ring, RIDGE_ALONG_MM, RIDGE_ACROSS_MM) <= 0.0).all()

@@ -489,10 +489,9 @@ def _traces(
     mech: dict[str, Any], pairs: list[PairSamples], prm: GeometryParams, poses: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """Follower-frame paths of the driver over the period: (engaged contacts' probes
-    c1_j − c·n1_j, where the carved surface lies (`synth.undercut.probe`), not within 2
-    samples of their own time, at poses close enough that no probe steps more than
-    `TRACE_STEP_MM`; points of the band bodies, a 5 × 7 section grid at every 3rd sample,
-    at every 2nd pose)."""
+    c1_j − c·n1_j, where the carved surface lies (`synth.undercut.probe`), at poses close
+    enough that no probe steps more than `TRACE_STEP_MM`; points of the band bodies, a
+    5 × 7 section grid at every 3rd sample, at every 2nd pose)."""
     t = np.arange(poses) / poses
     g = np.linalg.inv(relative_poses(mech, t))  # driver frame → follower frame
     zs, bs = [np.zeros((0, 3))], [np.zeros((0, 3))]
@@ -505,10 +504,12 @@ def _traces(
             # between two of its trace points would still carve it at a pose between
             s = pose_substeps(g, q, TRACE_STEP_MM)
             gf = refine_poses(g, s)
-            tf = np.arange(len(gf)) / len(gf)
             z = np.einsum("tab,jb->tja", gf[:, :3, :3], q) + gf[:, None, :3, 3]
-            dt = np.abs(tf[:, None] - j[None, :] / n)
-            zs.append(z[np.minimum(dt, 1.0 - dt) > 2.0 / n])
+            # every pose, the contact's own time too: there the probe lies the clearance in
+            # front of its crest, and a rib under a crest that sits on the plate's face
+            # carves it then (t9b's 1R1T: 16 engaged contacts of pairs 3 and 4 carved by
+            # ribs within 2 samples of their own time, which the traces used to leave out)
+            zs.append(z.reshape(-1, 3))
         body = _band_section_fill(ps, prm)[::3].reshape(-1, 3)
         gb = g[::2]
         zb = np.einsum("tab,jb->tja", gb[:, :3, :3], body) + gb[:, None, :3, 3]
@@ -571,7 +572,7 @@ def choose_ribs(
     passes through the rib.
 
     Each engaged contact's probe (where the carved surface lies behind it), taken into the
-    follower frame at `poses` driver angles (not within 2 samples of its own time), traces
+    follower frame at `poses` driver angles (its own time too), traces
     a path, and so do points of the driver's band bodies (`_traces`). A rib candidate
     (every 5°, from the hub to the ring) is hit where a trace point lies within the
     clearance of it (the carve grows it by that), outside the ring and hub (which the
@@ -617,11 +618,13 @@ def choose_ribs(
             out.append(())
             report.append({"ribs_deg": [], "filled": True, **anchor_hits})
             continue
-        filled = sweeps.plate_outline(
-            ps, prm.ridge_along_mm, margin, crest_keepout_mm=crest_keepout(prm)
-        )
-        # trace points beside the ring and hub but inside the filled outline (to which the
-        # ribs are clipped), in the plate's coordinates
+        # the outline the ribs are clipped to: the filled plate *before* its crest
+        # keep-out (`sweeps.plate_outline` cuts the keep-out from the ring, not from the
+        # hub and ribs; with it here, a rib under a crest on the plate's face carved 10
+        # engaged contacts of t9b's 1R1T that no trace was counted against)
+        filled = sweeps.plate_outline(ps, prm.ridge_along_mm, margin)
+        # trace points beside the ring and hub but inside that outline, in the plate's
+        # coordinates
         xy_c, xy_b = in_plane(contact, grown), in_plane(body, grown)
         xy_c, xy_b = xy_c[inside(xy_c, filled)], xy_b[inside(xy_b, filled)]
         xy_c, xy_b = xy_c[~inside(xy_c, grown)], xy_b[~inside(xy_b, grown)]
