@@ -314,7 +314,13 @@ def test_ribs_keep_every_engaged_contact_the_ring_keeps(wide_loops_1r):
     # choose_ribs places each plate's ribs where no engaged driver contact passes: with
     # the ribs in the plate (Plate.depth, an independent point test), no engaged contact
     # is lost that the ring and hub alone kept
-    from synth.geometry.parts import GeometryParams, choose_ribs, plate_anchor, plate_web
+    from synth.geometry.parts import (
+        GeometryParams,
+        choose_ribs,
+        crest_keepout,
+        plate_anchor,
+        plate_web,
+    )
     from synth.geometry.sweeps import plate_outline
     from synth.undercut import CLEARANCE_MM, Plate, probe
 
@@ -329,7 +335,9 @@ def test_ribs_keep_every_engaged_contact_the_ring_keeps(wide_loops_1r):
         ring = band_plate(ps, grow=c)  # as the carve sees it: grown by the clearance
         opened += len(band_plate(ps).outline.polygons) > 1
         web = plate_web(prm, ribs[k])
-        with_ribs = Plate(plate_outline(ps, RIDGE_ALONG_MM, c, web=web), ring.half * 2)
+        # the plate as printed (`parts.plate_solid`: the crest keep-outs cut from the ring)
+        printed = plate_outline(ps, RIDGE_ALONG_MM, c, web=web, crest_keepout_mm=crest_keepout(prm))
+        with_ribs = Plate(printed, ring.half * 2)
         assert report[k]["contact_hits"] == [0] * len(ribs[k]), report[k]
         for kd, drv in enumerate(pairs):
             alive = np.asarray(mech["metrics"]["carved"]["driver_kept"][kd], bool)
