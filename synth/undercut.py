@@ -21,7 +21,9 @@ expressed in the follower frame at time τ,
 
 and compared with each band of the follower grown by c: its ridge, a half-ellipse section swept
 along c2, centre c2 + a·n2, semi-axes a on n2 (into the follower) and b across
-(t2 × n2), at the nearest crest sample (the whole ellipse counts as follower), and its
+(t2 × n2), at the nearest crest sample (the whole ellipse counts as follower; where
+that sample lies on a fold, also every section whose slab holds the point, its crest-side
+half: `fold_samples`), and its
 plate, the slab `mpcmech geometry` joins the ridge loop with (`sweeps.plate_outline`,
 `PLATE_THICKNESS_MM` thick): a ring web `PLATE_WEB_MM` wide inside the ridge and a hub of
 `PLATE_HUB_MM` radius at its core. Counting the ridges alone missed a third of the carved
