@@ -139,9 +139,14 @@ def test_no_mechanism_exits_3_and_writes_the_best_one(tmp_path: Path) -> None:
         (["--k-min", "1"], "--k-min: must be at least N+1 = 2"),
         (["--k-max", "1"], "--k-max: must be at least N+1 = 2"),
         (["--k-min", "5", "--k-max", "3"], "--k-min: 5 is larger than --k-max 3"),
+        (["--max-crest-buried", "0.1"], "--max-crest-buried: needs --carve-aware"),
+        (
+            ["--carve-aware", "--max-crest-buried", "1.5"],
+            "--max-crest-buried: must be a fraction in [0, 1]",
+        ),
     ],
 )
-def test_k_range_bad_input_is_one_line_exit_2(tmp_path: Path, args: list, needle: str) -> None:
+def test_search_option_bad_input_is_one_line_exit_2(tmp_path: Path, args: list, needle: str) -> None:
     res = _synth_fig11(tmp_path / "o", *args, timeout=120)
     lines = [x for x in res.stderr.splitlines() if x.strip()]
     assert res.returncode == 2 and len(lines) == 1 and needle in lines[0], res.stderr
