@@ -146,7 +146,9 @@ def test_no_mechanism_exits_3_and_writes_the_best_one(tmp_path: Path) -> None:
         ),
     ],
 )
-def test_search_option_bad_input_is_one_line_exit_2(tmp_path: Path, args: list, needle: str) -> None:
+def test_search_option_bad_input_is_one_line_exit_2(
+    tmp_path: Path, args: list, needle: str
+) -> None:
     res = _synth_fig11(tmp_path / "o", *args, timeout=120)
     lines = [x for x in res.stderr.splitlines() if x.strip()]
     assert res.returncode == 2 and len(lines) == 1 and needle in lines[0], res.stderr
