@@ -226,16 +226,21 @@ _FOLD_ARC_RATIO = 1.3
 _FOLD_ARC_MM = 1.0
 
 
+def _loop_arc(c2: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Of the closed curve c2 (N,3): each sample's step to the next (N,), its arc length
+    from sample 0 (N,), and the loop's length (mm)."""
+    seg = np.linalg.norm(np.roll(c2, -1, axis=0) - c2, axis=1)
+    return seg, np.concatenate([[0.0], np.cumsum(seg)[:-1]]), float(seg.sum())
+
+
 def fold_samples(c2: np.ndarray, reach_mm: float) -> np.ndarray:
     """(N,) bool: the samples of the closed curve c2 (N,3) that another part of the curve
     comes back near — within `reach_mm`, along an arc more than `_FOLD_ARC_RATIO` times
     the straight distance plus `_FOLD_ARC_MM` (a hairpin, or the far side of a small
     loop). There the nearest crest sample to a point need not be the section that holds
-    it (on t9b's 1R1T, pair 4, a branch 110 samples along the loop covered 27 of the
+    it (on t9b's 1R1T, pair 4, a branch 110 samples along the loop cut 29 engaged
     contacts the nearest-section measure kept, 2026-12-22)."""
-    seg = np.linalg.norm(np.roll(c2, -1, axis=0) - c2, axis=1)
-    arc = np.concatenate([[0.0], np.cumsum(seg)[:-1]])
-    length = float(seg.sum())
+    _, arc, length = _loop_arc(c2)
     tree = cKDTree(c2)
     near = tree.sparse_distance_matrix(tree, reach_mm, output_type="ndarray")
     i, j, dist = near["i"], near["j"], near["v"]
@@ -276,10 +281,8 @@ def crest_cover_depth(
     a, b = along_mm, across_mm
     ag, bg = a + grow, b + grow
     c2 = crest.c2
-    seg = np.linalg.norm(np.roll(c2, -1, axis=0) - c2, axis=1)
+    seg, arc, length = _loop_arc(c2)
     half = 0.5 * np.maximum(seg, np.roll(seg, 1)) + 1e-3  # slab half-thickness per section
-    arc = np.concatenate([[0.0], np.cumsum(seg)[:-1]])
-    length = float(seg.sum())
     b2 = np.cross(crest.t2, crest.n2)
     depth = np.full(len(z), -np.inf)
     # a point inside a section lies within sqrt((2a + grow)² + (b + grow)²) of its crest sample

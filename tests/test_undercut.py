@@ -492,7 +492,7 @@ def test_the_ridge_of_a_hairpins_other_branch_counts_in_front_of_a_crest():
     # beyond the other branch's crest: a driver point just in front of one crest is inside
     # the other branch's ridge although its nearest crest sample is on its own branch
     # (whose section alone leaves it outside). depth_in_ridge must see it as the printed
-    # ridge does (t9b's 1R1T: 27 engaged contacts the nearest section kept, carved).
+    # ridge does (t9b's 1R1T: 36 engaged contacts the nearest section kept, carved).
     from synth.undercut import depth_in_ridge, fold_samples
 
     c2 = _stadium(1.0)
