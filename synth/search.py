@@ -539,7 +539,7 @@ class _CrossCarve:
         if key not in self.z:
             ps = self.samples[k][m]
             c1 = probe(ps.c1[self.idx], ps.n1[self.idx])
-            self.z[key] = np.einsum("tab,jb->tja", self.rot, c1) + self.trans[:, None]
+            self.z[key] = np.matmul(c1, self.rot.transpose(0, 2, 1)) + self.trans[:, None]
         return self.z[key]
 
     def _plate(self, k: int, m: int) -> Plate:

@@ -42,6 +42,8 @@ inside the follower). Lengths in millimetres.
 
 from __future__ import annotations
 
+import hashlib
+import json
 from typing import Any
 
 import numpy as np
@@ -68,6 +70,10 @@ TOLERANCE_MM = 0.05  # deeper than this inside a ridge or plate counts as carved
 # had the printed carve's hole around them (2026-12-22, sixth session: 210 of 1125 engaged
 # c1 off the driver). The poses between samples are interpolated (`refine_poses`).
 CARVE_STEP_MM = 0.25
+# The model's version, in the fingerprint of a stored `metrics.carved`: bump it with any
+# change here that can change `carved_closure`'s result for the same mechanism, so that
+# the check recomputes a block measured by an older model instead of reusing it.
+CARVE_MODEL = "2026-12-22.7"
 _FAR_MM = 3.0  # depth_in_ridge: −inf this far beyond the section's reach
 _BOUNDARY_STEP_MM = 0.05  # outline resampling for the distance to the plate's rim
 
@@ -136,11 +142,18 @@ def band_plate(
     )
 
 
+def poses_apply(g: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(M, P, 3): points (P,3) under each rigid transform g (M,4,4). A batched matmul:
+    9× faster here than the equivalent einsum, which does not dispatch 3 × 3 blocks to
+    BLAS (720 poses × 2160 points: 0.03 s against 0.31 s)."""
+    return np.matmul(points, g[:, :3, :3].transpose(0, 2, 1)) + g[:, None, :3, 3]
+
+
 def pose_substeps(g: np.ndarray, points: np.ndarray, step_mm: float = CARVE_STEP_MM) -> int:
     """Poses per sample interval that keep every driver-frame point's step in the follower
     frame within `step_mm`: g (N,4,4) driver frame → follower frame at t_i = i/N over the
     period, points (P,3) mm."""
-    z = np.einsum("tab,pb->tpa", g[:, :3, :3], points) + g[:, None, :3, 3]
+    z = poses_apply(g, points)
     step = float(np.linalg.norm(np.roll(z, -1, axis=0) - z, axis=-1).max())
     return max(1, int(np.ceil(step / step_mm)))
 
@@ -443,7 +456,7 @@ def _probe_depth(
     best = np.full(n, -np.inf)
     for i0 in range(0, len(g), chunk):
         gg = g[i0 : i0 + chunk]
-        z = np.einsum("tab,jb->tja", gg[:, :3, :3], q) + gg[:, None, :3, 3]  # z[τ, j]
+        z = poses_apply(gg, q)  # z[τ, j]
         depth = depth_in_band(z, crest, plate, along_mm, across_mm, grow)
         if own_every:
             j = np.arange(n)
@@ -473,9 +486,46 @@ def carved_closure(
     ps = pair_samples(mech, n_samples)
     t = np.arange(n_samples) / n_samples
     g = np.linalg.inv(relative_poses(mech, t))
-    return carved_closure_of(
+    out = carved_closure_of(
         mech["class"], ps, g, along_mm, across_mm, tol_mm, epsilon, clearance_mm
     )
+    out["fingerprint"] = carve_fingerprint(
+        mech, n_samples, along_mm, across_mm, tol_mm, epsilon, clearance_mm
+    )
+    return out
+
+
+def carve_fingerprint(
+    mech: dict[str, Any],
+    n_samples: int,
+    along_mm: float = RIDGE_ALONG_MM,
+    across_mm: float = RIDGE_ACROSS_MM,
+    tol_mm: float = TOLERANCE_MM,
+    epsilon: float = 0.02,
+    clearance_mm: float = CLEARANCE_MM,
+) -> str:
+    """What `carved_closure` of `mech` depends on, hashed: the model's version, its
+    settings and samples, and the mechanism's curves, motion, driver axis and units."""
+    key = {
+        "model": CARVE_MODEL,
+        "settings": [n_samples, along_mm, across_mm, tol_mm, epsilon, clearance_mm],
+        "class": mech["class"],
+        "pairs": mech["pairs"],
+        "motion": mech["motion"],
+        "driver": mech["driver"],
+        "unit_mm": (mech.get("metrics") or {}).get("unit_mm", 5.0),
+    }
+    return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:20]
+
+
+def stored_or_carved_closure(mech: dict[str, Any], n_samples: int = 360) -> dict[str, Any]:
+    """`metrics.carved` of `mech` when this model measured it on this mechanism at
+    `n_samples` (its fingerprint matches), else `carved_closure(mech, n_samples)`: the
+    check then need not repeat the synthesis' measurement (figure_eight_3r: 12 s)."""
+    stored = (mech.get("metrics") or {}).get("carved") or {}
+    if stored.get("fingerprint") == carve_fingerprint(mech, n_samples):
+        return stored
+    return carved_closure(mech, n_samples)
 
 
 def closure_of_alive(g: np.ndarray, alive: np.ndarray) -> np.ndarray:

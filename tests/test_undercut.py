@@ -237,6 +237,33 @@ def test_mechanism_json_reports_the_carved_closure(synth_1r1t_dir):
         assert carved["E_valiTime"] == mech["metrics"]["E_valiTime"]
 
 
+def test_the_check_reuses_the_stored_carve_only_for_the_same_mechanism(synth_1r1t_dir):
+    # `mpcmech check` takes metrics.carved from the file when this model measured this
+    # mechanism at the check's samples; what it reuses must be what it would compute
+    import copy
+
+    from synth.undercut import carve_fingerprint, carved_closure, stored_or_carved_closure
+
+    mech = load_mechanism(synth_1r1t_dir)
+    stored = mech["metrics"]["carved"]
+    n = stored["samples"]
+    assert stored["fingerprint"] == carve_fingerprint(mech, n)
+    assert stored_or_carved_closure(mech, n) is stored
+    fresh = carved_closure(mech, n)
+    assert fresh["alive"] == stored["alive"] and fresh["driver_kept"] == stored["driver_kept"]
+    assert fresh["E_valiTime"] == stored["E_valiTime"]
+    # another sampling, a moved control point, another driver distance: measured again
+    assert stored_or_carved_closure(mech, n // 2)["samples"] == n // 2
+    moved = copy.deepcopy(mech)
+    moved["pairs"][0]["c2_control_points"][0][0] += 0.5
+    assert carve_fingerprint(moved, n) != stored["fingerprint"]
+    redone = stored_or_carved_closure(moved, n)
+    assert redone is not stored and redone["fingerprint"] == carve_fingerprint(moved, n)
+    far = copy.deepcopy(mech)
+    far["driver"]["axis_point"][0] += 1.0
+    assert carve_fingerprint(far, n) != stored["fingerprint"]
+
+
 def test_carve_aware_result_is_in_form_closure_with_the_contacts_the_carve_leaves(
     wide_loops_1r,
 ):

@@ -23,7 +23,7 @@ from synth.geometry.mesh_queries import bvh_model, manifold_of
 from synth.geometry.printed_play import PlaySettings, printed_play
 from synth.mechanism_io import driver_poses, follower_poses, pair_samples, relative_poses
 from synth.play import clearance_play
-from synth.undercut import carved_closure, closure_of_alive, crests_buried
+from synth.undercut import closure_of_alive, crests_buried, stored_or_carved_closure
 
 
 @dataclass
@@ -822,7 +822,7 @@ def _run_checks(
     # another time (synth.undercut; mechanism.json samples.engaged at the synthesis N).
     # Elsewhere the carve leaves the driver deeper by design, and closure comes from the
     # engaged ones (metrics.carved).
-    carved = carved_closure(mech, n)
+    carved = stored_or_carved_closure(mech, n)
     engaged = np.asarray(carved["driver_kept"], dtype=bool).reshape(-1)
     rep.results["engaged_closure"] = {
         "E_valiTime": carved["E_valiTime"],

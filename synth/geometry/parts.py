@@ -121,7 +121,11 @@ class GeometryParams:
     # path through the key poses (mm; near a designed contact / elsewhere), see carve_cutter
     carve_key_fine_mm: float = 0.003
     carve_key_near_mm: float = 0.01
-    carve_key_coarse_mm: float = 0.02
+    # 0.02 until 2026-12-22 (eighth session): 0.04 makes figure_eight_3r's carve 9 s
+    # faster (its hull triangles fewer; driver 102 872 → 94 446 triangles) with the same
+    # check results there; away from every contact the driver may then stand 0.16 mm, not
+    # 0.18 mm, off the follower, which the interference check measures
+    carve_key_coarse_mm: float = 0.04
     samples: int = 360
 
     def __post_init__(self) -> None:
@@ -1663,13 +1667,13 @@ def carve_cutter(
     Each hull is taken over the window's *key poses* only (`_key_poses`): those whose
     polyline keeps the piece's points at every other pose of the window within
     `carve_key_fine_mm` (0.003 mm, a window with a designed contact) or
-    `carve_key_coarse_mm` (0.02 mm) of it. The hull of a piece's path is a finely faceted
+    `carve_key_coarse_mm` (0.04 mm) of it. The hull of a piece's path is a finely faceted
     curved surface, and the union of the hulls, not the subtraction, is the carve's cost:
     on figure_eight_3r 17 927 hulls of 3.9 M triangles took 74 s to union and subtract,
     over key poses 2.1 M triangles (the carve 31 s faster). A left-out pose can stick out
     of the hull by that tolerance, which leaves the driver that much nearer the follower
-    than the clearance there (0.02 of 0.2 mm away from the contacts; 3.5 mm³ more driver
-    on the 3R); the check measures the gaps and the interference on the printed parts."""
+    than the clearance there (0.04 of 0.2 mm away from the contacts); the check measures
+    the gaps and the interference on the printed parts."""
     nposes = prm.carve_poses
     rel = relative_poses(mech, np.arange(nposes + 1) / nposes)
     tree = cKDTree(driver_fill)
