@@ -71,8 +71,9 @@ TOLERANCE_MM = 0.05  # deeper than this inside a ridge or plate counts as carved
 # c1 off the driver). The poses between samples are interpolated (`refine_poses`).
 CARVE_STEP_MM = 0.25
 # The model's version, in the fingerprint of a stored `metrics.carved`: bump it with any
-# change here that can change `carved_closure`'s result for the same mechanism, so that
-# the check recomputes a block measured by an older model instead of reusing it.
+# change here, or in the plate outline it takes from `sweeps.plate_outline`, that can
+# change `carved_closure`'s result for the same mechanism, so that the check measures a
+# block written by an older model again instead of reusing it.
 CARVE_MODEL = "2026-12-22.7"
 _FAR_MM = 3.0  # depth_in_ridge: −inf this far beyond the section's reach
 _BOUNDARY_STEP_MM = 0.05  # outline resampling for the distance to the plate's rim
