@@ -532,6 +532,7 @@ class _CrossCarve:
             for band in samples
         ]
         self.z: dict[tuple[int, int], np.ndarray] = {}
+        self.zz: dict[tuple[int, int], np.ndarray] = {}
 
     def _z(self, k: int, m: int) -> np.ndarray:
         # (N_τ, n_j, 3): the scoring contacts of (k, m) in the follower frame at every τ
@@ -539,8 +540,17 @@ class _CrossCarve:
         if key not in self.z:
             ps = self.samples[k][m]
             c1 = probe(ps.c1[self.idx], ps.n1[self.idx])
-            self.z[key] = np.matmul(c1, self.rot.transpose(0, 2, 1)) + self.trans[:, None]
+            z = np.matmul(c1, self.rot.transpose(0, 2, 1)) + self.trans[:, None]
+            self.z[key] = z
+            self.zz[key] = np.sum(z * z, axis=-1)
         return self.z[key]
+
+    def _near(self, k: int, m: int, centre: np.ndarray, radius: float) -> np.ndarray:
+        # (N_τ, n_j): |z − centre| ≤ radius as |z|² − 2 z·centre + |centre|² ≤ radius²,
+        # with |z|² cached: a matrix-vector product per test, where the norm of z − centre
+        # took 40 of the carve-aware 1R1T search's 230 s
+        z = self._z(k, m)
+        return self.zz[(k, m)] - 2.0 * (z @ centre) <= radius * radius - float(centre @ centre)
 
     def _plate(self, k: int, m: int) -> Plate:
         if (k, m) not in self.plates:
@@ -556,13 +566,13 @@ class _CrossCarve:
             z = self._z(k, m)
             depth = np.full(z.shape[:-1], -np.inf)
             centre, radius = self.sphere[k2][m2]
-            near = np.linalg.norm(z - centre, axis=-1) <= radius  # (N_τ, n_j)
+            near = self._near(k, m, centre, radius)  # (N_τ, n_j)
             if near.any():
                 depth[near] = depth_in_ridge(
                     z[near], self.samples[k2][m2], RIDGE_ALONG_MM, RIDGE_ACROSS_MM, CLEARANCE_MM
                 )
             plate = self._plate(k2, m2)
-            near = np.linalg.norm(z - plate.outline.core, axis=-1) <= plate.radius
+            near = self._near(k, m, np.asarray(plate.outline.core, float), plate.radius)
             if near.any():
                 depth[near] = np.maximum(depth[near], plate.depth(z[near]))
             out = depth.max(axis=0) <= self.tol

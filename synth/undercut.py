@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from itertools import chain
 from typing import Any
 
 import numpy as np
@@ -302,7 +303,7 @@ def crest_cover_depth(
     # a point inside a section lies within sqrt((2a + grow)² + (b + grow)²) of its crest sample
     pairs = cKDTree(z).query_ball_tree(cKDTree(c2), r=_section_reach(a, b, grow) + 1e-6)
     jj = np.repeat(np.arange(len(z)), [len(q) for q in pairs])
-    ii = np.fromiter((i for q in pairs for i in q), dtype=int, count=len(jj))
+    ii = np.fromiter(chain.from_iterable(pairs), dtype=int, count=len(jj))
     if not len(jj):
         return depth
     d = z[jj] - c2[ii]
