@@ -58,6 +58,7 @@ from synth.undercut import (
     depth_in_ridge,
     own_band_alive,
     pose_substeps,
+    poses_apply,
     probe,
     refine_poses,
     ring_web,
@@ -514,7 +515,7 @@ class _CrossCarve:
         # poses close enough that no probe steps over a plate between two (undercut.py)
         every = np.concatenate([probe(ps.c1[idx], ps.n1[idx]) for band in samples for ps in band])
         g_df = refine_poses(g_df, pose_substeps(g_df, every))
-        self.rot, self.trans = g_df[:, :3, :3], g_df[:, :3, 3]
+        self.g = g_df
         self.cache: dict[tuple[int, int, int, int], np.ndarray] = {}
         self.plates: dict[tuple[int, int], Plate] = {}
         # cheap rejection: a point inside the section ellipse of crest sample m is within
@@ -540,7 +541,7 @@ class _CrossCarve:
         if key not in self.z:
             ps = self.samples[k][m]
             c1 = probe(ps.c1[self.idx], ps.n1[self.idx])
-            z = np.matmul(c1, self.rot.transpose(0, 2, 1)) + self.trans[:, None]
+            z = poses_apply(self.g, c1)
             self.z[key] = z
             self.zz[key] = np.sum(z * z, axis=-1)
         return self.z[key]
