@@ -62,9 +62,7 @@ def _friction_lock(mech: dict[str, Any], mu: float) -> dict[str, Any]:
     from synth.mechanism_io import pair_samples
 
     ps = pair_samples(mech, 360)
-    return lock_summary(
-        mech["class"], np.stack([s.p for s in ps]), np.stack([s.n for s in ps]), mu
-    )
+    return lock_summary(mech["class"], np.stack([s.p for s in ps]), np.stack([s.n for s in ps]), mu)
 
 
 @click.command("sim")

@@ -683,8 +683,13 @@ def missing_material(
             first[hit] = 360.0 * t / poses
     near = np.nonzero(np.isfinite(first))[0]
     cen = np.array([pc.vertices.mean(axis=0) for pc in patches]).reshape(-1, 3)
-    rad = max((float(np.linalg.norm(pc.vertices - c, axis=1).max())
-               for pc, c in zip(patches, cen, strict=True)), default=0.0)
+    rad = max(
+        (
+            float(np.linalg.norm(pc.vertices - c, axis=1).max())
+            for pc, c in zip(patches, cen, strict=True)
+        ),
+        default=0.0,
+    )
     tree = cKDTree(cen) if len(cen) else None
     eqs: dict[int, np.ndarray] = {}
     covered = np.zeros(len(near), dtype=bool)

@@ -239,9 +239,7 @@ def geometry_command(
     "of the surface is missed with probability exp(-N f).",
 )
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout.")
-def check_command(
-    out: str, wall: float, angles: int, wall_rays: int | None, as_json: bool
-) -> None:
+def check_command(out: str, wall: float, angles: int, wall_rays: int | None, as_json: bool) -> None:
     """Check OUT/parts: integrity, walls, interference, contact gaps, curves → OUT/check.json."""
     p = _out_dir(out)
     try:

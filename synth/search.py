@@ -296,9 +296,7 @@ class _Pools:
                 # `max_crest_buried` of the period only takes a pool slot
                 kin = _kinematics(self.motion, d_x, s.samples, s.unit_mm)
                 ok = [
-                    c
-                    for c in ok
-                    if _crest_buried(kin, c, s.unit_mm).mean() <= s.max_crest_buried
+                    c for c in ok if _crest_buried(kin, c, s.unit_mm).mean() <= s.max_crest_buried
                 ]
             accepted.extend(ok)
             self.progress(
@@ -555,9 +553,7 @@ class _CrossCarve:
 
     def _plate(self, k: int, m: int) -> Plate:
         if (k, m) not in self.plates:
-            self.plates[(k, m)] = band_plate(
-                self.samples[k][m], grow=CLEARANCE_MM, ring=self.ring
-            )
+            self.plates[(k, m)] = band_plate(self.samples[k][m], grow=CLEARANCE_MM, ring=self.ring)
         return self.plates[(k, m)]
 
     def mask(self, k: int, m: int, k2: int, m2: int) -> np.ndarray:

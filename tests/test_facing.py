@@ -10,9 +10,7 @@ from synth.facing import inward_normals, loop_extent_mm, mixed_facing_fraction
 def _ellipse(n: int = 180, tilt: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
     t = np.linspace(0, 2 * np.pi, n, endpoint=False)
     c = np.stack([6 * np.cos(t), 3 * np.sin(t), 0.5 * np.sin(2 * t)], axis=1)
-    rot = np.array(
-        [[1, 0, 0], [0, np.cos(tilt), -np.sin(tilt)], [0, np.sin(tilt), np.cos(tilt)]]
-    )
+    rot = np.array([[1, 0, 0], [0, np.cos(tilt), -np.sin(tilt)], [0, np.sin(tilt), np.cos(tilt)]])
     c = c @ rot.T + np.array([10.0, -4.0, 7.0])
     d = np.gradient(c, axis=0)
     return c, d / np.linalg.norm(d, axis=1, keepdims=True)

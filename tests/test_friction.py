@@ -27,7 +27,8 @@ def test_push_angle_per_joint_on_hand_made_contacts() -> None:
     nt = math.sin(b) / math.sqrt(2.0)
     assert math.isclose(push_angle_deg("1R", p, n2), math.degrees(math.asin(nt)), abs_tol=1e-9)
     assert math.isclose(
-        push_angle_deg("1R1T", p, n2), math.degrees(math.asin(math.sqrt(nt**2 + 0.5))),
+        push_angle_deg("1R1T", p, n2),
+        math.degrees(math.asin(math.sqrt(nt**2 + 0.5))),
         abs_tol=1e-9,
     )
     # 3R: the angle between the normal's line and the line to the pivot, either sense
@@ -79,9 +80,7 @@ def test_gamma0_and_radius_bound_a_real_synthesis(tmp_path) -> None:
     from synth.search import SearchSettings
 
     s = SearchSettings(dx_values=(5.0,), workers=2, seed=0)
-    s = replace(
-        s, candidate=replace(s.candidate, gamma0=math.radians(20.0), radius_min_mm=3.0)
-    )
+    s = replace(s, candidate=replace(s.candidate, gamma0=math.radians(20.0), radius_min_mm=3.0))
     result = synthesize_example("fig11_nonuniform_1r", s, tmp_path)
     assert result.ok, result.reason
     mech = load_mechanism(tmp_path)

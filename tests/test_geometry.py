@@ -739,9 +739,7 @@ def test_post_access_finds_where_the_driver_sweeps_across_the_post():
     mech = {"driver": {"axis_point": [25.0, 0.0, 0.0]}}
 
     def ring(r0: float, r1: float, z0: float, z1: float) -> m3.Manifold:
-        tube = m3.Manifold.cylinder(z1 - z0, r1, r1, 96) - m3.Manifold.cylinder(
-            z1 - z0, r0, r0, 96
-        )
+        tube = m3.Manifold.cylinder(z1 - z0, r1, r1, 96) - m3.Manifold.cylinder(z1 - z0, r0, r0, 96)
         return tube.translate((0.0, 0.0, z0))
 
     wide = ring(10.0, 40.0, -12.0, -10.0)  # crosses r = 25 ± 2.2: the post is blocked
@@ -758,8 +756,8 @@ def test_post_access_finds_where_the_driver_sweeps_across_the_post():
     assert not acc["vertical_post_blocked"] and acc["free_leaning_posts_deg"]
     # a closed can around the pivot (floor, wall and lid sweep a closed shell): no way out
     can = (
-        m3.Manifold.cylinder(30.0, 40.0, 40.0, 96) - m3.Manifold.cylinder(26.0, 38.0, 38.0, 96)
-        .translate((0.0, 0.0, 2.0))
+        m3.Manifold.cylinder(30.0, 40.0, 40.0, 96)
+        - m3.Manifold.cylinder(26.0, 38.0, 38.0, 96).translate((0.0, 0.0, 2.0))
     ).translate((0.0, 0.0, -15.0))
     acc = post_access(can, mech, -40.0, 2.2)
     assert acc["vertical_post_blocked"] and not acc["free_leaning_posts_deg"]
@@ -784,8 +782,10 @@ def test_swept_body_voxel_classes_give_the_half_space_answer(synth_1r1t_dir):
     rng = np.random.default_rng(5)
     c1 = np.concatenate([p.c1 for p in pairs])
     pts = np.concatenate(
-        [c1[rng.integers(len(c1), size=1500)] + rng.normal(0, 2.0, (1500, 3)),
-         rng.uniform(-60, 60, (300, 3))]
+        [
+            c1[rng.integers(len(c1), size=1500)] + rng.normal(0, 2.0, (1500, 3)),
+            rng.uniform(-60, 60, (300, 3)),
+        ]
     )
     got = swept.inside(pts)
     r, t = swept.rel[:, :3, :3], swept.rel[:, :3, 3]
@@ -814,8 +814,11 @@ def test_surface_distance_is_trimesh_closest_point_distance(built):
         mesh = trimesh.load_mesh(out / mech["parts"][part], process=True)
         pts = np.concatenate([getattr(p, curve) for p in pairs])
         pts = np.concatenate(
-            [pts, mesh.vertices[rng.integers(len(mesh.vertices), size=30)],
-             pts[:30] + rng.normal(0, 20.0, (30, 3))]
+            [
+                pts,
+                mesh.vertices[rng.integers(len(mesh.vertices), size=30)],
+                pts[:30] + rng.normal(0, 20.0, (30, 3)),
+            ]
         )
         _, want, _ = trimesh.proximity.closest_point(mesh, pts)
         got = surface_distance(mesh, pts)

@@ -53,7 +53,11 @@ def test_route_goes_through_the_hole_the_straight_line_misses():
 def test_clean_fixed_route_is_kept():
     wall = _wall_with_hole(hole_y=0.0)
     router = ConnectorRouter(
-        wall, np.zeros((0, 3)), np.zeros((0, 3)), 2.0, np.array([-15.0, -22.0, -22.0]),
+        wall,
+        np.zeros((0, 3)),
+        np.zeros((0, 3)),
+        2.0,
+        np.array([-15.0, -22.0, -22.0]),
         np.array([15.0, 22.0, 22.0]),
     )
     fixed = np.array([[-10.0, 0.0, 0.0], [10.0, 0.0, 0.0]])

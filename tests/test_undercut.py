@@ -158,6 +158,7 @@ def test_web_plate_is_a_ring_with_hub_and_ribs_as_printed():
         mesh = trimesh.Trimesh(np.asarray(m.vert_properties)[:, :3], np.asarray(m.tri_verts))
         assert mesh.is_watertight
         _assert_depth_is_signed_distance(plate, mesh, rng)
+
         # ridge base at r = 15 − 2.4: the ring spans r ∈ [12.6 − 2.0, 12.6 + 0.3]; the
         # hub r < 3.5; between them only the ribs
         def at(r, deg, o=o):

@@ -97,9 +97,7 @@ _NORMAL_RING_MM = 0.2
 _NORMAL_RAYS = 8
 
 
-def _crest_normal_error(
-    mfol: m3.Manifold, c2: np.ndarray, n2: np.ndarray, t2: np.ndarray
-) -> float:
+def _crest_normal_error(mfol: m3.Manifold, c2: np.ndarray, n2: np.ndarray, t2: np.ndarray) -> float:
     """Angle (degrees) between the follower surface's normal at c2 (`_NORMAL_RING_MM`
     plane fit) and −n2; 180 where fewer than 3 rays meet the follower."""
     b2 = np.cross(t2, n2)

@@ -51,8 +51,10 @@ def near_surface(
     request = fcl.CollisionRequest()
     return np.array(
         [
-            fcl.collide(fcl.CollisionObject(ball, fcl.Transform(p)), surface, request,
-                        fcl.CollisionResult()) > 0
+            fcl.collide(
+                fcl.CollisionObject(ball, fcl.Transform(p)), surface, request, fcl.CollisionResult()
+            )
+            > 0
             for p in np.asarray(points, float)
         ],
         dtype=bool,

@@ -642,8 +642,9 @@ def choose_ribs(
         hits_c = [on_rib(xy_c, a) for a in cand]
         hits_b = [on_rib(xy_b, a) for a in cand]
         length = [
-            sweeps.plate_outline(ps, prm.ridge_along_mm, 0.0, web=plate_web(prm, (a,)))
-            .section.area()
+            sweeps.plate_outline(
+                ps, prm.ridge_along_mm, 0.0, web=plate_web(prm, (a,))
+            ).section.area()
             for a in cand
         ]
         hc, hb, ln = np.array(hits_c), np.array(hits_b), np.array(length)
@@ -751,9 +752,7 @@ def plan_follower(
             span_i = np.arange(i, i + s + 1) % n
             slab_i = slabg[span_i[web[span_i]]].reshape(-1, 3)
             carve.add(np.concatenate([secg[idx].reshape(-1, 3), slab_i]), f"ridge{k}")
-        _, prisms, _ = plate_solid(
-            ps, prm, grow=c + 0.05, simplify=0.05, ribs_deg=rb_k, ring=ring
-        )
+        _, prisms, _ = plate_solid(ps, prm, grow=c + 0.05, simplify=0.05, ribs_deg=rb_k, ring=ring)
         carve.add(prisms, f"plate{k}")
         pns.append(pn)
         cores.append(core)
@@ -1142,8 +1141,9 @@ class SweptBody:
         n = len(self.cen)
         halves = (range(0, n, 2), range(1, n, 2))
         with ThreadPoolExecutor(2) as pool:
-            hits = [h for part in pool.map(lambda ps: self._hits(q, near, ps), halves)
-                    for h in part]
+            hits = [
+                h for part in pool.map(lambda ps: self._hits(q, near, ps), halves) for h in part
+            ]
         if hits:
             inside[np.concatenate(hits)] = True
         return inside
@@ -1281,9 +1281,7 @@ def choose_links(
                 inpart = [c for c in cands if pos[c[3]] * want // len(run) == part]
                 mid = (part + 0.5) * len(run) / want
                 if inpart:  # least hit, then spokes before arms, then nearest the middle
-                    picked.append(
-                        min(inpart, key=lambda c: (c[0], c[1], abs(pos[c[3]] - mid)))
-                    )
+                    picked.append(min(inpart, key=lambda c: (c[0], c[1], abs(pos[c[3]] - mid))))
             kinds = ("spoke", "arm")
             entry["spokes"] = [
                 {
@@ -1521,11 +1519,17 @@ def reattach_pieces(
                 # the piece too (point tests: intersecting the bodies costs ~1 s each)
                 body = [c for c in trial.decompose() if _holds(c, p_main)]
                 joined = bool(body) and _holds(body[0], p_piece)
-            entry["tried"].append({
-                "kind": kind, "band": k, "sample": i,
-                "z_axis_mm": None if kind == "arm" else float(z_axis),
-                "swept_hits": per[best], "severed": severed, "joined": bool(joined),
-            })
+            entry["tried"].append(
+                {
+                    "kind": kind,
+                    "band": k,
+                    "sample": i,
+                    "z_axis_mm": None if kind == "arm" else float(z_axis),
+                    "swept_hits": per[best],
+                    "severed": severed,
+                    "joined": bool(joined),
+                }
+            )
             if joined:
                 out, entry["joined"] = trial, True
                 break
@@ -1560,15 +1564,16 @@ def _windows(pos: np.ndarray, near: np.ndarray, tol: np.ndarray) -> list[tuple[i
             a = pos[j0]
             ab = pos[ends] - a  # (E,R,3)
             mid = pos[j0 + 1 : stop - 1] - a  # (M,R,3): poses strictly inside some window
-            w = np.einsum("mri,eri->emr", mid, ab) / np.maximum((ab * ab).sum(-1), 1e-12)[
-                :, None, :
-            ]
+            w = (
+                np.einsum("mri,eri->emr", mid, ab)
+                / np.maximum((ab * ab).sum(-1), 1e-12)[:, None, :]
+            )
             off = mid[None] - np.clip(w, 0.0, 1.0)[..., None] * ab[:, None]
             d = np.sqrt((off * off).sum(-1)).max(axis=-1)  # (E,M)
             # only the poses before each end count: mid index m ↔ pose j0+1+m < e
             d[np.arange(len(mid))[None, :] >= (ends - j0 - 1)[:, None]] = 0.0
             dev = d.max(axis=1)
-            lim = np.minimum.accumulate(tol[j0 : stop])[ends - j0]  # min tol[j0..e]
+            lim = np.minimum.accumulate(tol[j0:stop])[ends - j0]  # min tol[j0..e]
             bad = np.nonzero(dev > lim)[0]
             if len(bad):
                 j1 = int(ends[bad[0]]) - 1
@@ -1839,7 +1844,13 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     timings["carve_pieces"] = carve_info["pieces"]
     t4 = time.perf_counter()
     driver, reattached = reattach_pieces(
-        driver, mech, pairs, plan.carve, prm, cup, swept=swept,
+        driver,
+        mech,
+        pairs,
+        plan.carve,
+        prm,
+        cup,
+        swept=swept,
         driven_at=flange_point(z_flange, hp),
     )
     timings["reattach_s"] = time.perf_counter() - t4
@@ -1986,8 +1997,9 @@ def post_access(
         s = np.arange(0.0, (0.0 - z_base) / max(-u[2], 1e-6), 0.25)
         p = s[:, None] * u[None, :]
         q = p @ w2d[:3, :3].T + w2d[:3, 3]
-        ir = np.clip(np.round((np.linalg.norm(q[:, :2], axis=1) - r[0]) / step).astype(int),
-                     0, len(r) - 1)
+        ir = np.clip(
+            np.round((np.linalg.norm(q[:, :2], axis=1) - r[0]) / step).astype(int), 0, len(r) - 1
+        )
         iz = np.round((q[:, 2] - z[0]) / step).astype(int)
         inside = (iz >= 0) & (iz < len(z))
         near = np.zeros(len(s), bool)

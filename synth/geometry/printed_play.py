@@ -103,7 +103,7 @@ def slide_directions(g: np.ndarray) -> np.ndarray:
     out = []
     if len(g) == 2:
         for a in np.radians(_SLIDE_DEG_2D):
-            for sgn in ((1.0,) if a == 0 else (1.0, -1.0)):
+            for sgn in (1.0,) if a == 0 else (1.0, -1.0):
                 c, s = math.cos(a), sgn * math.sin(a)
                 out.append([c * g[0] - s * g[1], s * g[0] + c * g[1]])
         return np.asarray(out)
@@ -114,9 +114,7 @@ def slide_directions(g: np.ndarray) -> np.ndarray:
     for a in np.radians(_SLIDE_DEG_3D):
         phis = (0.0,) if a == 0 else np.arange(6) * (math.pi / 3)
         for phi in phis:
-            out.append(
-                math.cos(a) * g + math.sin(a) * (math.cos(phi) * u + math.sin(phi) * w)
-            )
+            out.append(math.cos(a) * g + math.sin(a) * (math.cos(phi) * u + math.sin(phi) * w))
     return np.asarray(out)
 
 

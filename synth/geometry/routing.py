@@ -184,6 +184,7 @@ class ConnectorRouter:
         license a shortcut through another one)."""
         out = [path[0]]
         i, last = 0, len(path) - 1
+
         def cum(grid: np.ndarray | None) -> np.ndarray:  # cum[j+1] − cum[i]: path i..j
             bad = (self.clearance_at(path, grid) < self.r).astype(float) * self.h
             return np.concatenate([[0.0], np.cumsum(bad)])
@@ -193,10 +194,7 @@ class ConnectorRouter:
             j = last
             while j > i + 1:
                 keep, visited = self._bad_length(path[i], path[j])
-                if (
-                    keep <= ck[j + 1] - ck[i] + 1e-9
-                    and visited <= cv[j + 1] - cv[i] + 1e-9
-                ):
+                if keep <= ck[j + 1] - ck[i] + 1e-9 and visited <= cv[j + 1] - cv[i] + 1e-9:
                     break
                 j -= 1
             out.append(path[j])
