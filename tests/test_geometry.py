@@ -419,7 +419,17 @@ def test_shifted_follower_fails_with_location(built, tmp_path, capsys):
     # a crest off the follower's surface is no contact: closure with the printed contacts
     # is lost where c2 is
     assert "printed_closure" in kinds
-    assert rep["results"]["printed_closure"]["E_valiTime"] < 1.0
+    pc = rep["results"]["printed_closure"]
+    assert pc["E_valiTime"] < 1.0
+    # a waived condition only adds contacts: the closure it gives is never less
+    waived = pc["E_valiTime_if_waived"]
+    assert set(waived) == {
+        "crest_on_surface",
+        "crest_normal",
+        "driver_at_clearance",
+        "on_the_driven_body",
+    }
+    assert all(v >= pc["E_valiTime"] for v in waived.values())
     assert rep["settings"]["wall_rays"] == 500
     assert {w["rays"] for w in rep["results"]["wall"].values()} == {500}
 
@@ -453,6 +463,11 @@ def test_contacts_off_the_driven_body_do_not_count_for_printed_closure(built, tm
     fail = [f for f in rep["failures"] if f["check"] == "printed_closure"]
     assert fail and "the driven driver's surface" in fail[0]["message"]
     assert fail[0]["angle_deg"] is not None
+    # with the block's body counted as driven the contacts are those of the intact part:
+    # the check says how much closure the cut-off body costs
+    p0 = rep0["results"]["printed_closure"]["E_valiTime"]
+    assert pc["E_valiTime_if_waived"]["on_the_driven_body"] == p0 > 0.0
+    assert f"{p0:.3f} without the cut-off pieces" in fail[0]["message"]
     g0, g = rep0["results"]["contact_gap"], rep["results"]["contact_gap"]
     assert g["fraction_ok"] == g0["fraction_ok"] and g["min_mm"] == g0["min_mm"]
 

@@ -218,6 +218,15 @@ def _contact_gaps(mdrv: m3.Manifold, c1: np.ndarray, n1: np.ndarray) -> np.ndarr
     return gaps
 
 
+# how the printed-closure message names a waived condition
+_WAIVED = {
+    "crest_on_surface": "the crest-on-surface test",
+    "crest_normal": "the crest-normal test",
+    "driver_at_clearance": "the driver-gap test",
+    "on_the_driven_body": "the cut-off pieces (if they were driven)",
+}
+
+
 def _flange_point(geo: dict[str, Any]) -> np.ndarray | None:
     """`parts.flange_point` from what geometry recorded (`geometry.hub`, `geometry.horn`),
     or None for parts built before they were recorded."""
@@ -986,17 +995,41 @@ def _run_checks(
         & (gaps_driven <= gmax)
     )
     gn = np.stack([projected_normals(mech["class"], p.p, p.n) for p in pairs], axis=1)
-    dist = closure_of_alive(gn, printed.reshape(k_pairs, n).T)  # (N,)
+
+    def closure(mask: np.ndarray) -> np.ndarray:
+        return closure_of_alive(gn, mask.reshape(k_pairs, n).T)  # (N,)
+
+    dist = closure(printed)
     e_vali = float(np.mean(dist < -st.closure_epsilon))
+    # which condition costs the closure: the closure with each one waived (the others
+    # kept), so a user sees which defect of the parts to mend first; `on_the_driven_body`
+    # waived: the whole driver's gaps count, as if its cut-off pieces were driven
+    waived: dict[str, float] = {}
+    if e_vali < 1.0:
+        on_surface, normal = d2 <= tol, ang <= st.normal_tolerance_deg
+        gap_driven = (gaps_driven >= st.min_gap_mm) & (gaps_driven <= gmax)
+        gap_any = (gaps >= st.min_gap_mm) & (gaps <= gmax)
+        variants = {
+            "crest_on_surface": normal & gap_driven,
+            "crest_normal": on_surface & gap_driven,
+            "driver_at_clearance": on_surface & normal,
+            "on_the_driven_body": on_surface & normal & gap_any,
+        }
+        for name, mask in variants.items():
+            waived[name] = float(np.mean(closure(mask) < -st.closure_epsilon))
     rep.results["printed_closure"] = {
         "E_valiTime": e_vali,
         "E_maxDist": float(dist.max()),
         "per_pair_fraction": [float(printed[k * n : (k + 1) * n].mean()) for k in range(k_pairs)],
         "epsilon": st.closure_epsilon,
         "driver_bodies": max(1, len(bodies)),
+        # E_valiTime with one condition waived (only when closure fails)
+        "E_valiTime_if_waived": waived,
     }
     if e_vali < 1.0:
         j = int(np.argmax(dist))
+        better = sorted(((v, k) for k, v in waived.items() if v > e_vali + 1e-9), reverse=True)
+        why = "; " + ", ".join(f"{v:.3f} without {_WAIVED[k]}" for v, k in better) if better else ""
         rep.fail(
             "printed_closure",
             "driver",
@@ -1004,7 +1037,8 @@ def _run_checks(
             None,
             f"the contacts the printed parts have (crest on the follower, the driven "
             f"driver's surface at the clearance) keep the follower in form closure over "
-            f"only {e_vali:.3f} of the period (E_maxDist {float(dist.max()):.3f}, worst here)",
+            f"only {e_vali:.3f} of the period (E_maxDist {float(dist.max()):.3f}, worst here)"
+            + why,
         )
     rep.timings["gap_s"] = time.perf_counter() - t0
 
