@@ -467,7 +467,7 @@ def test_contacts_off_the_driven_body_do_not_count_for_printed_closure(built, tm
     # the check says how much closure the cut-off body costs
     p0 = rep0["results"]["printed_closure"]["E_valiTime"]
     assert pc["E_valiTime_if_waived"]["on_the_driven_body"] == p0 > 0.0
-    assert f"{p0:.3f} without the cut-off pieces" in fail[0]["message"]
+    assert f"{p0:.3f} if the cut-off driver pieces were driven" in fail[0]["message"]
     g0, g = rep0["results"]["contact_gap"], rep["results"]["contact_gap"]
     assert g["fraction_ok"] == g0["fraction_ok"] and g["min_mm"] == g0["min_mm"]
 

@@ -220,10 +220,10 @@ def _contact_gaps(mdrv: m3.Manifold, c1: np.ndarray, n1: np.ndarray) -> np.ndarr
 
 # how the printed-closure message names a waived condition
 _WAIVED = {
-    "crest_on_surface": "the crest-on-surface test",
-    "crest_normal": "the crest-normal test",
-    "driver_at_clearance": "the driver-gap test",
-    "on_the_driven_body": "the cut-off pieces (if they were driven)",
+    "crest_on_surface": "without the crest-on-surface test",
+    "crest_normal": "without the crest-normal test",
+    "driver_at_clearance": "without the driver-gap test",
+    "on_the_driven_body": "if the cut-off driver pieces were driven",
 }
 
 
@@ -1029,7 +1029,7 @@ def _run_checks(
     if e_vali < 1.0:
         j = int(np.argmax(dist))
         better = sorted(((v, k) for k, v in waived.items() if v > e_vali + 1e-9), reverse=True)
-        why = "; " + ", ".join(f"{v:.3f} without {_WAIVED[k]}" for v, k in better) if better else ""
+        why = "; " + ", ".join(f"{v:.3f} {_WAIVED[k]}" for v, k in better) if better else ""
         rep.fail(
             "printed_closure",
             "driver",
