@@ -988,12 +988,9 @@ def _run_checks(
     if len(bodies) > 1:
         mdriven = manifold_of(bodies[driven_body(bodies, flange)])
         gaps_driven = _contact_gaps(mdriven, c1, n1)
-    printed = (
-        (d2 <= tol)
-        & (ang <= st.normal_tolerance_deg)
-        & (gaps_driven >= st.min_gap_mm)
-        & (gaps_driven <= gmax)
-    )
+    on_surface, normal = d2 <= tol, ang <= st.normal_tolerance_deg
+    gap_driven = (gaps_driven >= st.min_gap_mm) & (gaps_driven <= gmax)
+    printed = on_surface & normal & gap_driven
     gn = np.stack([projected_normals(mech["class"], p.p, p.n) for p in pairs], axis=1)
 
     def closure(mask: np.ndarray) -> np.ndarray:
@@ -1006,8 +1003,6 @@ def _run_checks(
     # waived: the whole driver's gaps count, as if its cut-off pieces were driven
     waived: dict[str, float] = {}
     if e_vali < 1.0:
-        on_surface, normal = d2 <= tol, ang <= st.normal_tolerance_deg
-        gap_driven = (gaps_driven >= st.min_gap_mm) & (gaps_driven <= gmax)
         gap_any = (gaps >= st.min_gap_mm) & (gaps <= gmax)
         variants = {
             "crest_on_surface": normal & gap_driven,
