@@ -73,6 +73,10 @@ class CandidateSettings:
     # pivot), mm (0: none): the printed pin, rod or ball and the connector down the
     # axis stand there, and a c2 inside them is not on the printed follower
     radius_min_mm: float = 0.0
+    # largest distance of a contact from the driver axis (the radius of c1), mm (0: none):
+    # a driver inside a circle that misses the follower's joint leaves the joint's support
+    # a way in (3R: the ball post reaches the pivot through the driver's sweep)
+    c1_radius_max_mm: float = 0.0
 
 
 @dataclass
@@ -133,6 +137,7 @@ class PairProblem:
             s.axial_min + 0.02,
             1.02 * s.arm_min_mm,  # the solver's margin, as for γ0
             1.02 * s.radius_min_mm,
+            s.c1_radius_max_mm / 1.02,
         )
         f = w.smooth * e.smooth + w.tangent * e.tangent + w.normal * e.normal + w.planar * e.planar
         if self.avoid:
@@ -441,6 +446,8 @@ def screened_seed(
             settings.solver_gamma(cls),
             settings.unit_mm,
             settings.axial_min,
+            # a seed's contacts far off the driver's circle are the hardest to pull in
+            c1_radius_max_mm=settings.c1_radius_max_mm,
         )
         len_pen = max(settings.length_min - float(e.length[0]), 0.0) + max(
             float(e.length[0]) - settings.length_max, 0.0
@@ -547,6 +554,7 @@ def assess(
         settings.axial_min,
         settings.arm_min_mm,
         settings.radius_min_mm,
+        settings.c1_radius_max_mm,
     )
     # Relative-velocity constraint is reported separately; feasibility uses the rest
     # plus the acceptance bound of the product (0.05).

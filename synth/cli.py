@@ -93,6 +93,15 @@ def _dx_values(spec: str | None, unit_mm: float) -> tuple[float, ...] | None:
     "3R: its pivot), mm: keeps the curves off the printed pin, rod or ball",
 )
 @click.option(
+    "--c1-radius-max-mm",
+    default=0.0,
+    show_default=True,
+    type=float,
+    help="largest distance of every contact from the driver axis (the radius of c1), mm "
+    "(0: none); below d_x it keeps the driver's sweep off the follower's joint, so the "
+    "support reaches it (3R: the ball post)",
+)
+@click.option(
     "--gamma0-deg",
     default=None,
     type=float,
@@ -135,6 +144,7 @@ def synth_command(
     carve_aware: bool,
     arm_min_mm: float,
     radius_min_mm: float,
+    c1_radius_max_mm: float,
     gamma0_deg: float | None,
     loop_length: str | None,
     max_crest_buried: float | None,
@@ -174,6 +184,12 @@ def synth_command(
     if radius_min_mm:
         settings = replace(
             settings, candidate=replace(settings.candidate, radius_min_mm=radius_min_mm)
+        )
+    if c1_radius_max_mm < 0:
+        raise InputError("--c1-radius-max-mm", None, "must not be negative")
+    if c1_radius_max_mm:
+        settings = replace(
+            settings, candidate=replace(settings.candidate, c1_radius_max_mm=c1_radius_max_mm)
         )
     if gamma0_deg is not None:
         if not 0 < gamma0_deg < 85:

@@ -256,6 +256,7 @@ def energies(
     axial_min: float,
     arm_min_mm: float = 0.0,
     radius_min_mm: float = 0.0,
+    c1_radius_max_mm: float = 0.0,
 ) -> PairEnergies:
     """Energy terms of Eq. 21–23 and 19, normalized by the sample count."""
     n_s = geo.c2.shape[1]
@@ -295,6 +296,18 @@ def energies(
         if radius_min_mm > 0
         else []
     )
+    # the contact's distance from the driver axis (the radius of c1): a driver whose
+    # curves all stay inside a circle that misses the follower's joint sweeps a solid of
+    # revolution that leaves the joint and its support a way in (3R: the pivot's post)
+    c1r_c = (
+        [
+            (np.sqrt(geo.c1[..., 0] ** 2 + geo.c1[..., 1] ** 2) - c1_radius_max_mm / unit_mm)
+            * (unit_mm / c1_radius_max_mm)
+        ]
+        if c1_radius_max_mm > 0
+        else []
+    )
+    rad_c = rad_c + c1r_c
     if cls == "3R":
         cc = (np.sum(n * p, axis=-1) / pn) ** 2 - sg**2  # Eq. 30
         if rad_c:

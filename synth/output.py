@@ -156,6 +156,7 @@ def mechanism_dict(
         }
     data["metrics"]["arm_min_mm"] = settings.candidate.arm_min_mm
     data["metrics"]["radius_min_mm"] = settings.candidate.radius_min_mm
+    data["metrics"]["c1_radius_max_mm"] = settings.candidate.c1_radius_max_mm
     data["metrics"]["gamma0_deg"] = math.degrees(settings.candidate.gamma0)
     data["metrics"]["loop_length_units"] = [
         settings.candidate.length_min,

@@ -899,3 +899,25 @@ def test_grown_polyline_pieces_hold_the_pieces_grown_by_the_clearance() -> None:
         assert out.max() <= c / sphere_inradius(12) + 1e-9
         assert len(g) == len(p) < len(dilate(p, c))
         assert ConvexHull(g).volume < ConvexHull(dilate(p, c)).volume
+
+
+def test_3r_spokes_rule_is_the_c1_circle_that_misses_the_post() -> None:
+    # `mpcmech geometry` builds a 3R driver on spokes (no cup round the pivot) only when
+    # every c1 and half a band's width stay inside the circle the ball's post keeps clear
+    # of: d_x - pin radius - clearance (35 - 2 - 0.2 = 32.8 mm here, band half-width 3.8)
+    from synth.geometry.parts import GeometryParams, bands_clear_of_post
+    from synth.mechanism_io import PairSamples
+
+    prm = GeometryParams()
+    t = np.arange(360) / 360
+
+    def ring(r: float) -> PairSamples:
+        a = 2 * np.pi * t
+        c = np.stack([r * np.cos(a), r * np.sin(a), 0 * a], axis=1)
+        z = np.zeros_like(c)
+        return PairSamples(t, c, z, z, c, z, z, c, z, (0.0, 1.0))
+
+    assert bands_clear_of_post([ring(20.0), ring(28.9)], prm, 35.0)
+    assert not bands_clear_of_post([ring(20.0), ring(29.1)], prm, 35.0)
+    # the default figure_eight_3r's curves go round the pivot (c1 up to 60 mm at d_x 25)
+    assert not bands_clear_of_post([ring(60.0)], prm, 25.0)

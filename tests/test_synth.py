@@ -140,6 +140,7 @@ def test_no_mechanism_exits_3_and_writes_the_best_one(tmp_path: Path) -> None:
         (["--k-max", "1"], "--k-max: must be at least N+1 = 2"),
         (["--k-min", "5", "--k-max", "3"], "--k-min: 5 is larger than --k-max 3"),
         (["--max-crest-buried", "0.1"], "--max-crest-buried: needs --carve-aware"),
+        (["--c1-radius-max-mm", "-1"], "--c1-radius-max-mm: must not be negative"),
         (
             ["--carve-aware", "--max-crest-buried", "1.5"],
             "--max-crest-buried: must be a fraction in [0, 1]",
@@ -166,3 +167,31 @@ def test_a_contact_inside_the_friction_cone_is_warned_about(tmp_path: Path) -> N
     assert max(lock["inside_friction_cone_fraction"]) > 0.0
     assert min(lock["push_angle_deg"]["min"]) < lock["friction_angle_deg"]
     assert "pushes inside the friction cone (16.7° at μ 0.3)" in res.stderr
+
+
+def test_c1_radius_bound_is_the_distance_from_the_driver_axis() -> None:
+    # The bound's constraint columns are (|c1_xy| - R) / R at every sample, on the real
+    # kinematics of the 3R example (d_x = 35 mm) and a seed curve of its search: the
+    # columns the solver sees are the driver-frame radii the geometry will carve.
+    import math
+
+    from synth.candidates import CandidateSettings, seed_curve
+    from synth.conjugate import N_CTRL_THETA, PairKinematics, PairSpec, energies
+
+    motion = load_motion(EXAMPLES / "figure_eight_3r.yaml")
+    kin = PairKinematics(motion.sample(np.arange(120) / 120), 7.0, 120, 5.0)
+    st = CandidateSettings()
+    rng = np.random.default_rng(3)
+    cp, axis = seed_curve(rng, kin, "3R", (-0.225, 0.225), st, "wpath")
+    spec = PairSpec(band=(-0.225, 0.225), axis=tuple(axis))
+    x = np.concatenate([cp.reshape(-1), np.zeros(N_CTRL_THETA)])  # c1 does not need θ
+    geo = kin.geometry(x, spec)
+    plain = energies(geo, spec, "3R", math.radians(10), 5.0, 0.1)
+    bound = energies(geo, spec, "3R", math.radians(10), 5.0, 0.1, c1_radius_max_mm=20.0)
+    extra = bound.closure_c[0, plain.closure_c.shape[1] :]
+    r_mm = 5.0 * np.hypot(geo.c1[0, :, 0], geo.c1[0, :, 1])
+    assert extra.shape == (120,)
+    assert np.allclose(extra, (r_mm - 20.0) / 20.0)
+    # and it is the distance of the world contact from the axis through (d_x, 0)
+    p_mm = 5.0 * geo.p[0]
+    assert np.allclose(r_mm, np.hypot(p_mm[:, 0] - 35.0, p_mm[:, 1]))

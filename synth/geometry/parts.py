@@ -1008,6 +1008,17 @@ def plan_cup(
     return Cup(r_in, r_in + prm.cup_wall_mm, z_bottom, z_max + 1.0, prm.cup_web_mm)
 
 
+def bands_clear_of_post(pairs: list[PairSamples], prm: GeometryParams, d_x: float) -> bool:
+    """3R: do the driver's curves c1 all stay inside the circle about the driver axis that
+    a post of `joint_pin_d_mm` (plus the clearance) standing at the pivot, d_x from the
+    axis, keeps clear of, with half a band's width to spare? Then the hub, spokes and
+    bands sweep a solid of revolution that leaves the post its way to the ball
+    (`mpcmech synth --c1-radius-max-mm`; the band's depth runs from c1 into the driver,
+    so its width is what reaches out)."""
+    reach = max(float(np.linalg.norm(ps.c1[:, :2], axis=1).max()) for ps in pairs)
+    return reach + prm.band_width_mm / 2 < d_x - prm.joint_pin_d_mm / 2 - prm.clearance_mm
+
+
 def arm_points(ps: PairSamples, i: int, cup: Cup, prm: GeometryParams) -> np.ndarray:
     """One arm from the cup's wall to band k at sample i (10 points, one convex piece, in
     `spoke_points`' order): a `spoke_width_mm`-wide end in the middle of the wall joined
@@ -1794,6 +1805,10 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     # driver: bands along c1, spokes to the hub, hub + horn flange; then carved
     t1 = time.perf_counter()
     cup = None if prm.driver_connection == "spokes" else plan_cup(mech, pairs, plan.carve, prm)
+    if cls == "3R" and prm.driver_connection == "auto" and bands_clear_of_post(pairs, prm, d_x):
+        # the cup's wall goes round the whole follower, pivot and all: no post reaches the
+        # ball through its sweep. Bands that stay off the post's circle need no cup.
+        cup = None
     # the swept follower, for the link choice and the re-attachment
     swept = SweptBody(mech, plan.carve, SWEPT_POSES)
     links, link_report = choose_links(mech, pairs, plan.carve, prm, cup, swept=swept)
