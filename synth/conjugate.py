@@ -301,12 +301,13 @@ def energies(
     # revolution that leaves the joint and its support a way in (3R: the pivot's post)
     c1r_c = (
         [
-            (np.sqrt(geo.c1[..., 0] ** 2 + geo.c1[..., 1] ** 2) - c1_radius_max_mm / unit_mm)
+            (np.hypot(geo.c1[..., 0], geo.c1[..., 1]) - c1_radius_max_mm / unit_mm)
             * (unit_mm / c1_radius_max_mm)
         ]
         if c1_radius_max_mm > 0
         else []
     )
+    # the distance bounds hold for every class, after its own closure constraint
     rad_c = rad_c + c1r_c
     if cls == "3R":
         cc = (np.sum(n * p, axis=-1) / pn) ** 2 - sg**2  # Eq. 30

@@ -1804,11 +1804,12 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
 
     # driver: bands along c1, spokes to the hub, hub + horn flange; then carved
     t1 = time.perf_counter()
-    cup = None if prm.driver_connection == "spokes" else plan_cup(mech, pairs, plan.carve, prm)
-    if cls == "3R" and prm.driver_connection == "auto" and bands_clear_of_post(pairs, prm, d_x):
-        # the cup's wall goes round the whole follower, pivot and all: no post reaches the
-        # ball through its sweep. Bands that stay off the post's circle need no cup.
-        cup = None
+    # a cup's wall goes round the whole follower, pivot and all: no post reaches a 3R's
+    # ball through its sweep, so 3R bands that stay off the post's circle get no cup
+    no_cup = prm.driver_connection == "spokes" or (
+        cls == "3R" and prm.driver_connection == "auto" and bands_clear_of_post(pairs, prm, d_x)
+    )
+    cup = None if no_cup else plan_cup(mech, pairs, plan.carve, prm)
     # the swept follower, for the link choice and the re-attachment
     swept = SweptBody(mech, plan.carve, SWEPT_POSES)
     links, link_report = choose_links(mech, pairs, plan.carve, prm, cup, swept=swept)
