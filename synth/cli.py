@@ -124,6 +124,13 @@ def _dx_values(spec: str | None, unit_mm: float) -> tuple[float, ...] | None:
     "fraction of its crest samples (0: none; the geometry check wants every c2 on the "
     "printed follower); default 1 (keep all, the buried contacts count lost)",
 )
+@click.option(
+    "--polish-play",
+    is_flag=True,
+    help="--carve-aware, 1R/1R1T: once a combination keeps carved closure, re-choose its "
+    "pairs for the least play at the 0.2 mm clearance (relative to 1° and, 1R1T, 0.5 mm), "
+    "never leaving closure (README, 'Play at the clearance')",
+)
 @click.option("--quiet", is_flag=True, help="no progress output")
 @click.option(
     "--progress", "force_progress", is_flag=True, help="progress even when not a terminal"
@@ -148,6 +155,7 @@ def synth_command(
     gamma0_deg: float | None,
     loop_length: str | None,
     max_crest_buried: float | None,
+    polish_play: bool,
     quiet: bool,
     force_progress: bool,
     as_json: bool,
@@ -213,6 +221,12 @@ def synth_command(
         if not carve_aware:
             raise InputError("--max-crest-buried", None, "needs --carve-aware")
         settings = replace(settings, max_crest_buried=max_crest_buried)
+    if polish_play:
+        if not carve_aware:
+            raise InputError("--polish-play", None, "needs --carve-aware")
+        if motion.cls not in ("1R", "1R1T"):
+            raise InputError("--polish-play", None, f"1R and 1R1T only, not {motion.cls}")
+        settings = replace(settings, polish_play=True)
     for name, k in (("--k-min", k_min), ("--k-max", k_max)):
         if k is not None and k < motion.dof + 1:
             raise InputError(

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial import HalfspaceIntersection
 
+from synth.closure import hull_signed_distance
 from synth.mechanism_io import pair_samples
 
 
@@ -57,19 +58,67 @@ def play_at(cls: str, a: np.ndarray, c: float) -> tuple[float, float]:
     engaged normals a (K, D); inf where P is unbounded (no form closure)."""
     if len(a) == 0:
         return np.inf, np.inf
-    if cls == "1R":
-        s = a[:, 0]
-        if not ((s > 0).any() and (s < 0).any()):
-            return np.inf, 0.0
-        hi = float(np.min(c / -s[s < 0]))  # −s θ ≤ c with s < 0: θ ≤ c / −s
-        lo = float(np.max(-c / s[s > 0]))
-        return max(hi, -lo), 0.0
+    if cls in ("1R", "1R1T"):
+        rot, tra = play_of_alive(cls, a, np.ones(len(a), bool), c)
+        return float(rot), float(tra)
+    # 3R: bounded only if the normals positively span R³, i.e. the origin lies inside
+    # their hull (qhull alone returns finite vertices of some unbounded sets)
+    unit = a / np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-12)
+    if len(a) < 4 or float(hull_signed_distance(unit[None])[0]) >= 0.0:
+        return np.inf, np.inf
     v = _vertices(a, c)
     if v is None:
         return np.inf, np.inf
-    if cls == "1R1T":
-        return float(np.abs(v[:, 1]).max()), float(np.abs(v[:, 0]).max())
     return float(np.linalg.norm(v, axis=1).max()), 0.0
+
+
+def play_of_alive(
+    cls: str, a: np.ndarray, alive: np.ndarray, c: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """`play_at` for many samples at once: (rotation rad, translation mm) per sample.
+
+    a (..., K, D) joint normals (`joint_normals`), alive (..., K) which contacts count;
+    inf where the live ones leave P unbounded. 1R and 1R1T only (the search's polish runs
+    it on every combination it tries; the 3R's 3-D polytope stays with `play_at`).
+    """
+    if cls == "1R":
+        s = a[..., 0]
+        pos = np.where(alive & (s > 0), s, 0.0).max(axis=-1)
+        neg = np.where(alive & (s < 0), -s, 0.0).max(axis=-1)
+        arm = np.minimum(pos, neg)
+        with np.errstate(divide="ignore"):
+            rot = np.where(arm > 0, c / np.where(arm > 0, arm, 1.0), np.inf)
+        return rot, np.zeros_like(rot)
+    if cls != "1R1T":
+        raise ValueError(f"play_of_alive: class {cls!r} (1R, 1R1T only)")
+    k = a.shape[-2]
+    # bounded ⇔ the live normals positively span the plane: at least 3, and no angular
+    # gap of π or more between neighbours (around the circle)
+    ang = np.where(alive, np.arctan2(a[..., 1], a[..., 0]), np.inf)
+    ang = np.sort(ang, axis=-1)
+    m = alive.sum(axis=-1)
+    fin = np.isfinite(ang)
+    nxt = np.concatenate([ang[..., 1:], ang[..., :1] + 2 * np.pi], axis=-1)
+    # the wrap gap: from the last live one to the first + 2π
+    last = np.take_along_axis(ang, np.maximum(m - 1, 0)[..., None], axis=-1)[..., 0]
+    wrap = ang[..., 0] + 2 * np.pi - last
+    with np.errstate(invalid="ignore"):  # inf − inf where a contact is not live
+        inner = np.where(fin & np.isfinite(nxt), nxt - ang, -np.inf).max(axis=-1)
+    bounded = (m >= 3) & (np.maximum(inner, wrap) < np.pi)
+    # vertices: the lines a_i·ξ = −c and a_j·ξ = −c of every pair, kept where every live
+    # half-plane −a_k·ξ ≤ c holds
+    i, j = np.triu_indices(k, 1)
+    ai, aj = a[..., i, :], a[..., j, :]  # (..., P, 2)
+    det = ai[..., 0] * aj[..., 1] - ai[..., 1] * aj[..., 0]
+    ok = alive[..., i] & alive[..., j] & (np.abs(det) > 1e-12)
+    dsafe = np.where(ok, det, 1.0)
+    x0 = c * (ai[..., 1] - aj[..., 1]) / dsafe
+    x1 = c * (aj[..., 0] - ai[..., 0]) / dsafe
+    lhs = -(a[..., None, :, 0] * x0[..., None] + a[..., None, :, 1] * x1[..., None])
+    ok &= np.all(~alive[..., None, :] | (lhs <= c * (1 + 1e-9) + 1e-12), axis=-1)
+    rot = np.where(ok, np.abs(x1), 0.0).max(axis=-1, initial=0.0)
+    tra = np.where(ok, np.abs(x0), 0.0).max(axis=-1, initial=0.0)
+    return np.where(bounded, rot, np.inf), np.where(bounded, tra, np.inf)
 
 
 def play_per_sample(

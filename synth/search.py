@@ -45,6 +45,7 @@ from synth.closure import EPSILON, closure_metrics, hull_signed_distance, projec
 from synth.conjugate import PairKinematics
 from synth.mechanism_io import PairSamples, driver_poses_about, samples_of
 from synth.motion import Motion
+from synth.play import joint_normals, play_of_alive
 from synth.undercut import (
     CLEARANCE_MM,
     RIDGE_ACROSS_MM,
@@ -100,6 +101,11 @@ class SearchSettings:
     # contacts lost either way). Measured 2026-12-22 on rocker_slide at 10 mm/unit: of 16
     # feasible candidates with loops of π/2-π units 0-40 % buried, of π-2π 0-19 %.
     max_crest_buried: float = 1.0
+    # carve-aware 1R/1R1T: once a combination is in carved closure, re-choose band by band
+    # for the least play at the clearance (`play_refine`), relative to the physics check's
+    # targets (1°; 1R1T also 0.5 mm). Off by default: it changes which pairs are chosen.
+    polish_play: bool = False
+    play_targets: tuple[float, float] = (math.radians(1.0), 0.5)  # rad, mm
 
 
 def carve_aware_settings(settings: SearchSettings) -> SearchSettings:
@@ -576,6 +582,19 @@ class _CrossCarve:
             self.cache[key] = out
         return out
 
+    def alive(self, combo: np.ndarray, a_pools: list[np.ndarray]) -> np.ndarray:
+        """(n_j, K): the contacts of `combo` that its own band (a_pools, all N samples)
+        and every other band's ridge and plate leave, at the scoring samples."""
+        k = len(combo)
+        cols = []
+        for kk in range(k):
+            a = a_pools[kk][combo[kk]][self.idx].copy()
+            for k2 in range(k):
+                if k2 != kk:
+                    a &= self.mask(kk, int(combo[kk]), k2, int(combo[k2]))
+            cols.append(a)
+        return np.stack(cols, axis=1)
+
 
 def carve_refine(
     combo: np.ndarray,
@@ -597,19 +616,9 @@ def carve_refine(
     k = len(g_pools)
     sizes = [len(g) for g in g_pools]
 
-    def alive_of(c: np.ndarray) -> np.ndarray:  # (n_j, K)
-        cols = []
-        for kk in range(k):
-            a = a_pools[kk][c[kk]][idx].copy()
-            for k2 in range(k):
-                if k2 != kk:
-                    a &= cross.mask(kk, int(c[kk]), k2, int(c[k2]))
-            cols.append(a)
-        return np.stack(cols, axis=1)
-
     def scores(cs: np.ndarray) -> np.ndarray:  # combos (C, K) → (C,)
         g = np.stack([g_pools[kk][cs[:, kk]][:, idx] for kk in range(k)], axis=2)
-        alive = np.stack([alive_of(c) for c in cs])  # (C, n_j, K)
+        alive = np.stack([cross.alive(c, a_pools) for c in cs])  # (C, n_j, K)
         return _score(closure_of_alive(g, alive), eps)
 
     def descend(cur: np.ndarray) -> tuple[np.ndarray, float]:
@@ -628,6 +637,47 @@ def carve_refine(
         if t_s < cur_s - 1e-9:
             cur, cur_s = t, t_s
     return cur, cur_s
+
+
+def play_refine(
+    cls: str,
+    combo: np.ndarray,
+    g_pools: list[np.ndarray],
+    a_pools: list[np.ndarray],
+    j_pools: list[np.ndarray],
+    cross: _CrossCarve,
+    eps: float,
+    clearance_mm: float,
+    targets: tuple[float, float],
+    max_sweeps: int = 4,
+) -> tuple[np.ndarray, float, float]:
+    """Coordinate descent, from a combination in carved closure, on its play at the
+    clearance (synth/play.py) with the contacts the carve leaves: the largest over the
+    scoring samples of max(rotation / targets[0], translation / targets[1]), plus 1 % of
+    its mean (so that ties still move towards less play). A trial out of carved closure
+    scores inf, so the descent never leaves closure (at the scoring samples; the caller
+    measures the result at all N). j_pools[k]: (M_k, N, D) the candidates' joint normals
+    (`joint_normals`). Returns (combo, its play before, its play after), both as that
+    normalized worst value."""
+    idx = cross.idx
+    k = len(g_pools)
+    sizes = [len(g) for g in g_pools]
+    rot_t, tra_t = targets
+
+    def scores(cs: np.ndarray) -> np.ndarray:
+        g = np.stack([g_pools[kk][cs[:, kk]][:, idx] for kk in range(k)], axis=2)
+        a = np.stack([j_pools[kk][cs[:, kk]][:, idx] for kk in range(k)], axis=2)
+        alive = np.stack([cross.alive(c, a_pools) for c in cs])  # (C, n_j, K)
+        closed = closure_of_alive(g, alive).max(axis=1) < -eps
+        rot, tra = play_of_alive(cls, a, alive, clearance_mm)
+        rel = np.maximum(rot / rot_t, tra / tra_t)  # (C, n_j)
+        with np.errstate(invalid="ignore"):
+            sc = rel.max(axis=1) + 0.01 * rel.mean(axis=1)
+        return np.where(closed & np.isfinite(sc), sc, np.inf)
+
+    start = float(scores(combo[None])[0])
+    best, best_s = coordinate_descent(combo.copy(), start, sizes, scores, max_sweeps)
+    return best, start, best_s
 
 
 def synthesize(
@@ -739,9 +789,14 @@ def synthesize(
 
                 chosen, dist, vt, md, carved, rank = measure(combo)
                 refined = False
-                if carved is not None and k > 1 and rank < (1.0, settings.epsilon):
-                    # other bands' ridges: re-choose band by band with cross-band losses
-                    cross = _CrossCarve(
+                cross: _CrossCarve | None = None
+
+                def make_cross(
+                    kin: PairKinematics = kin,
+                    g_df: np.ndarray = g_df,
+                    cand_pools: list[list[Candidate]] = cand_pools,
+                ) -> _CrossCarve:
+                    return _CrossCarve(
                         [[_samples(kin, c, settings.unit_mm) for c in p] for p in cand_pools],
                         g_df,
                         np.linspace(
@@ -749,6 +804,10 @@ def synthesize(
                         ).astype(int),
                         ring=ring_web(cls),
                     )
+
+                if carved is not None and k > 1 and rank < (1.0, settings.epsilon):
+                    # other bands' ridges: re-choose band by band with cross-band losses
+                    cross = make_cross()
                     combo2, _ = carve_refine(combo, g_pools, a_pools, cross, settings.epsilon, rng)
                     if not np.array_equal(combo2, combo):
                         m2 = measure(combo2)
@@ -757,6 +816,50 @@ def synthesize(
                             combo, refined = combo2, True
                 ndt = max(c.max_abs_n_dot_t1 for c in chosen)
                 ok = vt == 1.0 and md <= -settings.epsilon
+                play_polish = None
+                if (
+                    settings.polish_play
+                    and carved is not None
+                    and cls in ("1R", "1R1T")
+                    and ok
+                    and rank >= (1.0, settings.epsilon)
+                ):
+                    cross = cross or make_cross()
+                    j_pools = [
+                        np.stack([joint_normals(cls, ps.p, ps.n) for ps in band])
+                        for band in cross.samples
+                    ]
+                    combo3, before, after = play_refine(
+                        cls,
+                        combo,
+                        g_pools,
+                        a_pools,
+                        j_pools,
+                        cross,
+                        settings.epsilon,
+                        CLEARANCE_MM,
+                        settings.play_targets,
+                    )
+                    kept = False
+                    if not np.array_equal(combo3, combo):
+                        m3 = measure(combo3)
+                        m3_ok = m3[2] == 1.0 and m3[3] <= -settings.epsilon
+                        if m3_ok and m3[5] >= (1.0, settings.epsilon):
+                            chosen, dist, vt, md, carved, rank = m3
+                            combo, kept = combo3, True
+                            ndt = max(c.max_abs_n_dot_t1 for c in chosen)
+                    play_polish = {"before": before, "after": after, "kept": kept}
+                    progress(
+                        f"K={k} d_x={d_x * settings.unit_mm:.1f} mm: play polish, worst play "
+                        f"/ target {before:.2f} → {after:.2f} at the scoring samples"
+                        + (
+                            ""
+                            if kept
+                            else " (no other combination)"
+                            if np.array_equal(combo3, combo)
+                            else " (not kept: out of closure at all samples)"
+                        )
+                    )
                 entry = {
                     "K": k,
                     "d_x_mm": d_x * settings.unit_mm,
@@ -770,6 +873,8 @@ def synthesize(
                     entry.update(
                         {"carved_E_valiTime": cvt, "carved_E_maxDist": cmd, "refined": refined}
                     )
+                if play_polish is not None:
+                    entry["play_polish"] = play_polish
                 log.append(entry)
                 progress(
                     f"K={k} d_x={d_x * settings.unit_mm:.1f} mm: "

@@ -6,9 +6,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from scipy.optimize import linprog
 
-from synth.play import joint_normals, play_at
+from synth.play import joint_normals, play_at, play_of_alive
 
 
 def test_1r_two_opposed_contacts_play_is_clearance_over_arm() -> None:
@@ -52,6 +53,46 @@ def test_1r1t_play_matches_a_linear_programme() -> None:
     assert compared >= 10  # the draws that span the plane were compared, not skipped
 
 
+def test_vectorized_play_matches_the_linear_programme_with_lost_contacts() -> None:
+    # play_of_alive (the search's polish runs it on every combination it tries) against
+    # an LP per sample, with random contacts lost; a set that does not positively span
+    # the plane is unbounded (inf), which the LP confirms
+    rng = np.random.default_rng(5)
+    c = 0.2
+    a = np.stack([rng.normal(size=(200, 6)), 10 * rng.normal(size=(200, 6))], axis=-1)
+    alive = rng.random((200, 6)) < 0.7
+    rot, slide = play_of_alive("1R1T", a, alive, c)
+    bounded = 0
+    for i in range(200):
+        live = a[i][alive[i]]
+        best, ok = [], True
+        for u in ([0, 1], [0, -1], [1, 0], [-1, 0]):
+            res = linprog(
+                -np.array(u, float),
+                A_ub=-live if len(live) else None,
+                b_ub=np.full(len(live), c) if len(live) else None,
+                bounds=[(-1e4, 1e4)] * 2,
+            )
+            best.append(-res.fun)
+            ok &= -res.fun < 1e3  # the box, not a contact, stopped it: unbounded
+        if ok:
+            bounded += 1
+            assert math.isclose(rot[i], max(best[:2]), rel_tol=1e-6, abs_tol=1e-9)
+            assert math.isclose(slide[i], max(best[2:]), rel_tol=1e-6, abs_tol=1e-9)
+            assert (rot[i], slide[i]) == pytest.approx(play_at("1R1T", live, c))
+        else:
+            assert rot[i] == math.inf and slide[i] == math.inf
+            assert play_at("1R1T", live, c)[0] == math.inf
+    assert 20 <= bounded <= 180  # both kinds were drawn
+    # 1R: c / the smaller of the largest arm each way
+    s = rng.normal(size=(50, 4)) * 5
+    live = rng.random((50, 4)) < 0.8
+    rot1, _ = play_of_alive("1R", s[..., None], live, c)
+    for i in range(50):
+        want = play_at("1R", s[i][live[i]][:, None], c)[0]
+        assert rot1[i] == pytest.approx(want)
+
+
 def test_arm_bound_in_synthesis_bounds_the_play(tmp_path) -> None:
     # a real synthesis with a least torque arm of 3 mm: every contact's arm holds it,
     # and the play at 0.2 mm with all contacts is at most 0.2 / 3 rad (3.8°); without
@@ -81,8 +122,6 @@ def test_arm_bound_in_synthesis_bounds_the_play(tmp_path) -> None:
 def test_synth_rejects_bad_arm_and_loop_length_with_one_line(tmp_path, capsys) -> None:
     from pathlib import Path
 
-    import pytest
-
     from mpcmech.cli import main
 
     motion = str(Path(__file__).resolve().parents[1] / "examples" / "fig11_nonuniform_1r.yaml")
@@ -93,6 +132,7 @@ def test_synth_rejects_bad_arm_and_loop_length_with_one_line(tmp_path, capsys) -
         (["--gamma0-deg", "90"], "--gamma0-deg"),
         (["--loop-length", "3,2"], "--loop-length"),
         (["--loop-length", "pi"], "--loop-length"),
+        (["--polish-play"], "--polish-play"),  # needs --carve-aware
     ):
         with pytest.raises(SystemExit) as exc:
             main(["synth", motion, "-o", str(tmp_path / "x"), *args])
@@ -100,3 +140,71 @@ def test_synth_rejects_bad_arm_and_loop_length_with_one_line(tmp_path, capsys) -
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and field in err[0]
         assert not (tmp_path / "x" / "mechanism.json").exists()
+
+
+def test_play_polish_lowers_the_play_and_never_leaves_closure() -> None:
+    # play_refine on pools of random 1R1T contacts (4 bands × 5 candidates, 40 samples,
+    # some contacts lost): its result is in closure at every scoring sample, its score is
+    # the worst play / target recomputed per sample with play_at, it is better than the
+    # start, no single-band change of it is better (a coordinate-descent optimum), and
+    # here it is the brute-force optimum over all 625 combinations
+    from itertools import product
+
+    from synth.closure import hull_signed_distance
+    from synth.search import play_refine
+
+    rng = np.random.default_rng(11)
+    k, m, n, c = 4, 5, 40, 0.2
+    targets = (math.radians(1.0), 0.5)
+    j_pools, a_pools = [], []
+    for kk in range(k):
+        # band kk pushes around the direction kk·90° of the (n_z, arm / 10 mm) plane;
+        # each candidate its own length and wobble
+        ang = (
+            kk * np.pi / 2
+            + rng.normal(scale=0.5, size=(m, 1))
+            + 0.4 * np.sin(np.linspace(0, 2 * np.pi, n)[None] * rng.integers(1, 4, (m, 1)))
+        )
+        size = rng.uniform(0.3, 1.0, (m, 1))
+        j_pools.append(np.stack([size * np.cos(ang), 10 * size * np.sin(ang)], -1))
+        a_pools.append(rng.random((m, n)) < 0.97)
+    g_pools = [jp / np.linalg.norm(jp, axis=-1, keepdims=True) for jp in j_pools]
+
+    class OwnBandOnly:  # the cross-band masks of a search; here no other band cuts
+        idx = np.arange(n)
+
+        def alive(self, combo, a_pools):
+            return np.stack([a_pools[kk][combo[kk]] for kk in range(len(combo))], axis=1)
+
+    cross = OwnBandOnly()
+
+    def score(combo) -> float:
+        alive = cross.alive(combo, a_pools)
+        a = np.stack([j_pools[kk][combo[kk]] for kk in range(k)], axis=1)  # (n, K, 2)
+        per = []
+        for i in range(n):
+            live = a[i][alive[i]]
+            unit = live / np.linalg.norm(live, axis=1, keepdims=True)
+            if len(live) == 0 or hull_signed_distance(unit[None])[0] >= -0.02:
+                return math.inf  # out of form closure (ε = 0.02) at this sample
+            rot, tra = play_at("1R1T", live, c)
+            per.append(max(rot / targets[0], tra / targets[1]))
+        per = np.array(per)
+        return float(per.max() + 0.01 * per.mean())
+
+    combos = [np.array(cb) for cb in product(range(m), repeat=k)]
+    scores = np.array([score(cb) for cb in combos])
+    finite = np.isfinite(scores)
+    assert 2 <= finite.sum() < len(combos)  # some combinations are out of closure
+    start = combos[int(np.flatnonzero(finite)[np.argmax(scores[finite])])]  # the worst closed
+    best, before, after = play_refine(
+        "1R1T", start, g_pools, a_pools, j_pools, cross, 0.02, c, targets
+    )
+    assert before == pytest.approx(score(start)) and after == pytest.approx(score(best))
+    assert after < before
+    for kk in range(k):
+        for j in range(m):
+            trial = best.copy()
+            trial[kk] = j
+            assert score(trial) >= after - 1e-9
+    assert after == pytest.approx(scores[finite].min())
