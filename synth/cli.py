@@ -131,6 +131,13 @@ def _dx_values(spec: str | None, unit_mm: float) -> tuple[float, ...] | None:
     "pairs for the least play at the 0.2 mm clearance (relative to 1° and, 1R1T, 0.5 mm), "
     "never leaving closure (README, 'Play at the clearance')",
 )
+@click.option(
+    "--play-samples",
+    default=None,
+    type=int,
+    help="--polish-play: how many of the N samples, evenly spaced, the polish scores "
+    "(default 90; N scores every one)",
+)
 @click.option("--quiet", is_flag=True, help="no progress output")
 @click.option(
     "--progress", "force_progress", is_flag=True, help="progress even when not a terminal"
@@ -156,6 +163,7 @@ def synth_command(
     loop_length: str | None,
     max_crest_buried: float | None,
     polish_play: bool,
+    play_samples: int | None,
     quiet: bool,
     force_progress: bool,
     as_json: bool,
@@ -227,6 +235,12 @@ def synth_command(
         if motion.cls not in ("1R", "1R1T"):
             raise InputError("--polish-play", None, f"1R and 1R1T only, not {motion.cls}")
         settings = replace(settings, polish_play=True)
+    if play_samples is not None:
+        if not polish_play:
+            raise InputError("--play-samples", None, "needs --polish-play")
+        if not 8 <= play_samples <= samples:
+            raise InputError("--play-samples", None, f"must be in [8, {samples}] (--samples)")
+        settings = replace(settings, play_samples=play_samples)
     for name, k in (("--k-min", k_min), ("--k-max", k_max)):
         if k is not None and k < motion.dof + 1:
             raise InputError(

@@ -106,6 +106,10 @@ class SearchSettings:
     # targets (1°; 1R1T also 0.5 mm). Off by default: it changes which pairs are chosen.
     polish_play: bool = False
     play_targets: tuple[float, float] = (math.radians(1.0), 0.5)  # rad, mm
+    # samples the polish scores (evenly spaced of N; at most N): the combination search's
+    # ga_samples miss short peaks of the play (measured on rocker_slide: the worst
+    # translation sample fell between two of 90)
+    play_samples: int = 90
 
 
 def carve_aware_settings(settings: SearchSettings) -> SearchSettings:
@@ -795,13 +799,12 @@ def synthesize(
                     kin: PairKinematics = kin,
                     g_df: np.ndarray = g_df,
                     cand_pools: list[list[Candidate]] = cand_pools,
+                    n_idx: int = settings.ga_samples,
                 ) -> _CrossCarve:
                     return _CrossCarve(
                         [[_samples(kin, c, settings.unit_mm) for c in p] for p in cand_pools],
                         g_df,
-                        np.linspace(
-                            0, settings.samples, settings.ga_samples, endpoint=False
-                        ).astype(int),
+                        np.linspace(0, settings.samples, n_idx, endpoint=False).astype(int),
                         ring=ring_web(cls),
                     )
 
@@ -824,7 +827,10 @@ def synthesize(
                     and ok
                     and rank >= (1.0, settings.epsilon)
                 ):
-                    cross = cross or make_cross()
+                    t_polish = time.monotonic()
+                    n_play = min(settings.play_samples, settings.samples)
+                    if cross is None or len(cross.idx) != n_play:
+                        cross = make_cross(n_idx=n_play)
                     j_pools = [
                         np.stack([joint_normals(cls, ps.p, ps.n) for ps in band])
                         for band in cross.samples
@@ -848,7 +854,13 @@ def synthesize(
                             chosen, dist, vt, md, carved, rank = m3
                             combo, kept = combo3, True
                             ndt = max(c.max_abs_n_dot_t1 for c in chosen)
-                    play_polish = {"before": before, "after": after, "kept": kept}
+                    play_polish = {
+                        "before": before,
+                        "after": after,
+                        "kept": kept,
+                        "samples": n_play,
+                        "seconds": time.monotonic() - t_polish,
+                    }
                     progress(
                         f"K={k} d_x={d_x * settings.unit_mm:.1f} mm: play polish, worst play "
                         f"/ target {before:.2f} → {after:.2f} at the scoring samples"

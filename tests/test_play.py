@@ -133,6 +133,8 @@ def test_synth_rejects_bad_arm_and_loop_length_with_one_line(tmp_path, capsys) -
         (["--loop-length", "3,2"], "--loop-length"),
         (["--loop-length", "pi"], "--loop-length"),
         (["--polish-play"], "--polish-play"),  # needs --carve-aware
+        (["--play-samples", "180"], "--play-samples"),  # needs --polish-play
+        (["--carve-aware", "--polish-play", "--play-samples", "999"], "--play-samples"),
     ):
         with pytest.raises(SystemExit) as exc:
             main(["synth", motion, "-o", str(tmp_path / "x"), *args])
