@@ -799,12 +799,16 @@ def synthesize(
                     kin: PairKinematics = kin,
                     g_df: np.ndarray = g_df,
                     cand_pools: list[list[Candidate]] = cand_pools,
-                    n_idx: int = settings.ga_samples,
+                    idx: np.ndarray | None = None,
                 ) -> _CrossCarve:
                     return _CrossCarve(
                         [[_samples(kin, c, settings.unit_mm) for c in p] for p in cand_pools],
                         g_df,
-                        np.linspace(0, settings.samples, n_idx, endpoint=False).astype(int),
+                        np.linspace(
+                            0, settings.samples, settings.ga_samples, endpoint=False
+                        ).astype(int)
+                        if idx is None
+                        else idx,
                         ring=ring_web(cls),
                     )
 
@@ -829,36 +833,52 @@ def synthesize(
                 ):
                     t_polish = time.monotonic()
                     n_play = min(settings.play_samples, settings.samples)
-                    if cross is None or len(cross.idx) != n_play:
-                        cross = make_cross(n_idx=n_play)
-                    j_pools = [
-                        np.stack([joint_normals(cls, ps.p, ps.n) for ps in band])
-                        for band in cross.samples
-                    ]
-                    combo3, before, after = play_refine(
-                        cls,
-                        combo,
-                        g_pools,
-                        a_pools,
-                        j_pools,
-                        cross,
-                        settings.epsilon,
-                        CLEARANCE_MM,
-                        settings.play_targets,
-                    )
-                    kept = False
-                    if not np.array_equal(combo3, combo):
+                    idx = np.linspace(0, settings.samples, n_play, endpoint=False).astype(int)
+                    before = after = math.nan
+                    kept, moved = False, False
+                    for _ in range(3):
+                        if cross is None or not np.array_equal(cross.idx, idx):
+                            cross = make_cross(idx=idx)
+                        j_pools = [
+                            np.stack([joint_normals(cls, ps.p, ps.n) for ps in band])
+                            for band in cross.samples
+                        ]
+                        combo3, b, after = play_refine(
+                            cls,
+                            combo,
+                            g_pools,
+                            a_pools,
+                            j_pools,
+                            cross,
+                            settings.epsilon,
+                            CLEARANCE_MM,
+                            settings.play_targets,
+                        )
+                        before = b if math.isnan(before) else before
+                        moved = not np.array_equal(combo3, combo)
+                        if not moved:
+                            break
                         m3 = measure(combo3)
                         m3_ok = m3[2] == 1.0 and m3[3] <= -settings.epsilon
                         if m3_ok and m3[5] >= (1.0, settings.epsilon):
                             chosen, dist, vt, md, carved, rank = m3
                             combo, kept = combo3, True
                             ndt = max(c.max_abs_n_dot_t1 for c in chosen)
+                            break
+                        # out of closure between the scoring samples: score those too
+                        # and polish again from the same start
+                        g3 = np.stack([g_pools[kk][combo3[kk]] for kk in range(k)], axis=1)
+                        alive3 = np.asarray(m3[4]["alive"], bool).T  # (N, K)
+                        bad = np.flatnonzero(
+                            (m3[1] >= -settings.epsilon)
+                            | (closure_of_alive(g3, alive3) >= -settings.epsilon)
+                        )
+                        idx = np.union1d(idx, bad)
                     play_polish = {
                         "before": before,
                         "after": after,
                         "kept": kept,
-                        "samples": n_play,
+                        "samples": len(idx),
                         "seconds": time.monotonic() - t_polish,
                     }
                     progress(
@@ -868,7 +888,7 @@ def synthesize(
                             ""
                             if kept
                             else " (no other combination)"
-                            if np.array_equal(combo3, combo)
+                            if not moved
                             else " (not kept: out of closure at all samples)"
                         )
                     )
