@@ -684,6 +684,53 @@ def play_refine(
     return best, start, best_s
 
 
+def polish_play(
+    cls: str,
+    combo: np.ndarray,
+    g_pools: list[np.ndarray],
+    a_pools: list[np.ndarray],
+    j_pools: list[np.ndarray],
+    make_cross: Callable[..., _CrossCarve],
+    cross: _CrossCarve,
+    measure: Callable[[np.ndarray], tuple],
+    settings: SearchSettings,
+    attempts: int = 3,
+) -> tuple[np.ndarray, tuple | None, dict]:
+    """`play_refine` from `combo` at `settings.play_samples` scoring samples; its result is
+    measured at all N (`measure(combo)` → (chosen, dist (N,), E_valiTime, E_maxDist,
+    carved (with "alive" [K][N]), rank)) and kept only if designed and carved closure hold.
+    Where it leaves closure between the scoring samples, those samples are scored too and
+    the polish starts again from `combo` (at most `attempts` times). Returns (the combination,
+    its measure or None if none was kept, the record for the search log)."""
+    eps = settings.epsilon
+    n = settings.samples
+    k = len(combo)
+    idx = np.linspace(0, n, min(settings.play_samples, n), endpoint=False).astype(int)
+    before = after = math.nan
+    moved = False
+    for _ in range(attempts):
+        if not np.array_equal(cross.idx, idx):
+            cross = make_cross(idx=idx)
+        combo3, b, after = play_refine(
+            cls, combo, g_pools, a_pools, j_pools, cross, eps, CLEARANCE_MM, settings.play_targets
+        )
+        before = b if math.isnan(before) else before
+        moved = not np.array_equal(combo3, combo)
+        if not moved:
+            break
+        m3 = measure(combo3)
+        if m3[2] == 1.0 and m3[3] <= -eps and m3[5] >= (1.0, eps):
+            info = {"before": before, "after": after, "kept": True, "moved": True}
+            return combo3, m3, info | {"samples": len(idx)}
+        # out of closure between the scoring samples: score those too and polish again
+        g3 = np.stack([g_pools[kk][combo3[kk]] for kk in range(k)], axis=1)  # (N, K, D)
+        alive3 = np.asarray(m3[4]["alive"], bool).T  # (N, K)
+        bad = np.flatnonzero((m3[1] >= -eps) | (closure_of_alive(g3, alive3) >= -eps))
+        idx = np.union1d(idx, bad)
+    info = {"before": before, "after": after, "kept": False, "moved": moved}
+    return combo, None, info | {"samples": len(idx)}
+
+
 def synthesize(
     motion: Motion, settings: SearchSettings, progress: Progress | None = None
 ) -> SearchResult:
@@ -832,55 +879,25 @@ def synthesize(
                     and rank >= (1.0, settings.epsilon)
                 ):
                     t_polish = time.monotonic()
-                    n_play = min(settings.play_samples, settings.samples)
-                    idx = np.linspace(0, settings.samples, n_play, endpoint=False).astype(int)
-                    before = after = math.nan
-                    kept, moved = False, False
-                    for _ in range(3):
-                        if cross is None or not np.array_equal(cross.idx, idx):
-                            cross = make_cross(idx=idx)
-                        j_pools = [
-                            np.stack([joint_normals(cls, ps.p, ps.n) for ps in band])
-                            for band in cross.samples
-                        ]
-                        combo3, b, after = play_refine(
-                            cls,
-                            combo,
-                            g_pools,
-                            a_pools,
-                            j_pools,
-                            cross,
-                            settings.epsilon,
-                            CLEARANCE_MM,
-                            settings.play_targets,
+                    if cross is None:
+                        n_play = min(settings.play_samples, settings.samples)
+                        cross = make_cross(
+                            idx=np.linspace(0, settings.samples, n_play, endpoint=False).astype(int)
                         )
-                        before = b if math.isnan(before) else before
-                        moved = not np.array_equal(combo3, combo)
-                        if not moved:
-                            break
-                        m3 = measure(combo3)
-                        m3_ok = m3[2] == 1.0 and m3[3] <= -settings.epsilon
-                        if m3_ok and m3[5] >= (1.0, settings.epsilon):
-                            chosen, dist, vt, md, carved, rank = m3
-                            combo, kept = combo3, True
-                            ndt = max(c.max_abs_n_dot_t1 for c in chosen)
-                            break
-                        # out of closure between the scoring samples: score those too
-                        # and polish again from the same start
-                        g3 = np.stack([g_pools[kk][combo3[kk]] for kk in range(k)], axis=1)
-                        alive3 = np.asarray(m3[4]["alive"], bool).T  # (N, K)
-                        bad = np.flatnonzero(
-                            (m3[1] >= -settings.epsilon)
-                            | (closure_of_alive(g3, alive3) >= -settings.epsilon)
-                        )
-                        idx = np.union1d(idx, bad)
-                    play_polish = {
-                        "before": before,
-                        "after": after,
-                        "kept": kept,
-                        "samples": len(idx),
-                        "seconds": time.monotonic() - t_polish,
-                    }
+                    j_pools = [
+                        np.stack([joint_normals(cls, ps.p, ps.n) for ps in band])
+                        for band in cross.samples
+                    ]
+                    combo3, m3, play_polish = polish_play(
+                        cls, combo, g_pools, a_pools, j_pools, make_cross, cross, measure, settings
+                    )
+                    if play_polish["kept"]:
+                        chosen, dist, vt, md, carved, rank = m3
+                        combo = combo3
+                        ndt = max(c.max_abs_n_dot_t1 for c in chosen)
+                    play_polish["seconds"] = time.monotonic() - t_polish
+                    before, after = play_polish["before"], play_polish["after"]
+                    kept, moved = play_polish["kept"], play_polish["moved"]
                     progress(
                         f"K={k} d_x={d_x * settings.unit_mm:.1f} mm: play polish, worst play "
                         f"/ target {before:.2f} → {after:.2f} at the scoring samples"

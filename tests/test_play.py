@@ -210,3 +210,83 @@ def test_play_polish_lowers_the_play_and_never_leaves_closure() -> None:
             trial[kk] = j
             assert score(trial) >= after - 1e-9
     assert after == pytest.approx(scores[finite].min())
+
+
+def test_play_polish_scores_the_samples_where_its_result_left_closure() -> None:
+    # polish_play on random 1R1T pools (4 bands × 5 candidates, N = 60) scored at 8
+    # samples: the first descent's result leaves closure between them; the polish then adds
+    # the samples where it does and starts again. Seed 7: that second try is in closure at
+    # all N and kept; seed 0: no try is, and the start comes back unchanged.
+    from dataclasses import replace
+
+    from synth.search import SearchSettings, play_refine, polish_play
+    from synth.undercut import closure_of_alive
+
+    n, k, m, eps = 60, 4, 5, 0.02
+
+    class OwnBandOnly:
+        def __init__(self, idx: np.ndarray) -> None:
+            self.idx = idx
+
+        def alive(self, combo, a_pools):
+            return np.stack([a_pools[kk][combo[kk]][self.idx] for kk in range(k)], axis=1)
+
+    full = OwnBandOnly(np.arange(n))
+    settings = replace(SearchSettings(), samples=n, play_samples=8)
+    sub = OwnBandOnly(np.linspace(0, n, 8, endpoint=False).astype(int))
+    for seed, expect_kept in ((7, True), (0, False)):
+        rng = np.random.default_rng(seed)
+        j_pools, a_pools = [], []
+        for kk in range(k):
+            ang = (
+                kk * np.pi / 2
+                + rng.normal(scale=0.5, size=(m, 1))
+                + 0.4 * np.sin(np.linspace(0, 2 * np.pi, n)[None] * rng.integers(1, 4, (m, 1)))
+            )
+            size = rng.uniform(0.3, 1.0, (m, 1))
+            j_pools.append(np.stack([size * np.cos(ang), 10 * size * np.sin(ang)], -1))
+            a_pools.append(rng.random((m, n)) < 0.97)
+        g_pools = [jp / np.linalg.norm(jp, axis=-1, keepdims=True) for jp in j_pools]
+
+        def measure(c, g_pools=g_pools, a_pools=a_pools):
+            g = np.stack([g_pools[kk][c[kk]] for kk in range(k)], axis=1)
+            alive = full.alive(c, a_pools)
+            dist = closure_of_alive(g, np.ones_like(alive))
+            carved = closure_of_alive(g, alive)
+            return (
+                None,
+                dist,
+                float((dist < -eps).mean()),
+                float(dist.max()),
+                {"alive": alive.T.tolist()},
+                (float((carved < -eps).mean()), -float(carved.max())),
+            )
+
+        def closed(mm) -> bool:
+            return mm[2] == 1.0 and mm[3] <= -eps and mm[5] >= (1.0, eps)
+
+        pick = np.random.default_rng(seed + 1000)
+        start = next(
+            c for c in (pick.integers(m, size=k) for _ in range(300)) if closed(measure(c))
+        )
+        first, _, _ = play_refine(
+            "1R1T", start, g_pools, a_pools, j_pools, sub, eps, 0.2, settings.play_targets
+        )
+        assert not np.array_equal(first, start) and not closed(measure(first))
+
+        built: list[int] = []
+
+        def make_cross(idx, built=built):
+            built.append(len(idx))
+            return OwnBandOnly(idx)
+
+        combo, m3, info = polish_play(
+            "1R1T", start, g_pools, a_pools, j_pools, make_cross, sub, measure, settings
+        )
+        assert built and built[0] > 8  # scored again with the samples it had missed
+        assert info["kept"] is expect_kept and info["samples"] > 8
+        if expect_kept:
+            assert closed(m3) and closed(measure(combo)) and not np.array_equal(combo, start)
+            assert info["after"] < info["before"]
+        else:
+            assert m3 is None and np.array_equal(combo, start)
