@@ -404,11 +404,7 @@ def combination_search(
     closure of the contacts the carve leaves)."""
     sizes = np.array([len(g) for g in g_pools])
     n = g_pools[0].shape[1]
-    idx = (
-        np.linspace(0, n, settings.ga_samples, endpoint=False).astype(int)
-        if n > settings.ga_samples
-        else None
-    )
+    idx = even_samples(n, settings.ga_samples) if n > settings.ga_samples else None
     eps = settings.epsilon
     total = int(np.prod(sizes.astype(float)))
 
@@ -476,6 +472,11 @@ def combination_search(
     # Coordinate descent from the best: try every candidate in each band in turn.
     i = int(np.argmin(fit))
     return coordinate_descent(pop[i].copy(), float(fit[i]), sizes, evaluate)
+
+
+def even_samples(n: int, m: int) -> np.ndarray:
+    """m sample indices evenly spaced over a period of n samples (m ≤ n)."""
+    return np.linspace(0, n, m, endpoint=False).astype(int)
 
 
 def coordinate_descent(
@@ -705,7 +706,7 @@ def polish_play(
     eps = settings.epsilon
     n = settings.samples
     k = len(combo)
-    idx = np.linspace(0, n, min(settings.play_samples, n), endpoint=False).astype(int)
+    idx = even_samples(n, min(settings.play_samples, n))
     before = after = math.nan
     moved = False
     for _ in range(attempts):
@@ -851,11 +852,7 @@ def synthesize(
                     return _CrossCarve(
                         [[_samples(kin, c, settings.unit_mm) for c in p] for p in cand_pools],
                         g_df,
-                        np.linspace(
-                            0, settings.samples, settings.ga_samples, endpoint=False
-                        ).astype(int)
-                        if idx is None
-                        else idx,
+                        even_samples(settings.samples, settings.ga_samples) if idx is None else idx,
                         ring=ring_web(cls),
                     )
 
@@ -879,11 +876,9 @@ def synthesize(
                     and rank >= (1.0, settings.epsilon)
                 ):
                     t_polish = time.monotonic()
-                    if cross is None:
+                    if cross is None:  # at the polish's own samples: built once
                         n_play = min(settings.play_samples, settings.samples)
-                        cross = make_cross(
-                            idx=np.linspace(0, settings.samples, n_play, endpoint=False).astype(int)
-                        )
+                        cross = make_cross(idx=even_samples(settings.samples, n_play))
                     j_pools = [
                         np.stack([joint_normals(cls, ps.p, ps.n) for ps in band])
                         for band in cross.samples
@@ -896,16 +891,15 @@ def synthesize(
                         combo = combo3
                         ndt = max(c.max_abs_n_dot_t1 for c in chosen)
                     play_polish["seconds"] = time.monotonic() - t_polish
-                    before, after = play_polish["before"], play_polish["after"]
-                    kept, moved = play_polish["kept"], play_polish["moved"]
                     progress(
                         f"K={k} d_x={d_x * settings.unit_mm:.1f} mm: play polish, worst play "
-                        f"/ target {before:.2f} → {after:.2f} at the scoring samples"
+                        f"/ target {play_polish['before']:.2f} → {play_polish['after']:.2f} "
+                        "at the scoring samples"
                         + (
                             ""
-                            if kept
+                            if play_polish["kept"]
                             else " (no other combination)"
-                            if not moved
+                            if not play_polish["moved"]
                             else " (not kept: out of closure at all samples)"
                         )
                     )

@@ -144,20 +144,11 @@ def test_synth_rejects_bad_arm_and_loop_length_with_one_line(tmp_path, capsys) -
         assert not (tmp_path / "x" / "mechanism.json").exists()
 
 
-def test_play_polish_lowers_the_play_and_never_leaves_closure() -> None:
-    # play_refine on pools of random 1R1T contacts (4 bands × 5 candidates, 40 samples,
-    # some contacts lost): its result is in closure at every scoring sample, its score is
-    # the worst play / target recomputed per sample with play_at, it is better than the
-    # start, no single-band change of it is better (a coordinate-descent optimum), and
-    # here it is the brute-force optimum over all 625 combinations
-    from itertools import product
-
-    from synth.closure import hull_signed_distance
-    from synth.search import play_refine
-
-    rng = np.random.default_rng(11)
-    k, m, n, c = 4, 5, 40, 0.2
-    targets = (math.radians(1.0), 0.5)
+def _random_1r1t_pools(
+    rng: np.random.Generator, k: int, m: int, n: int
+) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
+    """k bands × m candidates of random 1R1T contacts over n samples: joint normals
+    (m, n, 2), which survive the carve (m, n), and the unit normals for closure."""
     j_pools, a_pools = [], []
     for kk in range(k):
         # band kk pushes around the direction kk·90° of the (n_z, arm / 10 mm) plane;
@@ -171,14 +162,34 @@ def test_play_polish_lowers_the_play_and_never_leaves_closure() -> None:
         j_pools.append(np.stack([size * np.cos(ang), 10 * size * np.sin(ang)], -1))
         a_pools.append(rng.random((m, n)) < 0.97)
     g_pools = [jp / np.linalg.norm(jp, axis=-1, keepdims=True) for jp in j_pools]
+    return j_pools, a_pools, g_pools
 
-    class OwnBandOnly:  # the cross-band masks of a search; here no other band cuts
-        idx = np.arange(n)
 
-        def alive(self, combo, a_pools):
-            return np.stack([a_pools[kk][combo[kk]] for kk in range(len(combo))], axis=1)
+class _OwnBandOnly:
+    """The cross-band masks of a search at scoring samples idx; here no other band cuts."""
 
-    cross = OwnBandOnly()
+    def __init__(self, idx: np.ndarray) -> None:
+        self.idx = idx
+
+    def alive(self, combo, a_pools):
+        return np.stack([a_pools[kk][combo[kk]][self.idx] for kk in range(len(combo))], axis=1)
+
+
+def test_play_polish_lowers_the_play_and_never_leaves_closure() -> None:
+    # play_refine on pools of random 1R1T contacts (4 bands × 5 candidates, 40 samples,
+    # some contacts lost): its result is in closure at every scoring sample, its score is
+    # the worst play / target recomputed per sample with play_at, it is better than the
+    # start, no single-band change of it is better (a coordinate-descent optimum), and
+    # here it is the brute-force optimum over all 625 combinations
+    from itertools import product
+
+    from synth.closure import hull_signed_distance
+    from synth.search import play_refine
+
+    k, m, n, c = 4, 5, 40, 0.2
+    targets = (math.radians(1.0), 0.5)
+    j_pools, a_pools, g_pools = _random_1r1t_pools(np.random.default_rng(11), k, m, n)
+    cross = _OwnBandOnly(np.arange(n))
 
     def score(combo) -> float:
         alive = cross.alive(combo, a_pools)
@@ -223,30 +234,11 @@ def test_play_polish_scores_the_samples_where_its_result_left_closure() -> None:
     from synth.undercut import closure_of_alive
 
     n, k, m, eps = 60, 4, 5, 0.02
-
-    class OwnBandOnly:
-        def __init__(self, idx: np.ndarray) -> None:
-            self.idx = idx
-
-        def alive(self, combo, a_pools):
-            return np.stack([a_pools[kk][combo[kk]][self.idx] for kk in range(k)], axis=1)
-
-    full = OwnBandOnly(np.arange(n))
+    full = _OwnBandOnly(np.arange(n))
     settings = replace(SearchSettings(), samples=n, play_samples=8)
-    sub = OwnBandOnly(np.linspace(0, n, 8, endpoint=False).astype(int))
+    sub = _OwnBandOnly(np.linspace(0, n, 8, endpoint=False).astype(int))
     for seed, expect_kept in ((7, True), (0, False)):
-        rng = np.random.default_rng(seed)
-        j_pools, a_pools = [], []
-        for kk in range(k):
-            ang = (
-                kk * np.pi / 2
-                + rng.normal(scale=0.5, size=(m, 1))
-                + 0.4 * np.sin(np.linspace(0, 2 * np.pi, n)[None] * rng.integers(1, 4, (m, 1)))
-            )
-            size = rng.uniform(0.3, 1.0, (m, 1))
-            j_pools.append(np.stack([size * np.cos(ang), 10 * size * np.sin(ang)], -1))
-            a_pools.append(rng.random((m, n)) < 0.97)
-        g_pools = [jp / np.linalg.norm(jp, axis=-1, keepdims=True) for jp in j_pools]
+        j_pools, a_pools, g_pools = _random_1r1t_pools(np.random.default_rng(seed), k, m, n)
 
         def measure(c, g_pools=g_pools, a_pools=a_pools):
             g = np.stack([g_pools[kk][c[kk]] for kk in range(k)], axis=1)
@@ -278,7 +270,7 @@ def test_play_polish_scores_the_samples_where_its_result_left_closure() -> None:
 
         def make_cross(idx, built=built):
             built.append(len(idx))
-            return OwnBandOnly(idx)
+            return _OwnBandOnly(idx)
 
         combo, m3, info = polish_play(
             "1R1T", start, g_pools, a_pools, j_pools, make_cross, sub, measure, settings
