@@ -413,6 +413,34 @@ class PartTest:
         core = self._eroded(pts)
         return self.inside(pts.mean(axis=0)) if core is None else self._core_fits(core)
 
+    def back_corners_fit(
+        self,
+        front: np.ndarray,
+        inward: np.ndarray,
+        depth: np.ndarray,
+        hull: ConvexHull | None = None,
+    ) -> bool:
+        """The hull's corners behind the surface (`front + depth·inward`, deeper than
+        tol) are inside the part or within tol of it. The erosion in `fits` removes every
+        part of a hull thinner than 2·tol, so it cannot see a thin blade: a back corner
+        carried through a thin wedge of the carve and out of its other side (demo 1R1T,
+        2026-12-23: 88 of 39 707 driver pieces had a corner 0.03–0.22 mm out of the
+        printed driver, and MuJoCo met the follower 0.062 mm deep there at a target
+        pose). The front points lie on the part's surface by construction."""
+        k = hull.vertices[hull.vertices >= len(front)] - len(front)
+        k = k[depth[k] > self.tol]
+        back = front[k] + depth[k, None] * inward[k]
+        if len(front) % 3:
+            return all(self.near_or_inside(q) for q in back)
+        # A corner reached from just inside its triangle's centre by a segment that
+        # crosses no surface is inside: one short ray instead of two across the part
+        # (6 against 23 µs; about 2 % of the corners need the full test).
+        start = front.reshape(-1, 3, 3).mean(axis=1)[k // 3] + 1e-4 * inward[k]
+        return all(
+            len(self.solid.ray_cast(tuple(a), tuple(q))) == 0 or self.near_or_inside(q)
+            for a, q in zip(start, back, strict=True)
+        )
+
     def fits(
         self,
         front: np.ndarray,
@@ -423,9 +451,12 @@ class PartTest:
         """The piece (front points and their copies `depth` behind), eroded by tol: every
         face plane of its hull moved tol inwards. Eroded, a piece whose side face lies in
         the plane of a neighbouring face (a box edge) no longer touches it; one that
-        reaches out of the part by more than tol still crosses the surface. `hull`: the
-        piece's hull if already taken."""
+        reaches out of the part by more than tol still crosses the surface, unless it is
+        a blade thinner than 2·tol, which `back_corners_fit` finds. `hull`: the piece's
+        hull if already taken."""
         pts = np.vstack([front, front + depth[:, None] * inward])
+        if not self.back_corners_fit(front, inward, depth, hull):
+            return False
         core = self._eroded(pts, hull)
         if core is None:
             # too thin to erode (a sliver triangle): sink it tol behind its surface and

@@ -339,7 +339,7 @@ def test_printed_follower_pieces(geometry_1r1t) -> None:
     instead of the crest capsules. At the target poses no phantom material (≤ 0.05 mm);
     on a real run the printed parts at the simulated poses stay under the overlap limit."""
     import sim.model as sm
-    from sim.part_pieces import missing_material
+    from sim.part_pieces import PartTest, missing_material
     from sim.print_overlap import OVERLAP_LIMIT_MM3, print_overlap
     from sim.run import RunSettings, run_check
     from synth.mechanism_io import load_mechanism
@@ -352,12 +352,23 @@ def test_printed_follower_pieces(geometry_1r1t) -> None:
     names = [built.model.geom(g).name for g in range(built.model.ngeom)]
     assert not any(n.startswith("ridge") and "_p" not in n for n in names)  # no capsules
     assert built.geometry.errors["phantom_at_targets"]["max_depth_mm"] <= 0.05
+    # every corner of every piece lies inside its printed part or within the fit's
+    # tolerance of it (exact: ray parity, then the distance to the part's surface); the
+    # tolerance-eroded hull test alone let thin blades through (on this fixture 82 driver
+    # and 14 follower pieces with a corner up to 0.16 mm out, 2026-12-23)
+    drv, fol = sm.load_driver_mesh(out, mech), sm.load_part_mesh(out, mech, "follower")
+    for mesh, pieces in ((drv, built.geometry.driver_patches), (fol, fp)):
+        test = PartTest(mesh, pieces.settings.tol_mm + 1e-4)
+        out_of_part = 0
+        for pc in pieces.patches:
+            gap = np.linalg.norm(pc.vertices[:, None] - pc.front[None], axis=2).min(axis=1)
+            out_of_part += sum(not test.near_or_inside(q) for q in pc.vertices[gap > 1e-9])
+        assert out_of_part == 0, (len(pieces.patches), out_of_part)
     # the driver pieces cover the printed driver wherever the whole printed follower
     # comes near, not only its ridges (with the ridges' sweep alone 44 of 540 samples
     # were left bare on the demo's 1R1T); and the measure sees bare driver surface
     missing = built.geometry.errors["missing_at_targets"]
     assert missing["near"] > 100 and missing["uncovered"] == 0, missing
-    drv, fol = sm.load_driver_mesh(out, mech), sm.load_part_mesh(out, mech, "follower")
     kept = built.geometry.driver_patches.patches[::2]
     assert missing_material(mech, drv, fol, kept)["uncovered"] > 0.1 * missing["near"]
     # gravity along +x, driven on through the jam (this fixture is not carve-aware and not
