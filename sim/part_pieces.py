@@ -426,8 +426,12 @@ class PartTest:
         carried through a thin wedge of the carve and out of its other side (demo 1R1T,
         2026-12-23: 88 of 39 707 driver pieces had a corner 0.03–0.22 mm out of the
         printed driver, and MuJoCo met the follower 0.062 mm deep there at a target
-        pose). The front points lie on the part's surface by construction."""
-        k = hull.vertices[hull.vertices >= len(front)] - len(front)
+        pose). The front points lie on the part's surface by construction. Without
+        `hull` (a flat piece qhull could not take), every back point is tested."""
+        if hull is None:
+            k = np.arange(len(front))
+        else:
+            k = hull.vertices[hull.vertices >= len(front)] - len(front)
         k = k[depth[k] > self.tol]
         back = front[k] + depth[k, None] * inward[k]
         if len(front) % 3:

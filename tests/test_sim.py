@@ -474,3 +474,24 @@ def test_swept_part_points_are_the_cells_of_every_posed_vertex(synth_1r1t_dir: P
     assert np.array_equal(pts, (cells + 0.5) * 0.5)
     step = np.linalg.norm(np.diff(w, axis=0, append=w[:1]), axis=2).max()
     assert slack == pytest.approx(1.0 / np.sqrt(3.0) + 0.25 * np.sqrt(3.0) + 0.5 * step)
+
+
+@pytest.mark.parametrize("with_hull", [True, False])
+def test_a_piece_corner_out_of_the_part_is_refused(with_hull: bool) -> None:
+    """`PartTest.back_corners_fit` on a 10 mm box: a piece on the bottom face whose back
+    corners stay inside fits; carried 0.2 mm out of the top face it does not; 0.02 mm out
+    (under the 0.03 mm tolerance) it does. With and without the piece's hull (qhull
+    refuses flat pieces; then every back point is tested)."""
+    import trimesh
+    from scipy.spatial import ConvexHull
+
+    from sim.part_pieces import PartTest
+
+    test = PartTest(trimesh.creation.box((10.0, 10.0, 10.0)), 0.03)
+    front = np.array([[0.0, 0.0, -5.0], [1.0, 0.0, -5.0], [0.0, 1.0, -5.0]])
+    inward = np.tile([0.0, 0.0, 1.0], (3, 1))
+    for depth_mm, fits in ((0.5, True), (10.2, False), (10.02, True)):
+        depth = np.array([0.5, 0.5, depth_mm])
+        hull = ConvexHull(np.vstack([front, front + depth[:, None] * inward]))
+        got = test.back_corners_fit(front, inward, depth, hull if with_hull else None)
+        assert got is fits, (depth_mm, got)
