@@ -434,11 +434,10 @@ class PartTest:
             k = hull.vertices[hull.vertices >= len(front)] - len(front)
         k = k[depth[k] > self.tol]
         back = front[k] + depth[k, None] * inward[k]
-        if len(front) % 3:
-            return all(self.near_or_inside(q) for q in back)
-        # A corner reached from just inside its triangle's centre by a segment that
-        # crosses no surface is inside: one short ray instead of two across the part
-        # (6 against 23 µs; about 2 % of the corners need the full test).
+        # `front` is whole triangles (`fit_pieces`). A corner reached from just inside
+        # its triangle's centre by a segment that crosses no surface is inside: one
+        # short ray instead of two across the part (6 against 23 µs; about 2 % of the
+        # corners need the full test).
         start = front.reshape(-1, 3, 3).mean(axis=1)[k // 3] + 1e-4 * inward[k]
         return all(
             len(self.solid.ray_cast(tuple(a), tuple(q))) == 0 or self.near_or_inside(q)

@@ -230,13 +230,13 @@ def test_play_polish_scores_the_samples_where_its_result_left_closure() -> None:
     # all N and kept; seed 0: no try is, and the start comes back unchanged.
     from dataclasses import replace
 
-    from synth.search import SearchSettings, play_refine, polish_play
+    from synth.search import SearchSettings, even_samples, play_refine, polish_play
     from synth.undercut import closure_of_alive
 
     n, k, m, eps = 60, 4, 5, 0.02
     full = _OwnBandOnly(np.arange(n))
     settings = replace(SearchSettings(), samples=n, play_samples=8)
-    sub = _OwnBandOnly(np.linspace(0, n, 8, endpoint=False).astype(int))
+    sub = _OwnBandOnly(even_samples(n, 8))
     for seed, expect_kept in ((7, True), (0, False)):
         j_pools, a_pools, g_pools = _random_1r1t_pools(np.random.default_rng(seed), k, m, n)
 

@@ -358,7 +358,7 @@ def test_printed_follower_pieces(geometry_1r1t) -> None:
     # and 14 follower pieces with a corner up to 0.16 mm out, 2026-12-23)
     drv, fol = sm.load_driver_mesh(out, mech), sm.load_part_mesh(out, mech, "follower")
     for mesh, pieces in ((drv, built.geometry.driver_patches), (fol, fp)):
-        test = PartTest(mesh, pieces.settings.tol_mm + 1e-4)
+        test = PartTest(mesh, pieces.settings.tol_mm)
         out_of_part = 0
         for pc in pieces.patches:
             gap = np.linalg.norm(pc.vertices[:, None] - pc.front[None], axis=2).min(axis=1)
