@@ -85,6 +85,14 @@ def _friction_lock(mech: dict[str, Any], mu: float) -> dict[str, Any]:
     help="Coulomb friction μ between driver and follower",
 )
 @click.option(
+    "--density",
+    type=click.FloatRange(min=1.0, max=20000.0),
+    default=1240.0,
+    show_default=True,
+    help="the printed parts' density, kg/m³ (solid PLA; lower for a sparse infill); the "
+    "moving parts' mass and inertia come from parts/*.stl at it",
+)
+@click.option(
     "--clearance",
     type=click.FloatRange(min=0.0),
     default=None,
@@ -120,6 +128,7 @@ def sim_command(
     rpm: float,
     gravity: tuple[str, ...],
     friction: float,
+    density: float,
     clearance: float | None,
     designed: bool,
     follower_model: str,
@@ -156,7 +165,7 @@ def sim_command(
     if printed_follower:
         follower_model = "printed"
     params = ridge_params(mech, clearance)
-    physics = replace(PhysicsParams(), friction=friction)
+    physics = replace(PhysicsParams(), friction=friction, density_kg_m3=density)
     settings = RunSettings(periods=periods, rpm=rpm)
     sim_dir = out / "sim"
     sim_dir.mkdir(parents=True, exist_ok=True)
@@ -185,6 +194,12 @@ def sim_command(
             else "tiles on the designed contact curves"
         )
         say(f"model: {built.model.ngeom} geoms ({source}), built in {built.build_seconds:.1f} s")
+        say(
+            "moving parts: "
+            + ", ".join(
+                f"{k} {1e3 * b.mass_kg:.1f} g ({b.source})" for k, b in built.inertials.items()
+            )
+        )
         runs: list[dict[str, Any]] = []
         per_run: list[dict[str, Any] | None] = []
         for g in gravities:

@@ -27,6 +27,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from mpcmech.errors import InputError
 from sim.collision import (
     CollisionGeometry,
     CollisionSettings,
@@ -79,9 +80,47 @@ class PhysicsParams:
     # from the first 0.1 mm of penetration so that contacts stay stiff at this scale
     solref: tuple[float, float] = (0.002, 1.0)
     solimp: tuple[float, float, float, float, float] = (0.95, 0.99, 0.0001, 0.5, 2.0)
-    follower_mass_kg: float = 0.03  # printed follower (estimate, no STL mass yet)
+    # the printed parts' density: solid PLA. The parts are ridges, plates and thin bands
+    # printed with >= 3 perimeters (README, "Printing"), so most of their volume is wall;
+    # set it lower (e.g. --density 900) for a sparse infill in thick parts
+    density_kg_m3: float = 1240.0
+    # only where OUT/parts/*.stl is missing (a model of the designed curves alone)
+    follower_mass_kg: float = 0.03
     driver_mass_kg: float = 0.05
     gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
+
+
+@dataclass(frozen=True)
+class Inertial:
+    """Mass (kg), centre of mass (m, body frame) and inertia about it (kg·m²) of a moving
+    part; `source` says where they come from (the printed part or an estimate)."""
+
+    mass_kg: float
+    com_m: np.ndarray
+    inertia_kg_m2: np.ndarray
+    source: str
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "mass_kg": self.mass_kg,
+            "com_mm": (self.com_m / MM).tolist(),
+            "principal_moments_kg_m2": np.linalg.eigvalsh(self.inertia_kg_m2).tolist(),
+            "source": self.source,
+        }
+
+
+def part_inertial(mesh: Any, density_kg_m3: float, name: str) -> Inertial:
+    """The printed part's mass properties (mesh in mm, its body's frame) at the density."""
+    rho = density_kg_m3 * 1e-9  # kg/mm³
+    props = mesh.mass_properties  # trimesh: about the centre of mass, mesh axes
+    if not mesh.is_volume or props["volume"] <= 0:
+        raise InputError(f"parts/{name}.stl", None, "not a closed solid: no mass properties")
+    return Inertial(
+        mass_kg=float(props["volume"] * rho),
+        com_m=np.asarray(props["center_mass"], dtype=float) * MM,
+        inertia_kg_m2=np.asarray(props["inertia"], dtype=float) * rho * MM * MM,
+        source=f"parts/{name}.stl at {density_kg_m3:g} kg/m³",
+    )
 
 
 @dataclass
@@ -98,6 +137,7 @@ class BuiltModel:
     geom_side: np.ndarray  # per geom id: 0 driver tile, 1 follower capsule, −1 other
     qpos0: np.ndarray
     build_seconds: float
+    inertials: dict[str, Inertial] = field(default_factory=dict)
     timings: dict[str, float] = field(default_factory=dict)
 
 
@@ -111,16 +151,25 @@ def _quat(rot: np.ndarray) -> np.ndarray:
     return q
 
 
-def _follower_inertia(geo: CollisionGeometry, mass: float) -> tuple[np.ndarray, np.ndarray]:
-    """COM (m) and inertia about it (kg·m²) of the follower, as its mass spread evenly
-    over the ridges (an estimate until the geometry stage gives a solid)."""
+def _follower_estimate(geo: CollisionGeometry, mass: float) -> Inertial:
+    """The follower's mass spread evenly over its crest capsules: the estimate where the
+    geometry stage has not written parts/follower.stl."""
     pts = np.array([0.5 * (c.p0 + c.p1) for c in geo.capsules]) * MM
     com = pts.mean(axis=0)
     r = pts - com
     inertia = mass / len(pts) * (np.eye(3) * (r * r).sum() - r.T @ r)
     # keep the principal moments well conditioned (a plate, not a wire)
     inertia += np.eye(3) * 1e-3 * np.trace(inertia)
-    return com, inertia
+    return Inertial(mass, com, inertia, f"estimate: {mass:g} kg spread over the crests")
+
+
+def _driver_estimate(mass: float) -> Inertial:
+    return Inertial(mass, np.zeros(3), np.eye(3) * 2e-5, f"estimate: {mass:g} kg on the axis")
+
+
+def _inertial_xml(b: Inertial) -> str:
+    full = b.inertia_kg_m2[[0, 1, 2, 0, 0, 1], [0, 1, 2, 1, 2, 2]]
+    return f'<inertial pos="{_f(b.com_m)}" mass="{b.mass_kg:.6g}" fullinertia="{_f(full)}"/>'
 
 
 # MuJoCo's STL reader takes at most 200000 faces.
@@ -155,6 +204,7 @@ def mjcf_xml(
     servo: ServoParams,
     physics: PhysicsParams,
     parts_dir: Path | None = None,
+    inertials: dict[str, Inertial] | None = None,
 ) -> str:
     """The MJCF text (metres). Contact geoms: tiles (contype 1) on the driver, capsules
     (conaffinity 1) on the follower, so only driver–follower pairs ever collide."""
@@ -206,13 +256,15 @@ def mjcf_xml(
     ]
     if "support" in meshes:
         lines.append('      <geom class="visual" type="mesh" mesh="support_part"/>')
+    inertials = inertials or {}
+    drv_in = inertials.get("driver") or _driver_estimate(physics.driver_mass_kg)
+    fol_in = inertials.get("follower") or _follower_estimate(geo, physics.follower_mass_kg)
     # driver: hinge about +z through (d_x, 0, 0); body frame = driver frame
     lines += [
         f'      <body name="driver" pos="{_f(d_x)}">',
         f'        <joint name="driver" type="hinge" axis="0 0 1"'
         f' armature="{servo.armature_kg_m2:.6g}" damping="{servo.damping_nm_s:.6g}"/>',
-        f'        <inertial pos="0 0 0" mass="{physics.driver_mass_kg:.6g}"'
-        f' diaginertia="2e-5 2e-5 2e-5"/>',
+        f"        {_inertial_xml(drv_in)}",
     ]
     if "driver" in meshes:
         lines.append('        <geom class="visual" type="mesh" mesh="driver_part"/>')
@@ -226,12 +278,7 @@ def mjcf_xml(
             f'        <geom name="patch{pt.pair}_{i}" class="tile" type="mesh" mesh="dp{i}"/>'
         )
     lines.append("      </body>")
-    com, inertia = _follower_inertia(geo, physics.follower_mass_kg)
-    lines += [
-        '      <body name="follower">',
-        f'        <inertial pos="{_f(com)}" mass="{physics.follower_mass_kg:.6g}"'
-        f' fullinertia="{_f(inertia[[0, 1, 2, 0, 0, 1], [0, 1, 2, 1, 2, 2]])}"/>',
-    ]
+    lines += ['      <body name="follower">', f"        {_inertial_xml(fol_in)}"]
     if cls in ("1R", "1R1T"):
         lines.append(
             '        <joint name="follower_hinge" type="hinge" axis="0 0 1" damping="1e-5"/>'
@@ -368,6 +415,27 @@ def phantom_contacts(
     return out
 
 
+def printed_inertials(
+    out_dir: Path | None,
+    mech: dict[str, Any],
+    physics: PhysicsParams,
+    loaded: dict[str, Any] | None = None,
+) -> dict[str, Inertial]:
+    """Mass properties of the moving parts the geometry stage wrote (OUT/parts/driver.stl,
+    follower.stl, each in its body's frame), whichever exist. `loaded`: meshes already
+    read, by part name (None: read here)."""
+    out: dict[str, Inertial] = {}
+    if out_dir is None:
+        return out
+    for name in ("driver", "follower"):
+        mesh = (loaded or {}).get(name)
+        if mesh is None:
+            mesh = load_part_mesh(out_dir, mech, name)
+        if mesh is not None:
+            out[name] = part_inertial(mesh, physics.density_kg_m3, name)
+    return out
+
+
 def build_model(
     mech: dict[str, Any],
     out_dir: Path | None = None,
@@ -430,7 +498,8 @@ def build_model(
         timings["measure_s"] = time.perf_counter() - t1
     t1 = time.perf_counter()
     parts_dir = (out_dir / "parts") if out_dir is not None else None
-    xml = mjcf_xml(mech, geo, servo, physics, parts_dir)
+    inertials = printed_inertials(out_dir, mech, physics, {"driver": mesh, "follower": fol})
+    xml = mjcf_xml(mech, geo, servo, physics, parts_dir, inertials)
     model = mujoco.MjModel.from_xml_string(xml)
     timings["compile_s"] = time.perf_counter() - t1
     if capsule_fit is not None:
@@ -465,6 +534,11 @@ def build_model(
         geom_side=geom_side,
         qpos0=initial_qpos(mech, model),
         build_seconds=time.perf_counter() - t0,
+        inertials={
+            "driver": inertials.get("driver") or _driver_estimate(physics.driver_mass_kg),
+            "follower": inertials.get("follower")
+            or _follower_estimate(geo, physics.follower_mass_kg),
+        },
         timings=timings,
     )
 
@@ -478,6 +552,7 @@ def model_summary(built: BuiltModel) -> dict[str, Any]:
             "damping_nm_s_per_rad": built.servo.damping_nm_s,
         },
         "physics": asdict(built.physics),
+        "inertials": {k: v.as_dict() for k, v in built.inertials.items()},
         "ngeom": int(built.model.ngeom),
         "build_seconds": built.build_seconds,
         "build_timings": built.timings,

@@ -32,6 +32,7 @@ def build_geometry(
     quiet: bool = True,
     driver_connection: str = "auto",
     band_width: float = 7.6,
+    balance: bool = False,
 ) -> dict:
     """Build and write the parts of OUT/mechanism.json; returns timings and triangle counts."""
     from synth.geometry import export
@@ -46,6 +47,7 @@ def build_geometry(
         samples=samples,
         driver_connection=driver_connection,
         band_width_mm=band_width,
+        balance=balance,
     )
     t0 = time.perf_counter()
     parts = build_parts(mech, prm)
@@ -191,6 +193,14 @@ def passed_summary(report: dict) -> str:
     "groove of the 2.8 mm ridge plus clearance must fit with a wall either side.",
 )
 @click.option(
+    "--balance/--no-balance",
+    default=False,
+    show_default=True,
+    help="1R/1R1T: move and thicken the follower's tag pad so that its centre of mass "
+    "lies on the joint axis (gravity then has no moment about the joint in any "
+    "orientation; mechanism.json geometry.balance reports it).",
+)
+@click.option(
     "--check/--no-check",
     "do_check",
     default=False,
@@ -205,6 +215,7 @@ def geometry_command(
     carve_poses: int,
     driver_connection: str,
     band_width: float,
+    balance: bool,
     do_check: bool,
     quiet: bool,
 ) -> None:
@@ -219,6 +230,7 @@ def geometry_command(
         quiet=quiet,
         driver_connection=driver_connection,
         band_width=band_width,
+        balance=balance,
     )
     if do_check:
         rep = check_parts(p, wall)

@@ -921,3 +921,36 @@ def test_3r_spokes_rule_is_the_c1_circle_that_misses_the_post() -> None:
     assert not bands_clear_of_post([ring(20.0), ring(29.1)], prm, 35.0)
     # the default figure_eight_3r's curves go round the pivot (c1 up to 60 mm at d_x 25)
     assert not bands_clear_of_post([ring(60.0)], prm, 25.0)
+
+
+def test_a_balanced_follower_has_its_centre_of_mass_on_the_joint_axis(
+    built, synth_1r1t_dir, tmp_path
+):
+    """`mpcmech geometry --balance` moves and thickens the tag pad until the follower's
+    centre of mass lies on its joint axis (≤ 0.05 mm), measured here on the written STL;
+    the same mechanism built without it has its centre of mass off the axis. The moved
+    pad is carved like the unmoved one: no driver–follower interference, one follower
+    body, and the follower tag's pose in mechanism.json sits on the moved pad."""
+    out0, rep0 = built
+    mech0 = load_mechanism(out0)
+    com0 = trimesh.load_mesh(out0 / mech0["parts"]["follower"]).center_mass
+    assert np.hypot(*com0[:2]) > 0.3  # unbalanced by default
+
+    out = tmp_path / "balanced"
+    shutil.copytree(synth_1r1t_dir, out)
+    rep, _ = build_and_check(out, preview=False, balance=True)
+    mech = load_mechanism(out)
+    bal = mech["geometry"]["balance"]
+    assert bal["balanced"] and bal["com_off_axis_mm"] <= 0.05
+    assert bal["com_off_axis_before_mm"] == pytest.approx(np.hypot(*com0[:2]), abs=0.02)
+    mesh = trimesh.load_mesh(out / mech["parts"]["follower"])
+    assert np.hypot(*mesh.center_mass[:2]) <= 0.06  # the written part, after export
+    res = rep["results"]
+    assert res["integrity"]["follower"]["bodies"] == 1
+    assert res["integrity"]["follower"]["watertight"]
+    assert res["interference"]["driver_follower_max_mm3"] <= res["interference"]["allowed_mm3"]
+    tag = next(t for t in mech["tags"] if t["body"] == "follower")
+    centre = np.asarray(tag["pose"])[:2, 3]
+    tag0 = next(t for t in mech0["tags"] if t["body"] == "follower")
+    shift = centre - np.asarray(tag0["pose"])[:2, 3]
+    assert np.allclose(shift, bal["pad_shift_mm"], atol=1e-6) and np.linalg.norm(shift) > 0.1

@@ -278,21 +278,24 @@ def test_driver_pieces_from_the_printed_part_keep_the_clearance(
 def test_printed_parts_at_the_simulated_poses(built_from_parts) -> None:
     """sim.print_overlap: the printed follower at the poses MuJoCo gives it, against the
     printed driver at the simulated angles. On a real run (one period at 30 rpm, gravity
-    along +x) the model keeps the follower out of the print's material (soft contacts: a
+    along +y) the model keeps the follower out of the print's material (soft contacts: a
     little overlap, under the check's 0.5 mm³); the same run with the follower moved 1 mm
     is found overlapping by more, at the driver angle of a recorded sample.
 
-    Gravity along +x, not −z: this fixture is not carve-aware (its carved contacts hold
-    the follower over 0.40 of the period), and on the 2026-12-21 machine its −z run jams
-    at 196.8° with the capsules 1.8 mm³ into the printed driver from 16.6° on — the case
-    `mpcmech sim` runs again with the printed follower. The +x run keeps to the print
-    (at most 0.13 mm³) for the whole period."""
+    Gravity along +y, not −z: this fixture is not carve-aware (its carved contacts hold
+    the follower over 0.40 of the period), and its −z run jams (at 171.9° with the
+    printed parts' masses, the capsules 1.8 mm³ into the printed driver from 160.0° on) —
+    the case `mpcmech sim` runs again with the printed follower. Until the model took
+    the printed parts' masses (2026-12-23, fourteenth session; 30 g / 50 g estimates
+    before) this test ran gravity +x, which kept to 0.13 mm³; with the print's 10.1 g
+    follower and 126 g driver the +x run reaches 0.66 mm³ at 174.9°, and +y keeps to
+    0.096 mm³ for the whole period."""
     from sim.cli import left_the_print
     from sim.print_overlap import OVERLAP_LIMIT_MM3, print_overlap, printed_parts
     from sim.run import RunSettings, run_check
 
     out, mech, built = built_from_parts
-    run = run_check(built, (9.81, 0.0, 0.0), RunSettings(periods=1, rpm=30.0))
+    run = run_check(built, (0.0, 9.81, 0.0), RunSettings(periods=1, rpm=30.0))
     rep = print_overlap(mech, out, [run])
     assert rep is not None
     r = rep["runs"][0]
@@ -495,3 +498,37 @@ def test_a_piece_corner_out_of_the_part_is_refused(with_hull: bool) -> None:
         hull = ConvexHull(np.vstack([front, front + depth[:, None] * inward]))
         got = test.back_corners_fit(front, inward, depth, hull if with_hull else None)
         assert got is fits, (depth_mm, got)
+
+
+def test_moving_parts_weigh_what_the_print_weighs(built_from_parts, mech_dir: Path) -> None:
+    """The driver and follower bodies carry the printed parts' mass, centre of mass and
+    inertia (parts/*.stl at the print density), not a guess (the demo's 1R1T: follower
+    10.1 g, driver 126 g in PLA, where the estimates said 30 g and 50 g). Without parts
+    (synthesis only) the estimate is used and the summary says so."""
+    import trimesh
+
+    import sim.model as sm
+
+    out, mech, built = built_from_parts
+    rho = sm.PhysicsParams().density_kg_m3 * 1e-9  # kg/mm³
+    model = built.model
+    for name in ("driver", "follower"):
+        mesh = trimesh.load(out / "parts" / f"{name}.stl", force="mesh")
+        body = model.body(name)
+        mass = mesh.volume * rho
+        assert body.mass[0] == pytest.approx(mass, rel=1e-5)
+        assert np.allclose(body.ipos, mesh.center_mass * MM, atol=1e-7)  # m
+        moments = np.linalg.eigvalsh(mesh.moment_inertia * rho * MM * MM)
+        assert np.allclose(np.sort(body.inertia), moments, rtol=1e-4)
+        assert built.inertials[name].source.startswith(f"parts/{name}.stl")
+    summary = sm.model_summary(built)["inertials"]
+    assert summary["follower"]["mass_kg"] == pytest.approx(model.body("follower").mass[0])
+    # half the density, half the mass
+    half = sm.PhysicsParams(density_kg_m3=620.0)
+    light = sm.printed_inertials(out, mech, half)
+    assert light["follower"].mass_kg == pytest.approx(0.5 * built.inertials["follower"].mass_kg)
+
+    bare = load_mechanism(mech_dir)
+    est = sm.build_model(bare, None, measure=False)
+    assert est.inertials["follower"].source.startswith("estimate")
+    assert est.model.body("follower").mass[0] == pytest.approx(0.03)

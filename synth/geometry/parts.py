@@ -112,6 +112,11 @@ class GeometryParams:
     horn_params: dict[str, float] = field(default_factory=dict)
     tag_follower_mm: float = 16.0
     tag_support_mm: float = 24.0
+    # 1R/1R1T: move (and thicken) the follower's tag pad so that the follower's centre of
+    # mass lies on its joint axis, where gravity in any direction has no moment about the
+    # joint (`balance_follower`). Off by default: the pad then sits off the post, and a
+    # load on the end-effector mount unbalances it again.
+    balance: bool = False
     carve_poses: int = 360
     carve_stride: int = 6  # ridge samples per convex carve piece
     carve_fine_mm: float = 0.01  # over-carve bound of a window carrying its designed contact
@@ -134,6 +139,21 @@ class GeometryParams:
 
 
 # ------------------------------------------------------------------ small helpers
+
+PAD_THICK_MM = 3.0  # the follower's tag pad
+BALANCE_PAD_MAX_MM = 10.0  # balance_follower: the thickest pad it makes
+BALANCE_TOL_MM = 0.05  # ... and how near the axis it puts the centre of mass
+
+
+def volume_centroid(man: m3.Manifold) -> tuple[float, np.ndarray]:
+    """Volume (mm³) and centroid (mm) of a closed solid: the signed tetrahedra from the
+    origin to each triangle (divergence theorem)."""
+    mesh = man.to_mesh()
+    v = np.asarray(mesh.vert_properties, dtype=float)[:, :3]
+    a, b, c = (v[np.asarray(mesh.tri_verts)[:, i]] for i in range(3))
+    vol = np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0
+    total = float(vol.sum())
+    return total, (vol[:, None] * (a + b + c)).sum(axis=0) / (4.0 * total)
 
 
 def hull(points: np.ndarray) -> m3.Manifold:
@@ -1749,6 +1769,64 @@ def carve_cutter(
     return hulls, info
 
 
+def balance_follower(
+    with_pad: Any,
+    follower: m3.Manifold,
+    chosen: dict[str, Any],
+    pad_c: np.ndarray,
+    side: float,
+    post_xy: np.ndarray,
+) -> tuple[m3.Manifold, dict[str, Any], dict[str, Any]]:
+    """Put the follower's centre of mass on its joint axis (follower-frame z) by moving its
+    tag pad across and thickening it. A 1R/1R1T follower's weight then has no moment about
+    the joint in any orientation: without it gravity across the axis turns the follower
+    through its play at the clearance (the carve-aware K = 9 1R1T, gravity +x: 1.44° of
+    orientation error; with its centre of mass on the axis 0.94°, 2026-12-23).
+
+    `with_pad(pad_c, thick)` builds the follower with the pad's top face centred at pad_c.
+    The pad keeps its bottom face, so it grows upwards, and stays over its post (centre
+    within side/2 − 4 mm of `post_xy`); the thinnest pad (3–10 mm) that reaches balance
+    within that is taken, then refined by Newton steps on the built solid. Returns the
+    follower, its post and pad, and a report (the centre of mass's distance from the axis
+    before and after, mm; the pad's shift and thickness)."""
+    vol, com = volume_centroid(follower)
+    before = float(np.hypot(*com[:2]))
+    area = side * side
+    reach = side / 2 - 4.0
+    # the pad (area × t at centre c) contributes area·t·c to the moment V·com_xy
+    rest = vol * com[:2] - area * PAD_THICK_MM * pad_c[:2]
+    thick, centre = BALANCE_PAD_MAX_MM, None
+    for t in np.arange(PAD_THICK_MM, BALANCE_PAD_MAX_MM + 1e-9, 0.5):
+        c = -rest / (area * t)
+        if np.linalg.norm(c - post_xy) <= reach:
+            thick, centre = float(t), c
+            break
+    if centre is None:  # out of reach: as far as the pad goes, towards balance
+        d = -rest / (area * thick) - post_xy
+        centre = post_xy + d * (reach / np.linalg.norm(d))
+    top = pad_c[2] + thick - PAD_THICK_MM
+    builds = 0
+    while builds < 4:
+        follower, chosen = with_pad(np.array([*centre, top]), thick)
+        builds += 1
+        vol, com = volume_centroid(follower)
+        if np.hypot(*com[:2]) <= BALANCE_TOL_MM:
+            break
+        step = centre - vol * com[:2] / (area * thick)
+        d = step - post_xy
+        centre = post_xy + d * min(1.0, reach / max(float(np.linalg.norm(d)), 1e-12))
+    after = float(np.hypot(*com[:2]))
+    report = {
+        "com_off_axis_before_mm": before,
+        "com_off_axis_mm": after,
+        "balanced": after <= BALANCE_TOL_MM,
+        "pad_shift_mm": (centre - pad_c[:2]).tolist(),
+        "pad_thickness_mm": thick,
+        "builds": builds,
+    }
+    return follower, chosen, report
+
+
 def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     """Build all parts of a mechanism (see module docstring)."""
     timings: dict[str, float] = {}
@@ -1777,28 +1855,41 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     # 1R/1R1T: the post rises on the joint axis from the top plate's anchor (it sweeps
     # nothing there); 3R: from the top plate's core
     foot = anchor_top if cls in ("1R", "1R1T") and anchor_top[0] == 0.0 else core_top
-    pad_c = np.array([foot[0], foot[1], pad_z])
-    tag_f_pose = tag_pad_pose(pad_c, (0, 0, 1))
-    post_line = np.array([core_top, foot, pad_c - [0, 0, 2.0]])
-    post_r = post_radii(post_line, pairs, prm)
-    post = thick_polyline(post_line, post_r)
-    pad = pad_points(tag_f_pose, side_f, 3.0)
-    plan.pieces.add(post, "post")
-    plan.pieces.add(pad, "pad")
-    plan.carve.add(
-        thick_polyline(post_line, post_r, grow_mm=prm.clearance_mm)
-        + [dilate(pad, prm.feature_clearance_mm)],
-        "post",
-    )
-    follower = union([plan.pieces.solid(), *plan.plates])
-    holes = [
-        cylinder_z(1.7, pad_z - 10, pad_z + 1, pad_c[:2] + np.array(s) * (side_f / 2 - 3.5))
-        for s in ((1, 1), (1, -1), (-1, 1), (-1, -1))
-    ]
     # the post's largest tilt seen from the follower: angle between M2(t)ᵀ(−z) and −z
     m2 = follower_poses(mech, np.arange(360) / 360)
     tilt = float(np.degrees(np.arccos(np.clip(m2[:, 2, 2], -1.0, 1.0))).max())
-    follower = follower - union([follower_joint_cut(plan, cls, prm, tilt)] + holes)
+    joint_cut = follower_joint_cut(plan, cls, prm, tilt)
+    base = union([plan.pieces.solid(), *plan.plates])
+
+    def with_pad(pad_c: np.ndarray, thick: float) -> tuple[m3.Manifold, dict[str, Any]]:
+        """The follower with its post and its tag pad (top face at pad_c, `thick` deep)."""
+        pose = tag_pad_pose(pad_c, (0, 0, 1))
+        line = np.array([core_top, foot, [foot[0], foot[1], pad_c[2] - 2.0]])
+        radii = post_radii(line, pairs, prm)
+        post, pad = thick_polyline(line, radii), pad_points(pose, side_f, thick)
+        corner = side_f / 2 - 3.5
+        holes = [
+            cylinder_z(1.7, pad_c[2] - thick - 7, pad_c[2] + 1, pad_c[:2] + np.array(s) * corner)
+            for s in ((1, 1), (1, -1), (-1, 1), (-1, -1))
+        ]
+        solid = union([base, *(hull(p) for p in post), hull(pad)]) - union([joint_cut, *holes])
+        return solid, {"pose": pose, "line": line, "radii": radii, "post": post, "pad": pad}
+
+    pad_c = np.array([foot[0], foot[1], pad_z])
+    follower, chosen = with_pad(pad_c, PAD_THICK_MM)
+    balance: dict[str, Any] | None = None
+    if prm.balance and cls in ("1R", "1R1T"):
+        follower, chosen, balance = balance_follower(
+            with_pad, follower, chosen, pad_c, side_f, foot[:2]
+        )
+    tag_f_pose, post_line, post_r = chosen["pose"], chosen["line"], chosen["radii"]
+    plan.pieces.add(chosen["post"], "post")
+    plan.pieces.add(chosen["pad"], "pad")
+    plan.carve.add(
+        thick_polyline(post_line, post_r, grow_mm=prm.clearance_mm)
+        + [dilate(chosen["pad"], prm.feature_clearance_mm)],
+        "post",
+    )
     follower, islands = drop_plate_islands(follower)
     timings["follower_s"] = time.perf_counter() - t0
 
@@ -1939,6 +2030,7 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
             for k, ps in enumerate(pairs)
         ],
         "tag_post_radii_mm": post_r,
+        "balance": balance,
         "tag_pads": [
             {
                 "id": t["id"],
