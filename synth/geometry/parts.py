@@ -1859,28 +1859,39 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     m2 = follower_poses(mech, np.arange(360) / 360)
     tilt = float(np.degrees(np.arccos(np.clip(m2[:, 2, 2], -1.0, 1.0))).max())
     joint_cut = follower_joint_cut(plan, cls, prm, tilt)
-    base = union([plan.pieces.solid(), *plan.plates])
 
-    def with_pad(pad_c: np.ndarray, thick: float) -> tuple[m3.Manifold, dict[str, Any]]:
-        """The follower with its post and its tag pad (top face at pad_c, `thick` deep)."""
+    def pad_pieces(pad_c: np.ndarray, thick: float) -> dict[str, Any]:
+        """Post, tag pad (top face at pad_c, `thick` deep) and the pad's holes."""
         pose = tag_pad_pose(pad_c, (0, 0, 1))
         line = np.array([core_top, foot, [foot[0], foot[1], pad_c[2] - 2.0]])
         radii = post_radii(line, pairs, prm)
-        post, pad = thick_polyline(line, radii), pad_points(pose, side_f, thick)
         corner = side_f / 2 - 3.5
         holes = [
             cylinder_z(1.7, pad_c[2] - thick - 7, pad_c[2] + 1, pad_c[:2] + np.array(s) * corner)
             for s in ((1, 1), (1, -1), (-1, 1), (-1, -1))
         ]
-        solid = union([base, *(hull(p) for p in post), hull(pad)]) - union([joint_cut, *holes])
-        return solid, {"pose": pose, "line": line, "radii": radii, "post": post, "pad": pad}
+        return {
+            "pose": pose,
+            "line": line,
+            "radii": radii,
+            "post": thick_polyline(line, radii),
+            "pad": pad_points(pose, side_f, thick),
+            "holes": holes,
+        }
 
-    pad_c = np.array([foot[0], foot[1], pad_z])
-    follower, chosen = with_pad(pad_c, PAD_THICK_MM)
+    chosen = pad_pieces(np.array([foot[0], foot[1], pad_z]), PAD_THICK_MM)
     balance: dict[str, Any] | None = None
     if prm.balance and cls in ("1R", "1R1T"):
-        follower, chosen, balance = balance_follower(
-            with_pad, follower, chosen, pad_c, side_f, foot[:2]
+        base = union([plan.pieces.solid(), *plan.plates])
+
+        def with_pad(pad_c: np.ndarray, thick: float) -> tuple[m3.Manifold, dict[str, Any]]:
+            pc = pad_pieces(pad_c, thick)
+            solid = union([base, *(hull(p) for p in pc["post"]), hull(pc["pad"])])
+            return solid - union([joint_cut, *pc["holes"]]), pc
+
+        trial, _ = with_pad(np.array([foot[0], foot[1], pad_z]), PAD_THICK_MM)
+        _, chosen, balance = balance_follower(
+            with_pad, trial, chosen, np.array([foot[0], foot[1], pad_z]), side_f, foot[:2]
         )
     tag_f_pose, post_line, post_r = chosen["pose"], chosen["line"], chosen["radii"]
     plan.pieces.add(chosen["post"], "post")
@@ -1890,6 +1901,8 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
         + [dilate(chosen["pad"], prm.feature_clearance_mm)],
         "post",
     )
+    follower = union([plan.pieces.solid(), *plan.plates])
+    follower = follower - union([joint_cut, *chosen["holes"]])
     follower, islands = drop_plate_islands(follower)
     timings["follower_s"] = time.perf_counter() - t0
 
