@@ -1770,13 +1770,8 @@ def carve_cutter(
 
 
 def balance_follower(
-    with_pad: Any,
-    follower: m3.Manifold,
-    chosen: dict[str, Any],
-    pad_c: np.ndarray,
-    side: float,
-    post_xy: np.ndarray,
-) -> tuple[m3.Manifold, dict[str, Any], dict[str, Any]]:
+    with_pad: Any, pad_c: np.ndarray, side: float, post_xy: np.ndarray
+) -> tuple[dict[str, Any], dict[str, Any]]:
     """Put the follower's centre of mass on its joint axis (follower-frame z) by moving its
     tag pad across and thickening it. A 1R/1R1T follower's weight then has no moment about
     the joint in any orientation: without it gravity across the axis turns the follower
@@ -1787,9 +1782,9 @@ def balance_follower(
     The pad keeps its bottom face, so it grows upwards, and stays over its post (centre
     within side/2 − 4 mm of `post_xy`); the thinnest pad (3–10 mm) that reaches balance
     within that is taken, then refined by Newton steps on the built solid. Returns the
-    follower, its post and pad, and a report (the centre of mass's distance from the axis
-    before and after, mm; the pad's shift and thickness)."""
-    vol, com = volume_centroid(follower)
+    post and pad (`with_pad`'s pieces) and a report (the centre of mass's distance from the
+    axis before and after, mm; the pad's shift and thickness)."""
+    vol, com = volume_centroid(with_pad(pad_c, PAD_THICK_MM)[0])
     before = float(np.hypot(*com[:2]))
     area = side * side
     reach = side / 2 - 4.0
@@ -1824,7 +1819,7 @@ def balance_follower(
         "pad_thickness_mm": thick,
         "builds": builds,
     }
-    return follower, chosen, report
+    return chosen, report
 
 
 def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
@@ -1879,7 +1874,8 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
             "holes": holes,
         }
 
-    chosen = pad_pieces(np.array([foot[0], foot[1], pad_z]), PAD_THICK_MM)
+    pad_c = np.array([foot[0], foot[1], pad_z])
+    chosen = pad_pieces(pad_c, PAD_THICK_MM)
     balance: dict[str, Any] | None = None
     if prm.balance and cls in ("1R", "1R1T"):
         base = union([plan.pieces.solid(), *plan.plates])
@@ -1889,10 +1885,8 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
             solid = union([base, *(hull(p) for p in pc["post"]), hull(pc["pad"])])
             return solid - union([joint_cut, *pc["holes"]]), pc
 
-        trial, _ = with_pad(np.array([foot[0], foot[1], pad_z]), PAD_THICK_MM)
-        _, chosen, balance = balance_follower(
-            with_pad, trial, chosen, np.array([foot[0], foot[1], pad_z]), side_f, foot[:2]
-        )
+        # the trial solids only measure the centre of mass; the follower is built below
+        chosen, balance = balance_follower(with_pad, pad_c, side_f, foot[:2])
     tag_f_pose, post_line, post_r = chosen["pose"], chosen["line"], chosen["radii"]
     plan.pieces.add(chosen["post"], "post")
     plan.pieces.add(chosen["pad"], "pad")
