@@ -42,6 +42,11 @@ UNDRIVEN_LIMIT = 0.01
 # printed-follower model: more of the printed driver near the follower than this with no
 # piece in the model (the fit leaves out carve slivers thinner than its tolerance)
 MISSING_LIMIT = 0.01
+# auto: capsule runs whose orientation error goes this far beyond the printed parts' own
+# play (check.json printed_play, a lower bound) are run again with the printed follower.
+# Measured on the carve-aware K = 9 1R1T (2026-12-23): the capsule runs went 0.32° (-z)
+# and 0.43° (+x) beyond it, the printed-follower runs of the same parts 0.044° and 0.
+BEYOND_PLAY_LIMIT_DEG = 0.1
 
 
 def _gravity(spec: str) -> tuple[float, float, float]:
@@ -222,8 +227,9 @@ def sim_command(
             if stop_if_left:
                 one = print_overlap(mech, out, [r], parts=printed)
                 per_run.append(one)
-                if len(runs) < len(gravities) and left_the_print(one):
-                    say("  the printed parts overlap at the simulated poses: no more runs")
+                why = not_the_print(one, against_printed_play(checked, [r]))
+                if len(runs) < len(gravities) and why:
+                    say(f"  this run {why}: no more capsule runs")
                     break
         if per_run and all(o is not None for o in per_run):
             overlap = {**per_run[0], "runs": [x for o in per_run for x in o["runs"]]}
@@ -240,22 +246,29 @@ def sim_command(
 
     auto = follower_model == "auto" and not designed
     printed = printed_parts(mech, out)  # loaded once for every run's overlap
+    checked = check_results(out / "check.json")
     built, runs, overlap = simulate(follower_model == "printed", stop_if_left=auto)
     capsule_runs = None
     # (--designed models the design's surfaces, not the print: nothing to switch to)
-    if auto and left_the_print(overlap):
-        # the capsules let the follower into material the print has: what the run shows
-        # beyond that angle is not the print's. The printed follower's pieces are what the
-        # print has; run again with them and report those runs (the capsule runs' overlap
-        # is kept in the summary).
+    vs_play = against_printed_play(checked, runs)
+    reason = not_the_print(overlap, vs_play)
+    if auto and reason:
+        # What the capsule runs show is not the print's: either the capsules let the
+        # follower into material the print has, or they let it turn farther than the
+        # print's own play (the capsules are the crests alone; the printed follower's
+        # flanks and plates stop it sooner). The printed follower's pieces are what the
+        # print has; run again with them and report those runs (the capsule runs are kept
+        # in the summary).
         capsule_runs = {
+            "reason": reason,
             "print_overlap": overlap,
+            "printed_play": vs_play,
             "runs": [
                 {k: r[k] for k in ("gravity", "pass", "max_orientation_error_deg", "failures")}
                 for r in runs
             ],
         }
-        say("the capsule model left the printed parts: again with the printed follower")
+        say(f"the capsule runs {reason}: again with the printed follower")
         built, runs, overlap = simulate(True)
     used_printed = built.geometry.follower_patches is not None
     (sim_dir / "mechanism.xml").write_text(built.xml)
@@ -263,7 +276,6 @@ def sim_command(
         _view(built, gravities[0], settings, say)
     geo_info = summary_dict(built.geometry)
     geo_fail = []
-    checked = check_results(out / "check.json")
     undriven = None if designed else undriven_driver(checked)
     if undriven and undriven["not_driven_fraction"] > UNDRIVEN_LIMIT:
         geo_fail.append(
@@ -366,8 +378,8 @@ def sim_command(
             "follower_model": {
                 "asked": follower_model,
                 "used": "printed follower" if used_printed else "capsules",
-                # auto: the capsule runs that left the print, before the printed-follower runs
-                "capsule_runs_left_the_print": capsule_runs,
+                # auto: the capsule runs it replaced, and why
+                "capsule_runs_replaced": capsule_runs,
             },
             "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         },
@@ -393,6 +405,24 @@ def left_the_print(overlap: dict[str, Any] | None) -> bool:
         r.get("first_over_limit_at_driver_angle_deg") is not None
         for r in (overlap or {}).get("runs", [])
     )
+
+
+def not_the_print(overlap: dict[str, Any] | None, vs_play: dict[str, Any] | None) -> str | None:
+    """Why runs of the capsule model are not the print's, or None: the printed parts posed
+    where the model put the follower overlap over the limit (`left_the_print`), or the
+    orientation error goes more than `BEYOND_PLAY_LIMIT_DEG` beyond the printed parts' own
+    play at the same driver angle (`sim.report.against_printed_play`)."""
+    if left_the_print(overlap):
+        return "left the printed parts"
+    worst = max(
+        (r["max_beyond_printed_play_deg"] for r in (vs_play or {}).get("runs", [])), default=0.0
+    )
+    if worst > BEYOND_PLAY_LIMIT_DEG:
+        return (
+            f"went {worst:.2f}° beyond the printed parts' own play (limit"
+            f" {BEYOND_PLAY_LIMIT_DEG}°, check.json printed_play)"
+        )
+    return None
 
 
 def _view(built, gravity, settings, say) -> None:

@@ -128,10 +128,10 @@ def test_cli_report(cli_run: tuple[int, dict, str], mech_dir: Path) -> None:
         assert (mech_dir / "sim" / png).stat().st_size > 1000
     errors = summary["collision_geometry"]["errors"]
     assert errors["capsules"]["p95_abs_mm"] <= 0.05
-    # the follower model: auto keeps the capsules unless their runs left the printed parts
+    # the follower model: auto keeps the capsules unless their runs are not the print's
     fm = summary["follower_model"]
     assert fm["asked"] == "auto"
-    assert (fm["used"] == "printed follower") == (fm["capsule_runs_left_the_print"] is not None)
+    assert (fm["used"] == "printed follower") == (fm["capsule_runs_replaced"] is not None)
     # the designed contacts' push angles against this run's friction cone (0.3)
     lock = summary["friction_lock"]
     k = len(load_mechanism(mech_dir)["pairs"])
@@ -290,7 +290,7 @@ def test_printed_parts_at_the_simulated_poses(built_from_parts) -> None:
     before) this test ran gravity +x, which kept to 0.13 mm³; with the print's 10.1 g
     follower and 126 g driver the +x run reaches 0.66 mm³ at 174.9°, and +y keeps to
     0.096 mm³ for the whole period."""
-    from sim.cli import left_the_print
+    from sim.cli import left_the_print, not_the_print
     from sim.print_overlap import OVERLAP_LIMIT_MM3, print_overlap, printed_parts
     from sim.run import RunSettings, run_check
 
@@ -313,6 +313,7 @@ def test_printed_parts_at_the_simulated_poses(built_from_parts) -> None:
     bad_rep = print_overlap(mech, out, [moved])
     # ... and runs a moved one again with the printed follower
     assert left_the_print(bad_rep) and left_the_print({"runs": [r, *bad_rep["runs"]]})
+    assert not_the_print(bad_rep, None) == "left the printed parts"
     # the CLI loads the parts once and poses them run by run: the same reports
     parts = printed_parts(mech, out)
     assert print_overlap(mech, out, [moved], parts=parts) == bad_rep
@@ -387,7 +388,10 @@ def test_printed_follower_pieces(geometry_1r1t) -> None:
 def test_error_is_compared_with_the_printed_play_at_the_same_driver_angle(tmp_path: Path):
     """sim.report.against_printed_play: the printed play of check.json (per angle, None
     where not held) against a run's error at its driver angles, interpolated around the
-    period; an error above it at 95° and nowhere else is found there."""
+    period; an error above it at 95° and nowhere else is found there. `mpcmech sim`'s
+    auto follower model replaces such capsule runs when they go more than 0.1° beyond
+    (sim.cli.not_the_print), not when they stay within or go less far."""
+    from sim.cli import BEYOND_PLAY_LIMIT_DEG, not_the_print
     from sim.report import against_printed_play, check_results
 
     play = [2.0] * 36
@@ -407,6 +411,17 @@ def test_error_is_compared_with_the_printed_play_at_the_same_driver_angle(tmp_pa
     assert r["fraction_within_printed_play"] == pytest.approx(1 - 4 / phi.size)
     assert check_results(tmp_path / "missing.json") is None
     assert against_printed_play(None, [run]) is None
+    # 0.5° beyond: replaced, and the reason says how far; 0.05° beyond or within: kept
+    why = not_the_print(None, res)
+    assert why is not None and "0.50° beyond" in why
+    assert BEYOND_PLAY_LIMIT_DEG == 0.1
+    for peak, kept in ((2.05, True), (1.9, True), (2.11, False)):
+        err2 = np.where(err == 2.5, peak, err)
+        run2 = {**run, "_arrays": {"phi": phi, "orientation_error_deg": err2}}
+        res2 = against_printed_play(check_results(tmp_path / "check.json"), [run2])
+        assert (not_the_print(None, res2) is None) == kept, peak
+    # no check.json: only the overlap decides
+    assert not_the_print(None, None) is None
 
 
 def test_a_printed_driver_in_two_bodies_is_reported(tmp_path: Path) -> None:
