@@ -343,7 +343,8 @@ def sim_command(
                 " that angle"
                 + ("" if used_printed else " (--follower-model printed models the whole follower)")
             )
-    vs_print = against_printed_play(checked, runs)
+    # the capsule runs' comparison stands unless the printed follower ran again
+    vs_print = vs_play if capsule_runs is None else against_printed_play(checked, runs)
     for r in (vs_print or {}).get("runs", []):
         say(
             f"  g={tuple(r['gravity'])}: error within the printed parts' own play"

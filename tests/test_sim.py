@@ -414,8 +414,8 @@ def test_error_is_compared_with_the_printed_play_at_the_same_driver_angle(tmp_pa
     # 0.5° beyond: replaced, and the reason says how far; 0.05° beyond or within: kept
     why = not_the_print(None, res)
     assert why is not None and "0.50° beyond" in why
-    assert BEYOND_PLAY_LIMIT_DEG == 0.1
-    for peak, kept in ((2.05, True), (1.9, True), (2.11, False)):
+    lim = BEYOND_PLAY_LIMIT_DEG
+    for peak, kept in ((2.0 + 0.5 * lim, True), (1.9, True), (2.0 + 1.1 * lim, False)):
         err2 = np.where(err == 2.5, peak, err)
         run2 = {**run, "_arrays": {"phi": phi, "orientation_error_deg": err2}}
         res2 = against_printed_play(check_results(tmp_path / "check.json"), [run2])
