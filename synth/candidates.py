@@ -28,6 +28,7 @@ from synth.conjugate import (
     N_CTRL_FRAME,
     N_CTRL_THETA,
     N_VARS,
+    PairGeometry,
     PairKinematics,
     PairSpec,
     Weights,
@@ -77,6 +78,12 @@ class CandidateSettings:
     # a driver inside a circle that misses the follower's joint leaves the joint's support
     # a way in (3R: the ball post reaches the pivot through the driver's sweep)
     c1_radius_max_mm: float = 0.0
+    # 1R/1R1T: an energy term (not a bound) that pulls every sample's torque arm towards
+    # this, mm (0: none): the play c / arm falls where any live contact has a long arm,
+    # so the bands need long arms over parts of the period, not a bound over all of it
+    # (which leaves no feasible loop; README, 'Play at the clearance')
+    arm_target_mm: float = 0.0
+    arm_weight: float = 1.0
 
 
 @dataclass
@@ -100,6 +107,14 @@ class Candidate:
     @property
     def theta_control_points(self) -> np.ndarray:
         return self.x[3 * N_CTRL_CURVE :]
+
+
+def arm_shortfall(geo: PairGeometry, sign: int, target: float) -> np.ndarray:
+    """Mean squared shortfall of the signed torque arm sign·(p × n)·z below `target`
+    (paper units), relative to it: (B,). Zero where every sample reaches it."""
+    tau = geo.p[..., 0] * geo.n[..., 1] - geo.p[..., 1] * geo.n[..., 0]
+    short = np.maximum(target - sign * tau, 0.0) / target
+    return np.mean(short**2, axis=-1)
 
 
 class PairProblem:
@@ -140,6 +155,10 @@ class PairProblem:
             s.c1_radius_max_mm / 1.02,
         )
         f = w.smooth * e.smooth + w.tangent * e.tangent + w.normal * e.normal + w.planar * e.planar
+        if s.arm_target_mm > 0 and self.spec.torque_sign and self.cls in ("1R", "1R1T"):
+            f = f + s.arm_weight * arm_shortfall(
+                geo, self.spec.torque_sign, s.arm_target_mm / s.unit_mm
+            )
         if self.avoid:
             cp = xb[:, : 3 * N_CTRL_CURVE]
             for a in self.avoid:

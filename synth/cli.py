@@ -77,6 +77,20 @@ def _dx_values(spec: str | None, unit_mm: float) -> tuple[float, ...] | None:
     "bigger pools; experimental, see README)",
 )
 @click.option(
+    "--arm-target-mm",
+    default=0.0,
+    show_default=True,
+    help="1R/1R1T: torque arm each contact is pulled towards by an energy term (not a "
+    "bound), mm; long arms over parts of the period let the play polish find a live "
+    "contact with a long arm at every sample (0: off; README, 'Play at the clearance')",
+)
+@click.option(
+    "--arm-weight",
+    default=10.0,
+    show_default=True,
+    help="--arm-target-mm: weight of its energy term (the paper's terms sum to about 1-3)",
+)
+@click.option(
     "--arm-min-mm",
     default=0.0,
     show_default=True,
@@ -156,6 +170,8 @@ def synth_command(
     pool_size: int | None,
     max_attempts: int | None,
     carve_aware: bool,
+    arm_target_mm: float,
+    arm_weight: float,
     arm_min_mm: float,
     radius_min_mm: float,
     c1_radius_max_mm: float,
@@ -195,6 +211,19 @@ def synth_command(
         raise InputError("--arm-min-mm", None, "must not be negative")
     if arm_min_mm:
         settings = replace(settings, candidate=replace(settings.candidate, arm_min_mm=arm_min_mm))
+    if arm_target_mm < 0:
+        raise InputError("--arm-target-mm", None, "must not be negative")
+    if arm_weight <= 0:
+        raise InputError("--arm-weight", None, "must be positive")
+    if arm_target_mm:
+        if motion.cls not in ("1R", "1R1T"):
+            raise InputError("--arm-target-mm", None, f"1R and 1R1T only, not {motion.cls}")
+        settings = replace(
+            settings,
+            candidate=replace(
+                settings.candidate, arm_target_mm=arm_target_mm, arm_weight=arm_weight
+            ),
+        )
     if radius_min_mm < 0:
         raise InputError("--radius-min-mm", None, "must not be negative")
     if radius_min_mm:

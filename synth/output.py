@@ -155,6 +155,8 @@ def mechanism_dict(
             "width_mm": [loop_extent_mm(ps.c2)[1] for ps in loops],
         }
     data["metrics"]["arm_min_mm"] = settings.candidate.arm_min_mm
+    data["metrics"]["arm_target_mm"] = settings.candidate.arm_target_mm
+    data["metrics"]["arm_weight"] = settings.candidate.arm_weight
     data["metrics"]["radius_min_mm"] = settings.candidate.radius_min_mm
     data["metrics"]["c1_radius_max_mm"] = settings.candidate.c1_radius_max_mm
     data["metrics"]["gamma0_deg"] = math.degrees(settings.candidate.gamma0)

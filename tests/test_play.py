@@ -282,3 +282,40 @@ def test_play_polish_scores_the_samples_where_its_result_left_closure() -> None:
             assert info["after"] < info["before"]
         else:
             assert m3 is None and np.array_equal(combo, start)
+
+
+def test_arm_target_lengthens_the_arms_of_real_solves() -> None:
+    # the energy term of `--arm-target-mm`: the same seeds solved with and without it on
+    # fig11 (carve-aware loops at 10 mm/unit, γ0 25°); with it every solve stays feasible
+    # and the median signed torque arm over the period grows (measured 2026-12-23: about
+    # 1.5-3 mm without, 6-8 mm with a 12 mm target at weight 20)
+    from dataclasses import replace
+    from pathlib import Path
+
+    from synth.candidates import arm_shortfall, solve_candidate
+    from synth.motion import load_motion
+    from synth.search import SearchSettings, _kinematics, carve_aware_settings
+
+    root = Path(__file__).resolve().parents[1]
+    motion = load_motion(root / "examples" / "fig11_nonuniform_1r.yaml")
+    s = carve_aware_settings(SearchSettings(unit_mm=10.0))
+    base = replace(
+        s.candidate, unit_mm=10.0, length_min=np.pi, length_max=4 * np.pi, gamma0=np.radians(25)
+    )
+    kin = _kinematics(motion, 6.0, base.n_opt_samples, 10.0)
+
+    def median_arm(cs, seed: int, want: tuple[int, int]) -> float:
+        c = solve_candidate(kin, "1R", (-1.2, 1.2), cs, np.random.default_rng(seed), want=want)
+        assert c.feasible, c.status
+        geo = kin.geometry(c.x, c.spec)
+        tau = (geo.p[0, :, 0] * geo.n[0, :, 1] - geo.p[0, :, 1] * geo.n[0, :, 0]) * 10.0
+        short = arm_shortfall(geo, c.spec.torque_sign, 1.2)[0]
+        reached = c.spec.torque_sign * tau >= 12.0
+        # the term is zero exactly where every sample reaches the target
+        assert (short == 0.0) == bool(reached.all())
+        return float(np.median(c.spec.torque_sign * tau))
+
+    pulled = replace(base, arm_target_mm=12.0, arm_weight=20.0)
+    for seed, want in ((1, (-1, 0)), (2, (1, 0))):
+        without, with_target = median_arm(base, seed, want), median_arm(pulled, seed, want)
+        assert with_target > without + 2.0, (seed, without, with_target)
