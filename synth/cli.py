@@ -131,6 +131,14 @@ def _dx_values(spec: str | None, unit_mm: float) -> tuple[float, ...] | None:
     "π/2,π); e.g. '3.14,12.57'",
 )
 @click.option(
+    "--band-height",
+    default=None,
+    type=float,
+    help="height of each pair's z band in paper units (default 2.4 for 1R/1R1T, 0.45 for "
+    "3R); 1R/1R1T normals push through the contact's vertical motion, so taller bands "
+    "leave room for longer torque arms",
+)
+@click.option(
     "--max-crest-buried",
     default=None,
     type=float,
@@ -177,6 +185,7 @@ def synth_command(
     c1_radius_max_mm: float,
     gamma0_deg: float | None,
     loop_length: str | None,
+    band_height: float | None,
     max_crest_buried: float | None,
     polish_play: bool,
     play_samples: int | None,
@@ -252,6 +261,10 @@ def synth_command(
         settings = replace(
             settings, candidate=replace(settings.candidate, length_min=lo, length_max=hi)
         )
+    if band_height is not None:
+        if band_height <= 0:
+            raise InputError("--band-height", None, "must be positive (paper units)")
+        settings = replace(settings, band_height=band_height)
     if max_crest_buried is not None:
         if not 0.0 <= max_crest_buried <= 1.0:
             raise InputError("--max-crest-buried", None, "must be a fraction in [0, 1]")
