@@ -33,6 +33,7 @@ def build_geometry(
     driver_connection: str = "auto",
     band_width: float = 7.6,
     balance: bool = False,
+    drop_cut_off: bool = False,
 ) -> dict:
     """Build and write the parts of OUT/mechanism.json; returns timings and triangle counts."""
     from synth.geometry import export
@@ -48,6 +49,7 @@ def build_geometry(
         driver_connection=driver_connection,
         band_width_mm=band_width,
         balance=balance,
+        drop_cut_off=drop_cut_off,
     )
     t0 = time.perf_counter()
     parts = build_parts(mech, prm)
@@ -201,6 +203,14 @@ def passed_summary(report: dict) -> str:
     "orientation; mechanism.json geometry.balance reports it).",
 )
 @click.option(
+    "--drop-cut-off/--keep-cut-off",
+    default=False,
+    show_default=True,
+    help="Drop the driver's band pieces that the follower's sweep cuts off and no link "
+    "joins back (printed, they would lie loose in its groove); their contacts count "
+    "lost in `mpcmech check`, and geometry.reattached marks them dropped.",
+)
+@click.option(
     "--check/--no-check",
     "do_check",
     default=False,
@@ -216,6 +226,7 @@ def geometry_command(
     driver_connection: str,
     band_width: float,
     balance: bool,
+    drop_cut_off: bool,
     do_check: bool,
     quiet: bool,
 ) -> None:
@@ -231,6 +242,7 @@ def geometry_command(
         driver_connection=driver_connection,
         band_width=band_width,
         balance=balance,
+        drop_cut_off=drop_cut_off,
     )
     if do_check:
         rep = check_parts(p, wall)

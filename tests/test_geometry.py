@@ -323,6 +323,34 @@ def test_spokes_only_leave_the_round_loop_bands_cut_off(round_loops_1r, tmp_path
     rep, passed = build_and_check(alt, preview=False, driver_connection="spokes")
     assert not passed
     assert rep["results"]["integrity"]["driver"]["bodies"] > 1
+    # `mpcmech geometry --drop-cut-off` on it: the pieces left apart that carry contacts
+    # are gone (one driver body, less volume by theirs), marked dropped, the integrity
+    # check no longer reports them, and the printed closure, which only counts contacts
+    # on the driven body, is the same
+    g = json.loads((alt / "mechanism.json").read_text())["geometry"]
+    left = [r for r in g["reattached"] if not r["joined"]]
+    assert left
+    dropped = tmp_path / "dropped"
+    shutil.copytree(out, dropped)
+    rep2, _ = build_and_check(dropped, preview=False, driver_connection="spokes", drop_cut_off=True)
+    g2 = json.loads((dropped / "mechanism.json").read_text())["geometry"]
+    assert g2["params"]["drop_cut_off"] is True
+    assert [r["piece_mm3"] for r in g2["reattached"]] == pytest.approx(
+        [r["piece_mm3"] for r in g["reattached"]]
+    )
+    assert all(r["dropped"] for r in g2["reattached"] if not r["joined"])
+    d1, d2 = rep["results"]["integrity"]["driver"], rep2["results"]["integrity"]["driver"]
+    shreds = sum(g2["driver_shreds_dropped_mm3"]) - sum(g["driver_shreds_dropped_mm3"])
+    assert d1["bodies"] - d2["bodies"] == len(left)
+    assert d1["volume_mm3"] - d2["volume_mm3"] - shreds == pytest.approx(
+        sum(r["piece_mm3"] for r in left), rel=1e-3
+    )
+    assert "geometry.reattached" not in " ".join(
+        f["message"] for f in rep2["failures"] if f["check"] == "integrity"
+    )
+    assert rep2["results"]["printed_closure"]["E_valiTime"] == pytest.approx(
+        rep["results"]["printed_closure"]["E_valiTime"], abs=0.01
+    )
 
 
 def test_driver_pieces_apart_carry_contacts_and_were_tried(built):

@@ -132,6 +132,9 @@ def test_synth_rejects_bad_arm_and_loop_length_with_one_line(tmp_path, capsys) -
         (["--gamma0-deg", "90"], "--gamma0-deg"),
         (["--loop-length", "3,2"], "--loop-length"),
         (["--loop-length", "pi"], "--loop-length"),
+        (["--arm-target-mm", "-3"], "--arm-target-mm"),
+        (["--arm-target-mm", "12", "--arm-weight", "0"], "--arm-weight"),
+        (["--band-height", "0"], "--band-height"),
         (["--polish-play"], "--polish-play"),  # needs --carve-aware
         (["--play-samples", "180"], "--play-samples"),  # needs --polish-play
         (["--carve-aware", "--polish-play", "--play-samples", "999"], "--play-samples"),

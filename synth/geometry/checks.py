@@ -240,7 +240,11 @@ def _flange_point(geo: dict[str, Any]) -> np.ndarray | None:
 
 def _why_apart(mech: dict[str, Any]) -> str:
     """What geometry knows about driver pieces left apart (`parts.reattach_pieces`)."""
-    left = [r for r in (mech.get("geometry") or {}).get("reattached", []) if not r["joined"]]
+    left = [
+        r
+        for r in (mech.get("geometry") or {}).get("reattached", [])
+        if not r["joined"] and not r.get("dropped")
+    ]
     if not left:
         return ""
     n = sum(r["contact_samples"] for r in left)

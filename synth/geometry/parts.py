@@ -117,6 +117,11 @@ class GeometryParams:
     # joint (`balance_follower`). Off by default: the pad then sits off the post, and a
     # load on the end-effector mount unbalances it again.
     balance: bool = False
+    # drop the band pieces the follower's sweep cut off the driver and no link could join
+    # back (`reattach_pieces`): printed, each would lie loose in the groove the follower
+    # sweeps and wedge there; their contacts are lost either way (`mpcmech check` counts
+    # them). Off: they stay in the part and the integrity check reports them.
+    drop_cut_off: bool = False
     carve_poses: int = 360
     carve_stride: int = 6  # ridge samples per convex carve piece
     carve_fine_mm: float = 0.01  # over-carve bound of a window carrying its designed contact
@@ -1438,6 +1443,34 @@ def _holds(man: m3.Manifold, p: np.ndarray, size_mm: float = 0.2) -> bool:
     return (man ^ cube).volume() > 0.0
 
 
+def drop_cut_off_pieces(
+    driver: m3.Manifold, reattached: list[dict[str, Any]], driven_at: np.ndarray | None
+) -> m3.Manifold:
+    """The driver without the contact-carrying pieces `reattach_pieces` left apart
+    (entries with `joined` false, matched by volume); each such entry gets `dropped`
+    true. The body holding `driven_at` (the servo's flange), else the largest, is kept,
+    and so are pieces without contacts (`export.drop_free_shreds` decides on those)."""
+    left = [r for r in reattached if not r["joined"]]
+    if not left:
+        return driver
+    comps = driver.decompose()
+    vols = np.array([c.volume() for c in comps])
+    at = [] if driven_at is None else [i for i, c in enumerate(comps) if _holds(c, driven_at)]
+    main = at[0] if at else int(np.argmax(vols))
+    keep = np.ones(len(comps), bool)
+    for r in left:
+        rel = np.abs(vols - r["piece_mm3"]) / max(r["piece_mm3"], 1e-9)
+        rel[main] = np.inf
+        rel[~keep] = np.inf
+        i = int(np.argmin(rel))
+        r["dropped"] = bool(rel[i] < 1e-6)
+        if r["dropped"]:
+            keep[i] = False
+    if keep.all():
+        return driver
+    return m3.Manifold.batch_boolean([comps[i] for i in np.nonzero(keep)[0]], m3.OpType.Add)
+
+
 def link_spans(link: m3.Manifold, pts: np.ndarray, end_mm: float = 0.5) -> bool:
     """Whether one body of a carved link (`spoke_points` / `arm_points` order: the hub or
     wall quad first, the band end's corners next) still runs from end to end: its
@@ -1967,6 +2000,8 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
         swept=swept,
         driven_at=flange_point(z_flange, hp),
     )
+    if prm.drop_cut_off:
+        driver = drop_cut_off_pieces(driver, reattached, flange_point(z_flange, hp))
     timings["reattach_s"] = time.perf_counter() - t4
 
     # support: base plate, follower pillar with pin / post+ball, driver pillar + servo mount
