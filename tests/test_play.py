@@ -145,6 +145,13 @@ def test_synth_rejects_bad_arm_and_loop_length_with_one_line(tmp_path, capsys) -
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and field in err[0]
         assert not (tmp_path / "x" / "mechanism.json").exists()
+    # the arm is about the follower's axis: a 3R has none
+    motion_3r = str(Path(motion).with_name("figure_eight_3r.yaml"))
+    with pytest.raises(SystemExit) as exc:
+        main(["synth", motion_3r, "-o", str(tmp_path / "x"), "--arm-target-mm", "12"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--arm-target-mm" in err[0] and "3R" in err[0]
 
 
 def _random_1r1t_pools(
