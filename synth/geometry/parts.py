@@ -118,9 +118,10 @@ class GeometryParams:
     # load on the end-effector mount unbalances it again.
     balance: bool = False
     # drop the band pieces the follower's sweep cut off the driver and no link could join
-    # back (`reattach_pieces`): printed, each would lie loose in the groove the follower
-    # sweeps and wedge there; their contacts are lost either way (`mpcmech check` counts
-    # them). Off: they stay in the part and the integrity check reports them.
+    # back (`reattach_pieces`, `_without_pieces`): printed, each would lie loose in the
+    # groove the follower sweeps and wedge there; their contacts are lost either way
+    # (`mpcmech check` counts them). Off: they stay in the part and the integrity check
+    # reports them.
     drop_cut_off: bool = False
     carve_poses: int = 360
     carve_stride: int = 6  # ridge samples per convex carve piece
@@ -1443,34 +1444,6 @@ def _holds(man: m3.Manifold, p: np.ndarray, size_mm: float = 0.2) -> bool:
     return (man ^ cube).volume() > 0.0
 
 
-def drop_cut_off_pieces(
-    driver: m3.Manifold, reattached: list[dict[str, Any]], driven_at: np.ndarray | None
-) -> m3.Manifold:
-    """The driver without the contact-carrying pieces `reattach_pieces` left apart
-    (entries with `joined` false, matched by volume); each such entry gets `dropped`
-    true. The body holding `driven_at` (the servo's flange), else the largest, is kept,
-    and so are pieces without contacts (`export.drop_free_shreds` decides on those)."""
-    left = [r for r in reattached if not r["joined"]]
-    if not left:
-        return driver
-    comps = driver.decompose()
-    vols = np.array([c.volume() for c in comps])
-    at = [] if driven_at is None else [i for i, c in enumerate(comps) if _holds(c, driven_at)]
-    main = at[0] if at else int(np.argmax(vols))
-    keep = np.ones(len(comps), bool)
-    for r in left:
-        rel = np.abs(vols - r["piece_mm3"]) / max(r["piece_mm3"], 1e-9)
-        rel[main] = np.inf
-        rel[~keep] = np.inf
-        i = int(np.argmin(rel))
-        r["dropped"] = bool(rel[i] < 1e-6)
-        if r["dropped"]:
-            keep[i] = False
-    if keep.all():
-        return driver
-    return m3.Manifold.batch_boolean([comps[i] for i in np.nonzero(keep)[0]], m3.OpType.Add)
-
-
 def link_spans(link: m3.Manifold, pts: np.ndarray, end_mm: float = 0.5) -> bool:
     """Whether one body of a carved link (`spoke_points` / `arm_points` order: the hub or
     wall quad first, the band end's corners next) still runs from end to end: its
@@ -1529,6 +1502,7 @@ def reattach_pieces(
     w = prm.spoke_width_mm / 2
     heights = np.linspace(zmin + w + 0.5, zmax - w - 0.5, 7)  # spoke ends on the hub
     out, report = driver, []
+    apart: list[tuple[dict[str, Any], np.ndarray]] = []  # pieces left apart, a point in each
     for ic, comp in enumerate(comps):
         if ic == main or vols[ic] <= 0:
             continue
@@ -1598,7 +1572,32 @@ def reattach_pieces(
                 out, entry["joined"] = trial, True
                 break
         report.append(entry)
+        if not entry["joined"]:
+            apart.append((entry, p_piece))
+    if prm.drop_cut_off and apart:
+        out = _without_pieces(out, apart, p_main)
     return out, report
+
+
+def _without_pieces(
+    driver: m3.Manifold, apart: list[tuple[dict[str, Any], np.ndarray]], p_main: np.ndarray
+) -> m3.Manifold:
+    """`GeometryParams.drop_cut_off`: the driver without the bodies that hold a point of a
+    piece left apart (never the one holding `p_main`); each such piece's report entry
+    gets `dropped`. Pieces without contacts are not in `apart` (`export.drop_free_shreds`
+    decides on those)."""
+    bodies = driver.decompose()
+    keep = [True] * len(bodies)
+    for entry, p in apart:
+        entry["dropped"] = False
+        for b, body in enumerate(bodies):
+            if keep[b] and _holds(body, p) and not _holds(body, p_main):
+                keep[b], entry["dropped"] = False, True
+    if all(keep):
+        return driver
+    return m3.Manifold.batch_boolean(
+        [b for b, k in zip(bodies, keep, strict=True) if k], m3.OpType.Add
+    )
 
 
 def _windows(pos: np.ndarray, near: np.ndarray, tol: np.ndarray) -> list[tuple[int, int]]:
@@ -2000,8 +1999,6 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
         swept=swept,
         driven_at=flange_point(z_flange, hp),
     )
-    if prm.drop_cut_off:
-        driver = drop_cut_off_pieces(driver, reattached, flange_point(z_flange, hp))
     timings["reattach_s"] = time.perf_counter() - t4
 
     # support: base plate, follower pillar with pin / post+ball, driver pillar + servo mount
