@@ -982,3 +982,87 @@ def test_a_balanced_follower_has_its_centre_of_mass_on_the_joint_axis(
     tag0 = next(t for t in mech0["tags"] if t["body"] == "follower")
     shift = centre - np.asarray(tag0["pose"])[:2, 3]
     assert np.allclose(shift, bal["pad_shift_mm"], atol=1e-6) and np.linalg.norm(shift) > 0.1
+
+
+def test_link_sweep_tests_at_angles_close_enough_for_the_thinnest_feature(synth_1r1t_dir):
+    """The link choice's swept follower is tested at as many driver angles as keep every
+    follower vertex within `SWEPT_STEP_MM` of its place at the angle before (measured
+    here, at that many angles, on every vertex). `link_sweep` gives the answer of testing
+    each link's fill points at each angle; the first, cheap stage's angles (`first_poses`)
+    miss follower material that all angles see; and the links `choose_links` reports
+    whole are whole at all angles."""
+    from synth.geometry.parts import (
+        SWEPT_POSES,
+        SWEPT_STEP_MM,
+        GeometryParams,
+        SweptBody,
+        _spoke_fill,
+        choose_links,
+        choose_ribs,
+        first_poses,
+        hub_z_range,
+        link_sweep,
+        plan_follower,
+        spoke_points,
+        swept_poses,
+    )
+    from synth.mechanism_io import relative_poses
+
+    mech = load_mechanism(synth_1r1t_dir)
+    prm = GeometryParams(samples=120)
+    pairs = pair_samples(mech, prm.samples)
+    tr = mech["motion"]["translation_mm"]
+    ribs, _ = choose_ribs(mech, pairs, prm)
+    plan = plan_follower(pairs, mech["class"], prm, (min(tr), max(tr)), ribs)
+    poses = swept_poses(mech, plan.carve)
+    assert poses % SWEPT_POSES == 0
+    pts = np.concatenate(plan.carve.points)
+    rel = relative_poses(mech, np.arange(poses + 1) / poses)
+    steps = [
+        np.linalg.norm(
+            (rel[a + 1, :3, :3] - rel[a, :3, :3]) @ pts.T
+            + (rel[a + 1, :3, 3] - rel[a, :3, 3])[:, None],
+            axis=0,
+        ).max()
+        for a in range(poses)
+    ]
+    assert max(steps) <= SWEPT_STEP_MM
+    # 90 angles are too few here: the follower moves farther than the step between them
+    assert poses > SWEPT_POSES
+
+    swept = SweptBody(mech, plan.carve, poses)
+    zmin, zmax = hub_z_range(pairs, prm)
+    links = [
+        spoke_points(ps, i, z, prm)
+        for ps in pairs
+        for i in range(0, len(ps.c1), 6)
+        for z in (float(ps.c1[i, 2]), zmin + 2.0, zmax - 2.0)
+    ]
+    first = first_poses(swept)
+    assert len(first) == SWEPT_POSES
+    for which in (None, first):
+        hits, cut = link_sweep(swept, links, which)
+        want_cut, want_hits = [], []
+        for p in links:
+            fill = _spoke_fill(p[:2], p[2:4], p[4:8], 1.5)
+            h = swept.inside(fill) if which is None else swept.inside(fill)[which]
+            want_hits.append(int(h.sum()))
+            want_cut.append(bool(h.any(axis=0).reshape(-1, 9).all(axis=1).any()))
+        assert cut == want_cut and hits == want_hits
+        assert 0 < sum(cut) < len(cut)  # both answers occur
+    # the first poses alone miss material that passes between them
+    fill = np.concatenate([_spoke_fill(p[:2], p[2:4], p[4:8], 1.5) for p in links])
+    seen_all = swept.inside(fill).any(axis=0)
+    seen_first = swept.inside(fill, first).any(axis=0)
+    assert not (seen_first & ~seen_all).any()
+    assert (seen_all & ~seen_first).sum() > 0.01 * seen_all.sum()
+    # what choose_links reports whole is whole at every pose
+    chosen, report = choose_links(mech, pairs, plan.carve, prm, swept=swept)
+    whole = [
+        spoke_points(pairs[k], i, z, prm)
+        for (kind, k, i, z), lk in zip(
+            chosen, [lk for r in report for lk in r["spokes"]], strict=True
+        )
+        if kind == "spoke" and not lk["cut_through_by_sweep"]
+    ]
+    assert whole and not any(link_sweep(swept, whole)[1])

@@ -17,7 +17,7 @@ import manifold3d as m3
 import numpy as np
 from scipy.spatial import ConvexHull, cKDTree
 
-from synth.geometry import sweeps
+from synth.geometry import link_routes, sweeps
 from synth.geometry.forking import fork_context
 from synth.geometry.mesh_queries import near_surface
 from synth.geometry.routing import ConnectorRouter, RouteReport, polyline_hits
@@ -1098,7 +1098,45 @@ def default_spokes(pairs: list[PairSamples], prm: GeometryParams) -> list[tuple[
     return out
 
 
-SWEPT_POSES = 90  # driver angles at which the link choice tests the swept follower
+SWEPT_POSES = 90  # the least driver angles at which the link choice tests the swept follower
+# The most a point of the follower may move (driver frame) between two tested angles.
+# A thinner feature can pass a point between two angles unseen: the thinnest grown
+# features are 2.8 mm (plate 2.4 mm, ridge 2 × 1.4 mm, + 2 × 0.2 mm clearance). At 90 angles
+# the 15 mm/unit fig11 1R moved up to 8.4 mm per step, and the links rated unhit were
+# all cut through by the printed carve (11 of 11 pieces left apart, 2026-12-23).
+SWEPT_STEP_MM = 2.4
+
+
+def swept_poses(
+    mech: dict[str, Any], carve: Pieces, step_mm: float = SWEPT_STEP_MM, least: int = SWEPT_POSES
+) -> int:
+    """How many driver angles (a multiple of `least`) keep every point of the follower's
+    carve pieces within `step_mm` of where it was at the previous angle (driver frame).
+    Measured at 360 angles, the step shrinking in proportion to the angle between tests.
+    A rigid motion moves a convex piece's points farthest at one of its vertices; only
+    the pieces that could hold the largest step are moved vertex by vertex: from one pose
+    (R, t) to the next, a point c + u of a piece's bounding sphere (|u| ≤ r) moves at most
+    |ΔR c + Δt| + ‖ΔR‖ r, with ‖ΔR‖ = 2 sin(θ/2) for the angle θ of the relative
+    rotation, and a piece whose bound is under the step of some piece's first vertex is
+    passed over."""
+    cen, rad = carve.bounds()
+    rel = relative_poses(mech, np.arange(361) / 360)
+    d_r = rel[1:, :3, :3] - rel[:-1, :3, :3]
+    d_t = rel[1:, :3, 3] - rel[:-1, :3, 3]
+
+    def steps(x: np.ndarray) -> np.ndarray:
+        """(len(x),) the largest step of each point."""
+        return np.linalg.norm(np.einsum("pij,nj->pni", d_r, x) + d_t[:, None], axis=2).max(0)
+
+    rot = np.einsum("pji,pjk->pik", rel[:-1, :3, :3], rel[1:, :3, :3])  # Rₐᵀ Rₐ₊₁
+    cos = np.clip((np.trace(rot, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    norm = 2.0 * np.sin(0.5 * np.arccos(cos))  # ‖Rₐ₊₁ − Rₐ‖₂ = ‖Rₐᵀ Rₐ₊₁ − I‖₂
+    bound = steps(cen) + float(norm.max()) * rad
+    step = float(steps(np.array([p[0] for p in carve.points])).max())  # a lower bound
+    for j in np.flatnonzero(bound > step):
+        step = max(step, float(steps(carve.points[j]).max()))
+    need = int(np.ceil(360 * step / step_mm))
+    return least * max(1, -(-need // least))
 
 
 class SweptBody:
@@ -1185,34 +1223,48 @@ class SweptBody:
             inside[np.concatenate(hits)] = True
         return inside
 
-    def inside(self, pts: np.ndarray) -> np.ndarray:
-        """(poses, len(pts)) bool: the point lies inside the follower at that pose."""
-        r, t = self.rel[:, :3, :3], self.rel[:, :3, 3]
+    def inside(self, pts: np.ndarray, which: slice | np.ndarray | None = None) -> np.ndarray:
+        """(poses, len(pts)) bool: the point lies inside the follower at that pose (at the
+        poses `which` selects only, if given)."""
+        rel = self.rel if which is None else self.rel[which]
+        r, t = rel[:, :3, :3], rel[:, :3, 3]
         q = np.matmul(pts[None, :, :] - t[:, None, :], r).reshape(-1, 3)  # qᵢ = Σⱼ rⱼᵢ xⱼ
         state = self._state(q)
         inside = state == 2
         edge = np.flatnonzero(state == 1)
         inside[edge] = self._exact(q[edge])
-        return inside.reshape(len(self.rel), len(pts))
+        return inside.reshape(len(rel), len(pts))
 
 
-def link_sweep(swept: SweptBody, links: list[np.ndarray]) -> tuple[list[int], list[bool]]:
+def link_sweep(
+    swept: SweptBody, links: list[np.ndarray], poses: np.ndarray | None = None
+) -> tuple[list[int], list[bool]]:
     """Per link (10 points, `spoke_points` / `arm_points`): how many (fill point, pose)
     pairs the swept follower holds, and whether it cuts the link through: some section of
     the fill (its 4 corners, 4 edge midpoints and centre) lies inside the follower at one
-    pose or another, every point of it. Tested in batches of 64 links (one KD-tree per
-    batch: the per-piece queries, not the points, are the cost)."""
+    pose or another, every point of it. At all of `swept`'s poses, or at `poses` (indices)
+    only. Tested in batches of 64 links (one KD-tree per batch: the per-piece queries,
+    not the points, are the cost)."""
     hits: list[int] = []
     cut: list[bool] = []
     for b in range(0, len(links), 64):
         fills = [_spoke_fill(p[:2], p[2:4], p[4:8], step=1.5) for p in links[b : b + 64]]
-        inside = swept.inside(np.concatenate(fills))
+        pts = np.concatenate(fills)
+        inside = swept.inside(pts) if poses is None else swept.inside(pts, poses)
         ends = np.cumsum([len(f) for f in fills])
         for h in np.split(inside, ends[:-1], axis=1):
             hits.append(int(h.sum()))
             # _spoke_fill's rows: 9 points per section along the link
             cut.append(bool(h.any(axis=0).reshape(-1, 9).all(axis=1).any()))
     return hits, cut
+
+
+def first_poses(swept: SweptBody) -> np.ndarray:
+    """`SWEPT_POSES` of the swept body's poses, evenly spread: the first, cheap test of
+    many candidate links. A link cut through at some of the poses is cut at all of them,
+    so only those it leaves whole need the test at all poses (`link_sweep`)."""
+    n = len(swept.rel)
+    return np.arange(0, n, max(1, n // SWEPT_POSES))
 
 
 def _band_section_fill(ps: PairSamples, prm: GeometryParams) -> np.ndarray:
@@ -1254,7 +1306,7 @@ def choose_links(
     carve: Pieces,
     prm: GeometryParams,
     cup: Cup | None = None,
-    poses: int = SWEPT_POSES,
+    poses: int | None = None,
     swept: SweptBody | None = None,
 ) -> tuple[list[tuple[str, int, int, float]], list[dict[str, Any]]]:
     """Spokes (to the hub) or arms (to the cup's wall) where the carve leaves them and the
@@ -1274,16 +1326,21 @@ def choose_links(
     axis, the post, the joint) sweeps a ring of radius d_x around the driver axis over the
     column's whole height; bands outside that ring cannot reach the hub (measured on all
     three examples: the hub side ended at d_x − 2 mm, the bands began at d_x + 1)."""
-    swept = swept or SweptBody(mech, carve, poses)  # the caller's, if built (same carve)
+    # the caller's, if built (same carve)
+    swept = swept or SweptBody(mech, carve, poses or swept_poses(mech, carve))
     zmin, zmax = hub_z_range(pairs, prm)
     w = prm.spoke_width_mm / 2
     chosen: list[tuple[str, int, int, float]] = []
     report: list[dict[str, Any]] = []
 
-    def score(links: list[np.ndarray]) -> list[tuple[int, float]]:
-        """(hits, length) per link."""
+    first = first_poses(swept)
+
+    def score(links: list[np.ndarray]) -> list[tuple[tuple[bool, int], float]]:
+        """((cut through, hits), length) per link at the first poses: uncut links first,
+        then the least hit."""
         lengths = [float(np.linalg.norm(p[4:8].mean(0) - p[:4].mean(0))) for p in links]
-        return list(zip(link_sweep(swept, links)[0], lengths, strict=True))
+        hits, cut = link_sweep(swept, links, first)
+        return list(zip(zip(cut, hits, strict=True), lengths, strict=True))
 
     for k, ps in enumerate(pairs):
         n = len(ps.c1)
@@ -1307,8 +1364,10 @@ def choose_links(
                     keys.append((1, int(i), float("nan")))
                     pts.append(arm_points(ps, int(i), cup, prm))
             cands = [
-                (hits, kind, length, i, z)
-                for (kind, i, z), (hits, length) in zip(keys, score(pts), strict=True)
+                (rank, kind, length, i, z, j)
+                for j, ((kind, i, z), (rank, length)) in enumerate(
+                    zip(keys, score(pts), strict=True)
+                )
             ]
             want = max(1, int(round(prm.spokes_per_band * len(run) / n)))
             # spread: the run split into `want` equal parts, the best candidate in each
@@ -1316,9 +1375,23 @@ def choose_links(
             picked = []
             for part in range(want):
                 inpart = [c for c in cands if pos[c[3]] * want // len(run) == part]
+                if not inpart:
+                    continue
                 mid = (part + 0.5) * len(run) / want
-                if inpart:  # least hit, then spokes before arms, then nearest the middle
-                    picked.append(min(inpart, key=lambda c: (c[0], c[1], abs(pos[c[3]] - mid))))
+                # not cut through, least hit, then spokes before arms, then nearest the middle
+                inpart.sort(key=lambda c: (c[0], c[1], abs(pos[c[3]] - mid)))
+                # in that order, the first whole at all poses (8 tested at a time; those cut
+                # at the first poses are cut at all); if none is, the first of the order
+                whole = [c for c in inpart if not c[0][0]]
+                choice = ((True, inpart[0][0][1]), *inpart[0][1:5])
+                for b in range(0, len(whole), 8):
+                    batch = whole[b : b + 8]
+                    hits, cut = link_sweep(swept, [pts[c[5]] for c in batch])
+                    ok = [q for q in range(len(batch)) if not cut[q]]
+                    if ok:
+                        choice = ((False, hits[ok[0]]), *batch[ok[0]][1:5])
+                        break
+                picked.append(choice)
             kinds = ("spoke", "arm")
             entry["spokes"] = [
                 {
@@ -1327,9 +1400,10 @@ def choose_links(
                     "angle_deg": float(np.degrees(ang[i])),
                     "z_axis_mm": None if kind else z_axis,
                     "length_mm": length,
-                    "swept_hits": hits,
+                    "swept_hits": rank[1],
+                    "cut_through_by_sweep": rank[0],
                 }
-                for hits, kind, length, i, z_axis in picked
+                for rank, kind, length, i, z_axis in picked
             ]
             chosen += [(kinds[kind], k, i, z_axis) for _, kind, _, i, z_axis in picked]
             report.append(entry)
@@ -1468,25 +1542,25 @@ def reattach_pieces(
     carve: Pieces,
     prm: GeometryParams,
     cup: Cup | None,
-    poses: int = SWEPT_POSES,
+    poses: int | None = None,
     attempts: int = 4,
     swept: SweptBody | None = None,
     driven_at: np.ndarray | None = None,
 ) -> tuple[m3.Manifold, list[dict[str, Any]]]:
-    """Join the band pieces the carve cut off, where they carry designed contacts, back to
-    the body with one more link each. `choose_links` decides where bands are cut from a
-    sampled test (band sections against the swept follower at 90 poses); the printed carve
-    can cut elsewhere too (rocker_slide_1r1t: three pieces of 20-654 mm³ carrying 19-37
-    contact samples each, one behind an arm the carve cut). For each such piece, spokes
-    (three heights) and arms (with a cup) from its contact samples are scored against the
-    swept follower as in `choose_links`; the least hit one is built, carved on its own by
-    the follower's sweep near it (`carve_cutter` on the link's fill points), and kept if
-    the piece is then part of the main body (else the next of `attempts` is tried).
-    Pieces without contacts are left to `export.drop_free_shreds`. The body the others
-    are joined to is the one the servo drives, the one holding `driven_at` (a point in
-    the flange), else the largest: on figure_eight_3r the follower's sweep cut the hub
-    itself, and the largest body (the cup with most bands, 71 687 mm³) was the one off the
-    servo. Returns the driver and a report per piece."""
+    """Join the band pieces the carve cut off, where they carry designed contacts, back to the
+    body with one more link each. `choose_links` decides where bands are cut from a sampled
+    test (band sections against the swept follower at `swept_poses` angles); the printed
+    carve can cut elsewhere too (rocker_slide_1r1t: three pieces of 20-654 mm³ carrying
+    19-37 contact samples each, one behind an arm the carve cut). For each such piece,
+    spokes (three heights) and arms (with a cup) from its contact samples are scored against
+    the swept follower as in `choose_links`; the least hit one is built, carved on its own
+    by the follower's sweep near it (`carve_cutter` on the link's fill points), and kept if
+    the piece is then part of the main body (else the next of `attempts` is tried). Pieces
+    without contacts are left to `export.drop_free_shreds`. The body the others are joined
+    to is the one the servo drives, the one holding `driven_at` (a point in the flange),
+    else the largest: on figure_eight_3r the follower's sweep cut the hub itself, and the
+    largest body (the cup with most bands, 71 687 mm³) was the one off the servo. Returns
+    the driver and a report per piece."""
     comps = driver.decompose()
     if len(comps) <= 1:
         return driver, []
@@ -1503,13 +1577,14 @@ def reattach_pieces(
     heights = np.linspace(zmin + w + 0.5, zmax - w - 0.5, 7)  # spoke ends on the hub
     out, report = driver, []
     apart: list[tuple[dict[str, Any], np.ndarray]] = []  # pieces left apart, a point in each
+    grown: SweptBody | None = None
     for ic, comp in enumerate(comps):
         if ic == main or vols[ic] <= 0:
             continue
         carried = _contact_samples(comp, pairs, reach)
         if not carried or vols[ic] < UNPRINTABLE_MM3:  # left to drop_free_shreds
             continue
-        swept = swept or SweptBody(mech, carve, poses)
+        swept = swept or SweptBody(mech, carve, poses or swept_poses(mech, carve))
         cands = []
         for k, idx in carried:
             for i in idx[:: max(1, len(idx) // 12)]:
@@ -1531,19 +1606,34 @@ def reattach_pieces(
 
         cands = [c for c in cands if reaches_main(c[4])]
         p_piece = np.asarray(comp.to_mesh().vert_properties[0, :3], float)
-        per, cut = link_sweep(swept, [c[4] for c in cands]) if cands else ([], [])
+        # at the first poses (`first_poses`), then, in the order of their hits there, the
+        # links left whole at all poses, 8 at a time, until `attempts` are found
+        per, cut = link_sweep(swept, [c[4] for c in cands], first_poses(swept))
+        order, tested_all = [], 0
+        whole = [int(j) for j in np.argsort(per, kind="stable") if not cut[int(j)]]
+        for b in range(0, len(whole), 8):
+            batch = whole[b : b + 8]
+            tested_all += len(batch)
+            hits, cut_all = link_sweep(swept, [cands[j][4] for j in batch])
+            for j, h, c in zip(batch, hits, cut_all, strict=True):
+                per[j], cut[j] = h, c
+            order += [j for j, c in zip(batch, cut_all, strict=True) if not c]
+            if len(order) >= attempts:
+                break
         entry: dict[str, Any] = {
             "piece_mm3": float(vols[ic]),
             "contact_samples": int(sum(len(idx) for _, idx in carried)),
             "pairs": [k for k, _ in carried],
             "candidates": len(cands),
-            # the sampled sweep cuts these through (`link_sweep`): not tried
+            # the sampled sweep cuts these through (`link_sweep`): not tried (a lower
+            # bound once `attempts` whole ones were found: the rest were not tested at
+            # all poses)
             "cut_through_by_sweep": int(sum(cut)),
+            "tested_at_all_poses": tested_all,
             "tried": [],
             "joined": False,
         }
         # the least hit first; a link the carve cuts through does not join: try the next
-        order = [int(j) for j in np.argsort(per, kind="stable") if not cut[int(j)]]
         for best in order[:attempts]:
             kind, k, i, z_axis, pts = cands[best]
             fill = _spoke_fill(pts[:2], pts[2:4], pts[4:8])
@@ -1571,12 +1661,115 @@ def reattach_pieces(
             if joined:
                 out, entry["joined"] = trial, True
                 break
+        if not entry["joined"]:
+            if grown is None:  # the follower grown by a link's radius, swept
+                r_link = prm.spoke_width_mm / 2
+                grown = SweptBody(
+                    mech,
+                    Pieces([dilate(q, r_link) for q in carve.points], list(carve.feature)),
+                    len(swept.rel),
+                    voxel_mm=0.6,
+                )
+            trial, entry["routed"] = _routed_link(
+                out, comp, carried, pairs, prm, cup, mech, carve, grown, p_main, p_piece
+            )
+            if trial is not None:
+                out, entry["joined"] = trial, True
         report.append(entry)
         if not entry["joined"]:
             apart.append((entry, p_piece))
     if prm.drop_cut_off and apart:
         out = _without_pieces(out, apart, p_main)
     return out, report
+
+
+def _routed_link(
+    driver: m3.Manifold,
+    piece: m3.Manifold,
+    carried: list[tuple[int, np.ndarray]],
+    pairs: list[PairSamples],
+    prm: GeometryParams,
+    cup: Cup | None,
+    mech: dict[str, Any],
+    carve: Pieces,
+    grown: SweptBody,
+    p_main: np.ndarray,
+    p_piece: np.ndarray,
+) -> tuple[m3.Manifold | None, dict[str, Any]]:
+    """A bent link (`link_routes`) from a cut-off piece to the hub or the cup's wall: the
+    driver with it if it joins the piece to the body holding `p_main`, else None; and a
+    report. Its path starts at the band sections' centres of the piece's contact samples
+    and keeps its centre line out of the follower grown by the link's radius (`grown`),
+    so the carve leaves it whole; it is still carved like any link."""
+    r_link = prm.spoke_width_mm / 2
+    zmin, zmax = hub_z_range(pairs, prm)
+    starts = []
+    for k, idx in carried:
+        nn, _ = sweeps.driver_frames(pairs[k])
+        starts.append(pairs[k].c1[idx] - 0.5 * prm.band_depth_mm * nn[idx])
+    starts = np.concatenate(starts)
+    starts = starts[[_holds(piece, q) for q in starts]]
+    hub_r = prm.hub_radius_mm - 0.5
+
+    def is_goal(x: np.ndarray) -> np.ndarray:
+        r = np.hypot(x[:, 0], x[:, 1])
+        goal = (r < hub_r) & (x[:, 2] > zmin + r_link) & (x[:, 2] < zmax - r_link)
+        if cup is not None:
+            goal |= (
+                (r > cup.r_in + 0.3)
+                & (r < cup.r_out - 0.3)
+                & (x[:, 2] > cup.z_bottom + r_link)
+                & (x[:, 2] < cup.z_top)
+            )
+        return goal
+
+    def cost_to_go(x: np.ndarray) -> np.ndarray:
+        r = np.hypot(x[:, 0], x[:, 1])
+        dz = np.maximum(zmin - x[:, 2], 0.0) + np.maximum(x[:, 2] - zmax, 0.0)
+        d = r + dz
+        if cup is not None:
+            d = np.minimum(d, np.abs(r - 0.5 * (cup.r_in + cup.r_out)))
+        return d
+
+    t0 = time.perf_counter()
+    chain = link_routes.search_path(grown, starts, is_goal, cost_to_go) if len(starts) else None
+    info: dict[str, Any] = {"starts": int(len(starts)), "path": chain is not None}
+    if chain is None:
+        info["search_s"] = time.perf_counter() - t0
+        return None, info
+    line = link_routes.shorten(grown, chain)
+    info.update(
+        corners=np.round(line, 3).tolist(),
+        length_mm=float(np.linalg.norm(np.diff(line, axis=0), axis=1).sum()),
+        search_s=time.perf_counter() - t0,
+    )
+    segs = thick_polyline(line, r_link)
+    fill = np.concatenate(
+        [_tube_fill(a, b, r_link) for a, b in zip(line[:-1], line[1:], strict=True)]
+    )
+    cutters, _ = carve_cutter(mech, carve, fill, prm)
+    link = m3.Manifold.batch_boolean([union([hull(q) for q in segs]), *cutters], m3.OpType.Subtract)
+    trial = union([driver, link])
+    body = [c for c in trial.decompose() if _holds(c, p_main)]
+    info["joined"] = bool(body) and _holds(body[0], p_piece)
+    return (trial if info["joined"] else None), info
+
+
+def _tube_fill(a: np.ndarray, b: np.ndarray, r: float, step: float = 0.5) -> np.ndarray:
+    """Points filling a tube of radius r around a–b (the carve's prefilter, as
+    `_spoke_fill`): the axis and 8 points round it at ≤ `step` mm along it."""
+    d = b - a
+    u = np.cross(d, [0.0, 0.0, 1.0])
+    if np.linalg.norm(u) < 1e-9 * max(float(np.linalg.norm(d)), 1.0):
+        u = np.cross(d, [1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(d / np.linalg.norm(d), u)
+    ang = np.linspace(0.0, 2 * np.pi, 8, endpoint=False)
+    ring = np.concatenate(
+        [[[0.0, 0.0, 0.0]], r * (np.cos(ang)[:, None] * u + np.sin(ang)[:, None] * v)]
+    )
+    s = np.linspace(0.0, 1.0, max(2, int(np.ceil(float(np.linalg.norm(d)) / step)) + 1))
+    return (a + s[:, None, None] * d + ring[None]).reshape(-1, 3)
 
 
 def _without_pieces(
@@ -1941,7 +2134,7 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     )
     cup = None if no_cup else plan_cup(mech, pairs, plan.carve, prm)
     # the swept follower, for the link choice and the re-attachment
-    swept = SweptBody(mech, plan.carve, SWEPT_POSES)
+    swept = SweptBody(mech, plan.carve, swept_poses(mech, plan.carve))
     links, link_report = choose_links(mech, pairs, plan.carve, prm, cup, swept=swept)
     if prm.driver_connection == "auto" and not any(kind == "arm" for kind, *_ in links):
         cup = None
@@ -2042,6 +2235,8 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
         },
         "hub": {"radius_mm": prm.hub_radius_mm, "z_mm": [zmin, zmax], "flange_z_mm": z_flange},
         "links": link_report,
+        # the driver angles of the link choice's swept follower (`swept_poses`)
+        "link_sweep_poses": len(swept.rel),
         "reattached": reattached,
         "cup": None if cup is None else asdict(cup),
         "horn": {"preset": prm.horn, **hp},
