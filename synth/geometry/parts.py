@@ -1698,17 +1698,14 @@ def _routed_link(
 ) -> tuple[m3.Manifold | None, dict[str, Any]]:
     """A bent link (`link_routes`) from a cut-off piece to the hub or the cup's wall: the
     driver with it if it joins the piece to the body holding `p_main`, else None; and a
-    report. Its path starts at the band sections' centres of the piece's contact samples
-    and keeps its centre line out of the follower grown by the link's radius (`grown`),
-    so the carve leaves it whole; it is still carved like any link."""
+    report. Its path starts inside the piece (`_points_in`; the search keeps the starts
+    out of the grown follower) and keeps its centre line out of the follower grown by the
+    link's radius (`grown`), so the carve leaves it whole; it is still carved like any
+    link. (Starting at the band sections' centres of the piece's contact samples left
+    none on the 1R1T's 150 mm³ pieces: the grown follower reaches them all.)"""
     r_link = prm.spoke_width_mm / 2
     zmin, zmax = hub_z_range(pairs, prm)
-    starts = []
-    for k, idx in carried:
-        nn, _ = sweeps.driver_frames(pairs[k])
-        starts.append(pairs[k].c1[idx] - 0.5 * prm.band_depth_mm * nn[idx])
-    starts = np.concatenate(starts)
-    starts = starts[[_holds(piece, q) for q in starts]]
+    starts = _points_in(piece)
     hub_r = prm.hub_radius_mm - 0.5
 
     def is_goal(x: np.ndarray) -> np.ndarray:
@@ -1753,6 +1750,20 @@ def _routed_link(
     body = [c for c in trial.decompose() if _holds(c, p_main)]
     info["joined"] = bool(body) and _holds(body[0], p_piece)
     return (trial if info["joined"] else None), info
+
+
+def _points_in(piece: m3.Manifold, most: int = 20_000) -> np.ndarray:
+    """Points of a grid (0.75 mm, coarser if the bounding box would hold more than `most`)
+    that lie inside the solid."""
+    import trimesh
+
+    mesh = piece.to_mesh()
+    tm = trimesh.Trimesh(np.asarray(mesh.vert_properties)[:, :3], mesh.tri_verts, process=False)
+    lo, hi = tm.bounds
+    h = max(0.75, float(np.prod(hi - lo) / most) ** (1 / 3))
+    axes = [np.arange(lo[a] + h / 2, hi[a], h) for a in range(3)]
+    g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    return g[tm.contains(g)] if len(g) else g
 
 
 def _tube_fill(a: np.ndarray, b: np.ndarray, r: float, step: float = 0.5) -> np.ndarray:
