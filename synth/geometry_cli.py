@@ -34,6 +34,7 @@ def build_geometry(
     band_width: float = 7.6,
     balance: bool = False,
     drop_cut_off: bool = False,
+    bent_links: bool = True,
 ) -> dict:
     """Build and write the parts of OUT/mechanism.json; returns timings and triangle counts."""
     from synth.geometry import export
@@ -50,6 +51,7 @@ def build_geometry(
         band_width_mm=band_width,
         balance=balance,
         drop_cut_off=drop_cut_off,
+        bent_links=bent_links,
     )
     t0 = time.perf_counter()
     parts = build_parts(mech, prm)
@@ -211,6 +213,14 @@ def passed_summary(report: dict) -> str:
     "lost in `mpcmech check`, and geometry.reattached marks them dropped.",
 )
 @click.option(
+    "--bent-links/--straight-links",
+    default=True,
+    show_default=True,
+    help="Where no straight spoke or arm joins a band piece the follower's sweep cut off, "
+    "search a bent link through the space the sweep leaves free (geometry.reattached "
+    "reports it as routed).",
+)
+@click.option(
     "--check/--no-check",
     "do_check",
     default=False,
@@ -227,6 +237,7 @@ def geometry_command(
     band_width: float,
     balance: bool,
     drop_cut_off: bool,
+    bent_links: bool,
     do_check: bool,
     quiet: bool,
 ) -> None:
@@ -243,6 +254,7 @@ def geometry_command(
         band_width=band_width,
         balance=balance,
         drop_cut_off=drop_cut_off,
+        bent_links=bent_links,
     )
     if do_check:
         rep = check_parts(p, wall)

@@ -315,12 +315,12 @@ def test_links_hold_their_bands_with_full_walls(round_loops_1r):
 
 
 def test_spokes_only_leave_the_round_loop_bands_cut_off(round_loops_1r, tmp_path):
-    # the same mechanism with radial spokes only: the driver falls apart (the reason for
-    # the cup), and the check says so
+    # the same mechanism with straight radial spokes only: the driver falls apart (the
+    # reason for the cup), and the check says so
     out, _ = round_loops_1r
     alt = tmp_path / "spokes"
     shutil.copytree(out, alt)
-    rep, passed = build_and_check(alt, preview=False, driver_connection="spokes")
+    rep, passed = build_and_check(alt, preview=False, driver_connection="spokes", bent_links=False)
     assert not passed
     assert rep["results"]["integrity"]["driver"]["bodies"] > 1
     # `mpcmech geometry --drop-cut-off` on it: the pieces left apart that carry contacts
@@ -332,7 +332,9 @@ def test_spokes_only_leave_the_round_loop_bands_cut_off(round_loops_1r, tmp_path
     assert left
     dropped = tmp_path / "dropped"
     shutil.copytree(out, dropped)
-    rep2, _ = build_and_check(dropped, preview=False, driver_connection="spokes", drop_cut_off=True)
+    rep2, _ = build_and_check(
+        dropped, preview=False, driver_connection="spokes", drop_cut_off=True, bent_links=False
+    )
     g2 = json.loads((dropped / "mechanism.json").read_text())["geometry"]
     assert g2["params"]["drop_cut_off"] is True
     assert [r["piece_mm3"] for r in g2["reattached"]] == pytest.approx(
@@ -351,6 +353,25 @@ def test_spokes_only_leave_the_round_loop_bands_cut_off(round_loops_1r, tmp_path
     assert rep2["results"]["printed_closure"]["E_valiTime"] == pytest.approx(
         rep["results"]["printed_closure"]["E_valiTime"], abs=0.01
     )
+
+
+def test_bent_links_join_the_round_loop_bands_straight_spokes_cannot(round_loops_1r, tmp_path):
+    """With spokes only (no cup), every straight link to the two round-loop bands is cut
+    through by the follower's sweep; a bent link (`link_routes`) through the space the
+    sweep leaves free joins each band to the hub, and the parts keep clear of each other
+    (no driver–follower interference)."""
+    out, _ = round_loops_1r
+    alt = tmp_path / "bent"
+    shutil.copytree(out, alt)
+    rep, _ = build_and_check(alt, preview=False, driver_connection="spokes")
+    g = json.loads((alt / "mechanism.json").read_text())["geometry"]
+    assert len(g["reattached"]) == 2
+    for r in g["reattached"]:
+        assert r["joined"] and r["routed"]["joined"]
+        assert all(not t["joined"] for t in r["tried"])  # no straight one joined
+        assert len(r["routed"]["corners"]) >= 3  # bent, not straight
+    assert rep["results"]["integrity"]["driver"]["bodies"] == 1
+    assert not [f for f in rep["failures"] if f["check"] in ("integrity", "interference")]
 
 
 def test_driver_pieces_apart_carry_contacts_and_were_tried(built):

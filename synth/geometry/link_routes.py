@@ -28,6 +28,18 @@ class SweptTest(Protocol):
     def inside(self, pts: np.ndarray) -> np.ndarray: ...
 
 
+class Bounded:
+    """A swept test that also holds every point below `z_lo` or above `z_hi` (mm): the
+    links keep to the heights where the driver is."""
+
+    def __init__(self, swept: SweptTest, z_lo: float, z_hi: float) -> None:
+        self.swept, self.z_lo, self.z_hi = swept, z_lo, z_hi
+
+    def inside(self, pts: np.ndarray) -> np.ndarray:
+        out = (pts[:, 2] < self.z_lo) | (pts[:, 2] > self.z_hi)
+        return np.vstack([self.swept.inside(pts), out[None]])
+
+
 def blocked(swept: SweptTest, pts: np.ndarray) -> np.ndarray:
     """(len(pts),) bool: the point is inside the (grown) follower at some pose."""
     if not len(pts):

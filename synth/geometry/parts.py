@@ -123,6 +123,8 @@ class GeometryParams:
     # (`mpcmech check` counts them). Off: they stay in the part and the integrity check
     # reports them.
     drop_cut_off: bool = False
+    # where no straight link joins a cut-off band piece, try a bent one (`link_routes`)
+    bent_links: bool = True
     carve_poses: int = 360
     carve_stride: int = 6  # ridge samples per convex carve piece
     carve_fine_mm: float = 0.01  # over-carve bound of a window carrying its designed contact
@@ -1661,7 +1663,7 @@ def reattach_pieces(
             if joined:
                 out, entry["joined"] = trial, True
                 break
-        if not entry["joined"]:
+        if not entry["joined"] and prm.bent_links:
             if grown is None:  # the follower grown by a link's radius, swept
                 r_link = prm.spoke_width_mm / 2
                 grown = SweptBody(
@@ -1710,7 +1712,7 @@ def _routed_link(
 
     def is_goal(x: np.ndarray) -> np.ndarray:
         r = np.hypot(x[:, 0], x[:, 1])
-        goal = (r < hub_r) & (x[:, 2] > zmin + r_link) & (x[:, 2] < zmax - r_link)
+        goal = (r < hub_r) & (x[:, 2] > z_lo) & (x[:, 2] <= z_hi)
         if cup is not None:
             goal |= (
                 (r > cup.r_in + 0.3)
@@ -1728,23 +1730,50 @@ def _routed_link(
             d = np.minimum(d, np.abs(r - 0.5 * (cup.r_in + cup.r_out)))
         return d
 
+    # the path keeps above the hub's foot: below it are the flange and the support's servo
+    # mount, which the follower's sweep does not show (the round-loop 1R's bent links
+    # first ran 6 mm under the flange, into the support). Above, it may pass over the
+    # follower's highest point (+ 2 mm), and the hub is then raised to meet it.
+    cen, rad = carve.bounds()
+    rel = grown.rel
+    top = float((np.einsum("pj,nj->pn", rel[:, 2, :3], cen) + rel[:, 2, 3:4]).max() + rad.max())
+    z_lo, z_hi = zmin + r_link, max(zmax - r_link, top + 2.0 + r_link)
+    space = link_routes.Bounded(grown, z_lo, z_hi)
     t0 = time.perf_counter()
-    chain = link_routes.search_path(grown, starts, is_goal, cost_to_go) if len(starts) else None
+    chain = link_routes.search_path(space, starts, is_goal, cost_to_go) if len(starts) else None
     info: dict[str, Any] = {"starts": int(len(starts)), "path": chain is not None}
     if chain is None:
         info["search_s"] = time.perf_counter() - t0
         return None, info
-    line = link_routes.shorten(grown, chain)
+    line = link_routes.shorten(space, chain)
     info.update(
         corners=np.round(line, 3).tolist(),
         length_mm=float(np.linalg.norm(np.diff(line, axis=0), axis=1).sum()),
         search_s=time.perf_counter() - t0,
     )
     segs = thick_polyline(line, r_link)
-    fill = np.concatenate(
-        [_tube_fill(a, b, r_link) for a, b in zip(line[:-1], line[1:], strict=True)]
-    )
-    cutters, _ = carve_cutter(mech, carve, fill, prm)
+    fills = [_tube_fill(a, b, r_link) for a, b in zip(line[:-1], line[1:], strict=True)]
+    end = line[-1]
+    if np.hypot(end[0], end[1]) < hub_r and end[2] > zmax - r_link:
+        # the path meets the axis over the hub: the hub goes up to it, if the follower's
+        # sweep leaves that column free
+        riser = np.concatenate(
+            [
+                _circle_pts(prm.hub_radius_mm, zmax - 1.0),
+                _circle_pts(prm.hub_radius_mm, end[2] + r_link),
+            ]
+        )
+        column = _tube_fill(
+            np.array([0.0, 0.0, zmax]), np.array([0.0, 0.0, end[2]]), prm.hub_radius_mm
+        )
+        info["hub_raised_to_mm"] = float(end[2] + r_link)
+        if link_routes.blocked(grown, column).any():
+            info["joined"] = False
+            info["hub_column_swept"] = True
+            return None, info
+        segs.append(riser)
+        fills.append(column)
+    cutters, _ = carve_cutter(mech, carve, np.concatenate(fills), prm)
     link = m3.Manifold.batch_boolean([union([hull(q) for q in segs]), *cutters], m3.OpType.Subtract)
     trial = union([driver, link])
     body = [c for c in trial.decompose() if _holds(c, p_main)]
