@@ -370,6 +370,10 @@ def test_bent_links_join_the_round_loop_bands_straight_spokes_cannot(round_loops
         assert r["joined"] and r["routed"]["joined"]
         assert all(not t["joined"] for t in r["tried"])  # no straight one joined
         assert len(r["routed"]["corners"]) >= 3  # bent, not straight
+    # here both go over the follower to the axis: the hub is raised to meet them, and its
+    # report says how high it now goes
+    raised = [r["routed"]["hub_raised_to_mm"] for r in g["reattached"]]
+    assert g["hub"]["z_mm"][1] == max(raised)
     assert rep["results"]["integrity"]["driver"]["bodies"] == 1
     assert not [f for f in rep["failures"] if f["check"] in ("integrity", "interference")]
 

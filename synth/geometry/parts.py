@@ -2273,7 +2273,22 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
             "over_mm": prm.band_over_mm,
             "width_mm": prm.band_width_mm,
         },
-        "hub": {"radius_mm": prm.hub_radius_mm, "z_mm": [zmin, zmax], "flange_z_mm": z_flange},
+        "hub": {
+            "radius_mm": prm.hub_radius_mm,
+            # raised where a bent link meets the axis above it (`_routed_link`)
+            "z_mm": [
+                zmin,
+                max(
+                    [zmax]
+                    + [
+                        r["routed"].get("hub_raised_to_mm", zmax)
+                        for r in reattached
+                        if "routed" in r
+                    ]
+                ),
+            ],
+            "flange_z_mm": z_flange,
+        },
         "links": link_report,
         # the driver angles of the link choice's swept follower (`swept_poses`)
         "link_sweep_poses": len(swept.rel),
