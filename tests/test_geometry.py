@@ -832,20 +832,29 @@ def test_post_access_finds_where_the_driver_sweeps_across_the_post():
     assert acc["pivot_enclosed"]
 
 
+def _follower_plan(out):
+    """The mechanism in OUT, the tests' coarse parameters, its pair samples and its
+    follower's plan (the pieces the carve and the swept tests use)."""
+    from synth.geometry.parts import GeometryParams, choose_ribs, plan_follower
+
+    mech = load_mechanism(out)
+    prm = GeometryParams(samples=120)
+    pairs = pair_samples(mech, prm.samples)
+    tr = mech["motion"]["translation_mm"]
+    ribs, _ = choose_ribs(mech, pairs, prm)
+    plan = plan_follower(pairs, mech["class"], prm, (min(tr), max(tr)), ribs)
+    return mech, prm, pairs, plan
+
+
 def test_swept_body_voxel_classes_give_the_half_space_answer(synth_1r1t_dir):
     """SweptBody answers from its voxel classes where they are certain and tests only the
     boundary voxels' points: on a real follower its answer is the plain half-space test of
     every piece at every pose, for points around the follower's bands and far from it."""
     from scipy.spatial import ConvexHull
 
-    from synth.geometry.parts import GeometryParams, SweptBody, choose_ribs, plan_follower
+    from synth.geometry.parts import SweptBody
 
-    mech = load_mechanism(synth_1r1t_dir)
-    prm = GeometryParams(samples=120)
-    pairs = pair_samples(mech, prm.samples)
-    tr = mech["motion"]["translation_mm"]
-    ribs, _ = choose_ribs(mech, pairs, prm)
-    plan = plan_follower(pairs, mech["class"], prm, (min(tr), max(tr)), ribs)
+    mech, prm, pairs, plan = _follower_plan(synth_1r1t_dir)
     swept = SweptBody(mech, plan.carve, poses=12)
     rng = np.random.default_rng(5)
     c1 = np.concatenate([p.c1 for p in pairs])
@@ -1019,26 +1028,18 @@ def test_link_sweep_tests_at_angles_close_enough_for_the_thinnest_feature(synth_
     from synth.geometry.parts import (
         SWEPT_POSES,
         SWEPT_STEP_MM,
-        GeometryParams,
         SweptBody,
         _spoke_fill,
         choose_links,
-        choose_ribs,
         first_poses,
         hub_z_range,
         link_sweep,
-        plan_follower,
         spoke_points,
         swept_poses,
     )
     from synth.mechanism_io import relative_poses
 
-    mech = load_mechanism(synth_1r1t_dir)
-    prm = GeometryParams(samples=120)
-    pairs = pair_samples(mech, prm.samples)
-    tr = mech["motion"]["translation_mm"]
-    ribs, _ = choose_ribs(mech, pairs, prm)
-    plan = plan_follower(pairs, mech["class"], prm, (min(tr), max(tr)), ribs)
+    mech, prm, pairs, plan = _follower_plan(synth_1r1t_dir)
     poses = swept_poses(mech, plan.carve)
     assert poses % SWEPT_POSES == 0
     pts = np.concatenate(plan.carve.points)
