@@ -147,6 +147,13 @@ def _dx_values(spec: str | None, unit_mm: float) -> tuple[float, ...] | None:
     "printed follower); default 1 (keep all, the buried contacts count lost)",
 )
 @click.option(
+    "--reach-aware",
+    is_flag=True,
+    help="--carve-aware: count a contact only if the follower's sweep leaves a way from its "
+    "band material to the hub (a pocket the sweep closes takes the band piece there off "
+    "the printed driver; README, 'Reach')",
+)
+@click.option(
     "--polish-play",
     is_flag=True,
     help="--carve-aware, 1R/1R1T: once a combination keeps carved closure, re-choose its "
@@ -189,6 +196,7 @@ def synth_command(
     max_crest_buried: float | None,
     polish_play: bool,
     play_samples: int | None,
+    reach_aware: bool,
     quiet: bool,
     force_progress: bool,
     as_json: bool,
@@ -277,6 +285,10 @@ def synth_command(
         if motion.cls not in ("1R", "1R1T"):
             raise InputError("--polish-play", None, f"1R and 1R1T only, not {motion.cls}")
         settings = replace(settings, polish_play=True)
+    if reach_aware:
+        if not carve_aware:
+            raise InputError("--reach-aware", None, "needs --carve-aware")
+        settings = replace(settings, reach_aware=True)
     if play_samples is not None:
         if not polish_play:
             raise InputError("--play-samples", None, "needs --polish-play")
@@ -360,6 +372,16 @@ def synth_command(
                 f"warning: {what}; with the contacts the printed parts keep, "
                 f"E_valiTime = {carved['E_valiTime']:.3f}, "
                 f"E_maxDist = {carved['E_maxDist']:.3f} (metrics.carved)",
+                err=True,
+            )
+        reach = (carved or {}).get("reach")
+        if reach and any(p["closed_in_fraction"] > 0.0 for p in reach["pairs"]):
+            worst = max(p["closed_in_fraction"] for p in reach["pairs"])
+            click.echo(
+                "warning: the follower's sweep closes in the band material of some contacts "
+                f"(up to {worst:.0%} of a pair's period; no link can reach them); without "
+                f"them E_valiTime = {reach['E_valiTime']:.3f}, E_maxDist = "
+                f"{reach['E_maxDist']:.3f} (metrics.carved.reach)",
                 err=True,
             )
         lock = m.get("friction_lock")

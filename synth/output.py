@@ -13,10 +13,11 @@ from synth.closure import hull_signed_distance, projected_normals
 from synth.conjugate import N_CTRL_FRAME, PairKinematics
 from synth.facing import loop_extent_mm, mixed_facing_fraction
 from synth.friction import DEFAULT_FRICTION, lock_summary
-from synth.mechanism_io import pair_samples
+from synth.mechanism_io import pair_samples, relative_poses
 from synth.motion import Motion
 from synth.play import clearance_play
-from synth.search import SearchResult, SearchSettings
+from synth.reach import reach_closure
+from synth.search import SearchResult, SearchSettings, carved_alive
 from synth.undercut import carved_closure
 
 FORMAT = "mpcmech.mechanism/1"
@@ -129,6 +130,14 @@ def mechanism_dict(
         # Which designed contacts the follower's own motion carves away, and form
         # closure with the rest (synth.undercut): what the printed pair can really do.
         carved = carved_closure(data, n_samples=settings.samples, epsilon=settings.epsilon)
+        if settings.reach_aware:
+            # and which of those the follower's sweep closes in (synth.reach): the search
+            # counted only the others, and so does the play below
+            t = np.arange(settings.samples) / settings.samples
+            g = np.linalg.inv(relative_poses(data, t))
+            carved["reach"] = reach_closure(
+                motion.cls, pair_samples(data, settings.samples), g, carved, settings.epsilon
+            )
         data["metrics"]["carved"] = carved
         # [K][N]: whether contact k at t_i is on the printed (carved) driver. The form
         # closure of metrics.carved relies on those whose crest the follower's ridge does
@@ -137,7 +146,7 @@ def mechanism_dict(
         data["samples"]["engaged"] = carved["driver_kept"]
         # the play the default 0.2 mm clearance leaves with those contacts (synth.play):
         # the orientation error a printed mechanism can show under any load
-        play = clearance_play(data, 0.2, np.asarray(carved["alive"], dtype=bool))
+        play = clearance_play(data, 0.2, np.asarray(carved_alive(carved), dtype=bool))
         data["metrics"]["play_at_0.2mm"] = {
             k: v for k, v in play.items() if k != "rotation_deg_per_sample"
         }

@@ -46,6 +46,7 @@ from synth.conjugate import PairKinematics
 from synth.mechanism_io import PairSamples, driver_poses_about, samples_of
 from synth.motion import Motion
 from synth.play import joint_normals, play_of_alive
+from synth.reach import contact_reach, reach_closure
 from synth.undercut import (
     CLEARANCE_MM,
     RIDGE_ACROSS_MM,
@@ -110,6 +111,12 @@ class SearchSettings:
     # ga_samples miss short peaks of the play (measured on rocker_slide: the worst
     # translation sample fell between two of 90)
     play_samples: int = 90
+    # carve-aware: a contact counts only if its band material can be joined to the hub
+    # through the space the follower's sweep leaves (synth/reach.py): per candidate with its
+    # own band's sweep in the pools, with every band's in the measured result. Off by
+    # default: it changes which pairs are chosen (and costs about 1 s per candidate at
+    # 15 mm/unit).
+    reach_aware: bool = False
 
 
 def carve_aware_settings(settings: SearchSettings) -> SearchSettings:
@@ -358,12 +365,21 @@ def _crest_buried(kin: PairKinematics, c: Candidate, unit_mm: float) -> np.ndarr
 
 
 def _alive(
-    kin: PairKinematics, c: Candidate, unit_mm: float, g: np.ndarray, ring: bool
+    kin: PairKinematics,
+    c: Candidate,
+    unit_mm: float,
+    g: np.ndarray,
+    ring: bool,
+    reach: bool = False,
 ) -> np.ndarray:
     """(N,) which of the candidate's designed driver contacts its own ridge and plate leave
-    (`ring`: ring-web plates, `synth.undercut.ring_web`)."""
+    (`ring`: ring-web plates, `synth.undercut.ring_web`); `reach`: and whose band
+    material its own band's sweep does not close in (`synth.reach`)."""
     ps = _samples(kin, c, unit_mm)
-    return own_band_alive(ps.c1, ps.n1, ps.c2, ps.n2, ps.t2, g, ring=ring)
+    alive = own_band_alive(ps.c1, ps.n1, ps.c2, ps.n2, ps.t2, g, ring=ring)
+    if reach:
+        alive &= contact_reach([ps], g, ring).reached[0]
+    return alive
 
 
 def _combo_dist(
@@ -725,11 +741,23 @@ def polish_play(
             return combo3, m3, info | {"samples": len(idx)}
         # out of closure between the scoring samples: score those too and polish again
         g3 = np.stack([g_pools[kk][combo3[kk]] for kk in range(k)], axis=1)  # (N, K, D)
-        alive3 = np.asarray(m3[4]["alive"], bool).T  # (N, K)
+        alive3 = np.asarray(carved_alive(m3[4]), bool).T  # (N, K)
         bad = np.flatnonzero((m3[1] >= -eps) | (closure_of_alive(g3, alive3) >= -eps))
         idx = np.union1d(idx, bad)
     info = {"before": before, "after": after, "kept": False, "moved": moved}
     return combo, None, info | {"samples": len(idx)}
+
+
+def carved_alive(carved: dict) -> list:
+    """[K][N] the contacts that count in `carved` (metrics.carved): those the carve leaves,
+    and, when the search was reach-aware, whose band material can be joined to the hub."""
+    return (carved.get("reach") or carved)["alive"]
+
+
+def closure_rank(carved: dict) -> tuple[float, float]:
+    """(E_valiTime, −E_maxDist) of the contacts that count in `carved` (`carved_alive`)."""
+    c = carved.get("reach") or carved
+    return c["E_valiTime"], -c["E_maxDist"]
 
 
 def synthesize(
@@ -771,7 +799,9 @@ def synthesize(
                     x[2:24:3] -= 0.5 * (c.spec.band[0] + c.spec.band[1])
                 key = np.round(x, 9).tobytes() + repr(d_x).encode()
                 if key not in alive_cache:
-                    alive_cache[key] = _alive(kin, c, settings.unit_mm, g_df, ring_web(cls))
+                    alive_cache[key] = _alive(
+                        kin, c, settings.unit_mm, g_df, ring_web(cls), settings.reach_aware
+                    )
                 return alive_cache[key]
 
             for k in range(k_min, k_max + 1):
@@ -836,7 +866,9 @@ def synthesize(
                     if settings.carve_aware:
                         ps = [_samples(kin, c, settings.unit_mm) for c in chosen]
                         carved = carved_closure_of(cls, ps, g_df, epsilon=settings.epsilon)
-                        rank = (carved["E_valiTime"], -carved["E_maxDist"])
+                        if settings.reach_aware:
+                            carved["reach"] = reach_closure(cls, ps, g_df, carved, settings.epsilon)
+                        rank = closure_rank(carved)
                     return chosen, dist, vt, md, carved, rank
 
                 chosen, dist, vt, md, carved, rank = measure(combo)
@@ -912,10 +944,13 @@ def synthesize(
                 }
                 if carved is not None:
                     cvt, cmd = carved["E_valiTime"], carved["E_maxDist"]
-                    ok = ok and cvt == 1.0 and cmd <= -settings.epsilon
+                    rvt, rmd = closure_rank(carved)
+                    ok = ok and rvt == 1.0 and -rmd <= -settings.epsilon
                     entry.update(
                         {"carved_E_valiTime": cvt, "carved_E_maxDist": cmd, "refined": refined}
                     )
+                    if "reach" in carved:
+                        entry.update({"reach_E_valiTime": rvt, "reach_E_maxDist": -rmd})
                 if play_polish is not None:
                     entry["play_polish"] = play_polish
                 log.append(entry)
@@ -926,6 +961,12 @@ def synthesize(
                         f", with the contacts the carve leaves {carved['E_valiTime']:.3f} / "
                         f"{carved['E_maxDist']:.3f}"
                         if carved
+                        else ""
+                    )
+                    + (
+                        ", and that the sweep does not close in "
+                        f"{carved['reach']['E_valiTime']:.3f} / {carved['reach']['E_maxDist']:.3f}"
+                        if carved and "reach" in carved
                         else ""
                     )
                 )

@@ -20,7 +20,7 @@ from conftest import build_and_check, synthesize_example
 from mpcmech.cli import main
 from mpcmech.errors import CheckFailed
 from synth.geometry_cli import build_geometry, check_parts
-from synth.mechanism_io import load_mechanism, pair_samples
+from synth.mechanism_io import load_mechanism, pair_samples, relative_poses
 
 BROKEN = 60  # carve poses and check angles for the deliberately broken build
 
@@ -191,6 +191,24 @@ def test_round_loops_printed_play_is_held_and_within_the_first_order_play(round_
     at = np.arange(pp["angles"]) * 360 // pp["angles"]
     assert np.all(printed <= 1.1 * first[at])
     assert printed.min() > 0.5
+
+
+def test_reach_model_reaches_every_contact_the_printed_round_loop_driver_has(round_loops_1r):
+    """synth.reach on this real mechanism: its printed driver is one body that touches every
+    designed contact (above), so no contact may count as closed in. A reach-aware search
+    relies on that: a model that walls in what the print reaches would reject good
+    mechanisms."""
+    from synth.reach import contact_reach
+    from synth.undercut import ring_web, stored_or_carved_closure
+
+    out, rep = round_loops_1r
+    mech = load_mechanism(out)
+    pairs = pair_samples(mech, 360)
+    g = np.linalg.inv(relative_poses(mech, np.arange(360) / 360))
+    r = contact_reach(pairs, g, ring_web("1R"))
+    kept = np.asarray(stored_or_carved_closure(mech, 360)["driver_kept"], bool)
+    assert kept.any() and r.reached[kept].all()
+    assert rep["results"]["printed_closure"]["driver_bodies"] == 1
 
 
 def test_round_loops_follower_has_no_thin_wall_at_the_ridge_base_corners(round_loops_1r):

@@ -140,6 +140,7 @@ def test_no_mechanism_exits_3_and_writes_the_best_one(tmp_path: Path) -> None:
         (["--k-max", "1"], "--k-max: must be at least N+1 = 2"),
         (["--k-min", "5", "--k-max", "3"], "--k-min: 5 is larger than --k-max 3"),
         (["--max-crest-buried", "0.1"], "--max-crest-buried: needs --carve-aware"),
+        (["--reach-aware"], "--reach-aware: needs --carve-aware"),
         (["--c1-radius-max-mm", "-1"], "--c1-radius-max-mm: must not be negative"),
         (
             ["--carve-aware", "--max-crest-buried", "1.5"],

@@ -23,6 +23,7 @@ from synth.geometry.mesh_queries import bvh_model, manifold_of
 from synth.geometry.printed_play import PlaySettings, printed_play
 from synth.mechanism_io import driver_poses, follower_poses, pair_samples, relative_poses
 from synth.play import clearance_play
+from synth.reach import reach_closure
 from synth.undercut import closure_of_alive, crests_buried, stored_or_carved_closure
 
 
@@ -834,25 +835,40 @@ def _run_checks(
     # Elsewhere the carve leaves the driver deeper by design, and closure comes from the
     # engaged ones (metrics.carved).
     carved = stored_or_carved_closure(mech, n)
-    engaged = np.asarray(carved["driver_kept"], dtype=bool).reshape(-1)
+    stored = (mech.get("metrics") or {}).get("carved") or {}
+    if "reach" in stored and "reached" not in carved.get("reach", {}):
+        # a reach-aware synthesis (synth.reach) relies only on contacts whose band
+        # material the follower's sweep leaves a way to the hub: measured again at n
+        g = np.linalg.inv(relative_poses(mech, np.arange(n) / n))
+        carved["reach"] = reach_closure(
+            mech["class"], pairs, g, carved, 0.02, stored["reach"]["band_width_mm"]
+        )
+    kept = np.asarray(carved["driver_kept"], dtype=bool)
+    if "reach" in carved:
+        kept &= np.asarray(carved["reach"]["reached"], dtype=bool)
+    engaged = kept.reshape(-1)
+    design = carved.get("reach") or carved
     rep.results["engaged_closure"] = {
-        "E_valiTime": carved["E_valiTime"],
-        "E_maxDist": carved["E_maxDist"],
-        "engaged_fraction_per_pair": [1.0 - p["lost_fraction"] for p in carved["pairs"]],
+        "E_valiTime": design["E_valiTime"],
+        "E_maxDist": design["E_maxDist"],
+        "engaged_fraction_per_pair": np.mean(design["alive"], axis=1).tolist(),
+        "reach_aware": "reach" in carved,
     }
     # how far the follower can move inside the clearance with the engaged contacts: the
     # error a printed mechanism can show under any load (informational; docs/geometry.md)
     clearance = float(mech.get("geometry", {}).get("clearance_mm", 0.2))
-    play = clearance_play(mech, clearance, np.asarray(carved["alive"], dtype=bool))
+    play = clearance_play(mech, clearance, np.asarray(design["alive"], dtype=bool))
     rep.results["play"] = {k: v for k, v in play.items() if k != "rotation_deg_per_sample"}
-    if carved["E_valiTime"] < 1.0:
+    if design["E_valiTime"] < 1.0:
         rep.fail(
             "closure",
             "driver",
             None,
             None,
-            f"the contacts the carve leaves keep the follower in form closure over only "
-            f"{carved['E_valiTime']:.3f} of the period (E_maxDist {carved['E_maxDist']:.3f})",
+            "the contacts the carve leaves"
+            + (" and the sweep does not close in" if design is not carved else "")
+            + f" keep the follower in form closure over only {design['E_valiTime']:.3f} of "
+            f"the period (E_maxDist {design['E_maxDist']:.3f})",
         )
     d1 = surface_distance(drv, c1)
     # crests a ridge of the follower buries by design (synth.undercut.crest_cover_depth):
