@@ -35,6 +35,7 @@ def build_geometry(
     balance: bool = False,
     drop_cut_off: bool = False,
     bent_links: bool = True,
+    link_route_budget: int = 300_000,
 ) -> dict:
     """Build and write the parts of OUT/mechanism.json; returns timings and triangle counts."""
     from synth.geometry import export
@@ -52,6 +53,7 @@ def build_geometry(
         balance=balance,
         drop_cut_off=drop_cut_off,
         bent_links=bent_links,
+        link_route_budget=link_route_budget,
     )
     t0 = time.perf_counter()
     parts = build_parts(mech, prm)
@@ -221,6 +223,14 @@ def passed_summary(report: dict) -> str:
     "reports it as routed).",
 )
 @click.option(
+    "--link-route-budget",
+    default=300_000,
+    show_default=True,
+    type=click.IntRange(min=1000),
+    help="--bent-links: 1.5 mm voxels each search may test (about 1 L per 300 000); "
+    "geometry.reattached[...].routed.ended is 'budget' where a search stopped there.",
+)
+@click.option(
     "--check/--no-check",
     "do_check",
     default=False,
@@ -238,6 +248,7 @@ def geometry_command(
     balance: bool,
     drop_cut_off: bool,
     bent_links: bool,
+    link_route_budget: int,
     do_check: bool,
     quiet: bool,
 ) -> None:
@@ -255,6 +266,7 @@ def geometry_command(
         balance=balance,
         drop_cut_off=drop_cut_off,
         bent_links=bent_links,
+        link_route_budget=link_route_budget,
     )
     if do_check:
         rep = check_parts(p, wall)

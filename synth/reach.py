@@ -18,10 +18,11 @@ This module decides it on a voxel grid in the driver frame (`REACH_VOXEL_MM`):
 - *free for a link*: the voxels more than one voxel (≥ `LINK_RADIUS_MM`) from the swept set;
 - *band*: the voxels of the driver band rectangles (depth behind c1, width across) that
   the sweep leaves;
-- the pieces are the 6-connected components of band ∪ free; a contact is reached when the
+- the pieces are the 6-connected components of band ∪ free above the hub's foot (links
+  keep above it: the flange and the servo mount are below); a contact is reached when the
   band voxels just behind it (1–3 mm behind c1) belong to a component that touches the
-  hub (the cylinder on the driver axis over the bands' height) or the grid's outer shell
-  (where a cup's wall would come from).
+  hub (the cylinder on the driver axis over the bands' height) or the cup's side (every
+  voxel beyond the sweep's largest radius, where `plan_cup` puts its wall).
 
 The 6-connected components of the voxels a 26-connected swept set leaves cannot cross it,
 and the point samples are half a voxel apart in space and time, so the model errs towards
@@ -60,7 +61,7 @@ _PROBE_DEPTHS_MM = (1.0, 2.0, 3.0)  # behind c1, where a contact's band material
 
 
 # ReachResult.status per contact
-REACHED = 0  # its band material joins the hub or the outer shell
+REACHED = 0  # its band material joins the hub or the cup's side
 NO_MATERIAL = 1  # the sweep leaves no band material 1-3 mm behind it
 CLOSED_IN = 2  # its band material is in a pocket of the sweep that reaches neither
 
@@ -162,7 +163,7 @@ def contact_reach(
     voxel_mm: float = REACH_VOXEL_MM,
     band_width_mm: float = BAND_WIDTH_MM,
     clearance_mm: float = CLEARANCE_MM,
-    outer_shell: bool = True,
+    cup_side: bool = True,
 ) -> ReachResult:
     """Which designed contacts of the pairs `ps` (all sampled at the same N, mm) lie on
     band material that can be joined to the hub (see the module's doc).
@@ -204,22 +205,27 @@ def contact_reach(
     for b in bands:
         mark(band, np.eye(4)[None], b.reshape(-1, 3))
     free = ~ndimage.binary_dilation(swept, iterations=max(1, int(np.ceil(LINK_RADIUS_MM / h))))
-    region = free | (band & ~swept)
-    labels, _ = ndimage.label(region)  # 6-connected
-    # the targets: the hub cylinder over the bands' height, and the grid's outer shell
+    # the targets: the hub cylinder over the bands' height, and the cup's side: every voxel
+    # beyond the sweep's largest radius, over the same heights and up (where
+    # `plan_cup` puts the wall)
     zc = np.concatenate([p.c1[:, 2] for p in ps])
     zmin, zmax = float(zc.min()) - band_width_mm, float(zc.max()) + band_width_mm / 2
     xs = lo[0] + (np.arange(shape[0]) + 0.5) * h
     ys = lo[1] + (np.arange(shape[1]) + 0.5) * h
     zs = lo[2] + (np.arange(shape[2]) + 0.5) * h
     r = np.hypot(xs[:, None], ys[None, :])
+    # links keep above the hub's foot: the flange and the servo mount are below it
+    # (synth.geometry.link_routes), so the pieces are joined through the space above only
+    above = (zs >= zmin)[None, None, :]
+    region = (free | (band & ~swept)) & above
+    labels, _ = ndimage.label(region)  # 6-connected
     hub = (r < HUB_RADIUS_MM)[:, :, None] & ((zs >= zmin) & (zs <= zmax))[None, None, :]
     target = set(np.unique(labels[hub & region]).tolist())
-    if outer_shell:
-        shell = np.concatenate(
-            [labels[[0, -1]].ravel(), labels[:, [0, -1]].ravel(), labels[:, :, [0, -1]].ravel()]
-        )
-        target |= set(np.unique(shell).tolist())
+    if cup_side:
+        ri = np.broadcast_to(r[:, :, None], shape)[swept]
+        r_cup = float(ri.max()) + h if ri.size else 0.0
+        side = (r >= r_cup)[:, :, None] & above
+        target |= set(np.unique(labels[side & region]).tolist())
     target.discard(0)
     tgt = np.zeros(labels.max() + 1, bool)
     tgt[list(target)] = True

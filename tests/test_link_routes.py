@@ -53,7 +53,24 @@ def test_path_goes_through_the_hole_and_shortens_to_free_segments() -> None:
 
 def test_a_closed_pocket_has_no_path_and_a_blocked_start_none() -> None:
     box = ClosedBox()
-    assert link_routes.search_path(box, np.zeros((1, 3)), goal_x, to_goal) is None
-    assert link_routes.search_path(box, np.array([[5.0, 0, 0]]), goal_x, to_goal) is None
+    stats: dict = {}
+    assert link_routes.search_path(box, np.zeros((1, 3)), goal_x, to_goal, stats=stats) is None
+    assert stats["ended"] == "exhausted" and stats["classified"] > 0
+    assert (
+        link_routes.search_path(box, np.array([[5.0, 0, 0]]), goal_x, to_goal, stats=stats) is None
+    )
+    assert stats["ended"] == "no free start"
     # outside the pocket the goal is reached
-    assert link_routes.search_path(box, np.array([[8.0, 0, 0]]), goal_x, to_goal) is not None
+    assert (
+        link_routes.search_path(box, np.array([[8.0, 0, 0]]), goal_x, to_goal, stats=stats)
+        is not None
+    )
+    assert stats["ended"] == "goal"
+    # ... unless the search may classify too few voxels to get there: then it says so
+    assert (
+        link_routes.search_path(
+            WallWithHole(), np.zeros((1, 3)), goal_x, to_goal, budget=500, batch=100, stats=stats
+        )
+        is None
+    )
+    assert stats["ended"] == "budget" and stats["classified"] >= 500

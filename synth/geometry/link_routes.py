@@ -55,15 +55,20 @@ def search_path(
     voxel_mm: float = 1.5,
     budget: int = 300_000,
     batch: int = 3000,
+    stats: dict | None = None,
 ) -> np.ndarray | None:
     """A chain of free voxel centres (K,3), from one of `starts` to a point `is_goal`
     accepts, or None (no free voxel of `starts`, the reachable free space exhausted, or
     `budget` voxels classified). Best-first on `cost_to_go` (mm, ≥ 0), `batch` voxels
-    expanded at a time (one swept test per batch)."""
+    expanded at a time (one swept test per batch). `stats`, if given, gets the voxels
+    classified and which of the three ended a search that found nothing (`ended`:
+    "no free start", "exhausted" — the pocket is closed — or "budget")."""
+    info = stats if stats is not None else {}
     h = voxel_mm
     seeds = np.unique(np.rint(np.asarray(starts) / h).astype(np.int64), axis=0)
     free = ~blocked(swept, seeds * h)
     seeds = seeds[free]
+    info.update(classified=0, ended="no free start")
     if not len(seeds):
         return None
     parent: dict[tuple[int, int, int], tuple[int, int, int] | None] = {}
@@ -102,7 +107,9 @@ def search_path(
             while end is not None:
                 chain.append(end)
                 end = parent[end]
+            info.update(classified=classified, ended="goal")
             return np.array(chain[::-1], dtype=float) * h
+    info.update(classified=classified, ended="exhausted" if not heap else "budget")
     return None
 
 
