@@ -148,10 +148,10 @@ def band_points(ps: PairSamples, spacing_mm: float, width_mm: float) -> np.ndarr
 
 
 def _substeps(f_to_d: np.ndarray, pts: np.ndarray, step_mm: float) -> int:
-    # the largest step of any point between consecutive samples (bounded through the
-    # points farthest from the follower's origin and a sub-sample of the rest)
-    idx = np.unique(np.linspace(0, len(pts) - 1, min(len(pts), 4000)).astype(int))
-    z = poses_apply(f_to_d, pts[idx])
+    """Poses per sample interval that keep every point's step within `step_mm`. A point's
+    step between two poses is |(R' − R) p + t' − t|, a convex function of p, so its largest
+    over the points is at a vertex of their hull: those alone are posed."""
+    z = poses_apply(f_to_d, pts[ConvexHull(pts).vertices])
     step = float(np.linalg.norm(np.roll(z, -1, axis=0) - z, axis=-1).max())
     return max(1, int(np.ceil(step / step_mm)))
 
