@@ -834,14 +834,15 @@ def _run_checks(
     # another time (synth.undercut; mechanism.json samples.engaged at the synthesis N).
     # Elsewhere the carve leaves the driver deeper by design, and closure comes from the
     # engaged ones (metrics.carved).
-    carved = stored_or_carved_closure(mech, n)
+    carved = dict(stored_or_carved_closure(mech, n))  # a copy: mech stays as loaded
     stored = (mech.get("metrics") or {}).get("carved") or {}
     if "reach" in stored and "reached" not in carved.get("reach", {}):
         # a reach-aware synthesis (synth.reach) relies only on contacts whose band
         # material the follower's sweep leaves a way to the hub: measured again at n
         g = np.linalg.inv(relative_poses(mech, np.arange(n) / n))
+        eps = float(mech["metrics"].get("epsilon", 0.02))
         carved["reach"] = reach_closure(
-            mech["class"], pairs, g, carved, 0.02, stored["reach"]["band_width_mm"]
+            mech["class"], pairs, g, carved, eps, stored["reach"]["band_width_mm"]
         )
     kept = np.asarray(carved["driver_kept"], dtype=bool)
     if "reach" in carved:
