@@ -11,6 +11,7 @@ import numpy as np
 
 from mpcmech import jsonio
 from mpcmech.errors import CheckFailed, InputError
+from synth.geometry.link_routes import DEFAULT_BUDGET
 from synth.mechanism_io import load_mechanism
 
 
@@ -35,7 +36,7 @@ def build_geometry(
     balance: bool = False,
     drop_cut_off: bool = False,
     bent_links: bool = True,
-    link_route_budget: int = 300_000,
+    link_route_budget: int = DEFAULT_BUDGET,
 ) -> dict:
     """Build and write the parts of OUT/mechanism.json; returns timings and triangle counts."""
     from synth.geometry import export
@@ -224,7 +225,7 @@ def passed_summary(report: dict) -> str:
 )
 @click.option(
     "--link-route-budget",
-    default=300_000,
+    default=DEFAULT_BUDGET,
     show_default=True,
     type=click.IntRange(min=1000),
     help="--bent-links: 1.5 mm voxels each search may test (about 1 L per 300 000); "

@@ -71,8 +71,6 @@ class ReachResult:
     reached: np.ndarray  # (K, N) bool: status == REACHED
     status: np.ndarray  # (K, N) int8: REACHED, NO_MATERIAL or CLOSED_IN
     enclosed_fraction: np.ndarray  # (K,) the share of each pair's samples not reached
-    voxels: tuple[int, int, int]
-    swept_voxels: int
 
 
 def ridge_points(ps: PairSamples, spacing_mm: float, grow_mm: float) -> np.ndarray:
@@ -248,8 +246,6 @@ def contact_reach(
         reached=reached_a,
         status=st,
         enclosed_fraction=1.0 - reached_a.mean(axis=1),
-        voxels=shape,
-        swept_voxels=int(swept.sum()),
     )
 
 

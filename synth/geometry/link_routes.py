@@ -40,6 +40,10 @@ class Bounded:
         return np.vstack([self.swept.inside(pts), out[None]])
 
 
+# voxels a search may classify by default (1.5 mm voxels: about 1 L of space)
+DEFAULT_BUDGET = 300_000
+
+
 def blocked(swept: SweptTest, pts: np.ndarray) -> np.ndarray:
     """(len(pts),) bool: the point is inside the (grown) follower at some pose."""
     if not len(pts):
@@ -53,7 +57,7 @@ def search_path(
     is_goal: Callable[[np.ndarray], np.ndarray],
     cost_to_go: Callable[[np.ndarray], np.ndarray],
     voxel_mm: float = 1.5,
-    budget: int = 300_000,
+    budget: int = DEFAULT_BUDGET,
     batch: int = 3000,
     stats: dict | None = None,
 ) -> np.ndarray | None:

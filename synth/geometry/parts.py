@@ -125,10 +125,9 @@ class GeometryParams:
     drop_cut_off: bool = False
     # where no straight link joins a cut-off band piece, try a bent one (`link_routes`)
     bent_links: bool = True
-    # voxels a bent link's search may classify per cut-off piece (1.5 mm voxels: 300 000
-    # is about 1 L of space; `geometry.reattached[…].routed.ended` says "budget" where it
-    # stopped there)
-    link_route_budget: int = 300_000
+    # voxels a bent link's search may classify per cut-off piece
+    # (`geometry.reattached[…].routed.ended` says "budget" where it stopped there)
+    link_route_budget: int = link_routes.DEFAULT_BUDGET
     carve_poses: int = 360
     carve_stride: int = 6  # ridge samples per convex carve piece
     carve_fine_mm: float = 0.01  # over-carve bound of a window carrying its designed contact
@@ -1744,13 +1743,9 @@ def _routed_link(
     z_lo, z_hi = zmin + r_link, max(zmax - r_link, top + 2.0 + r_link)
     space = link_routes.Bounded(grown, z_lo, z_hi)
     t0 = time.perf_counter()
-    stats: dict[str, Any] = {"classified": 0, "ended": "no free start"}
-    chain = (
-        link_routes.search_path(
-            space, starts, is_goal, cost_to_go, budget=prm.link_route_budget, stats=stats
-        )
-        if len(starts)
-        else None
+    stats: dict[str, Any] = {}
+    chain = link_routes.search_path(
+        space, starts, is_goal, cost_to_go, budget=prm.link_route_budget, stats=stats
     )
     info: dict[str, Any] = {"starts": int(len(starts)), "path": chain is not None, **stats}
     if chain is None:
