@@ -37,6 +37,7 @@ def build_geometry(
     drop_cut_off: bool = False,
     bent_links: bool = True,
     link_route_budget: int = DEFAULT_BUDGET,
+    carve_play: float = 1.0,
 ) -> dict:
     """Build and write the parts of OUT/mechanism.json; returns timings and triangle counts."""
     from synth.geometry import export
@@ -55,6 +56,7 @@ def build_geometry(
         drop_cut_off=drop_cut_off,
         bent_links=bent_links,
         link_route_budget=link_route_budget,
+        carve_play=carve_play,
     )
     t0 = time.perf_counter()
     parts = build_parts(mech, prm)
@@ -232,6 +234,16 @@ def passed_summary(report: dict) -> str:
     "geometry.reattached[...].routed.ended is 'budget' where a search stopped there.",
 )
 @click.option(
+    "--carve-play",
+    default=1.0,
+    show_default=True,
+    type=click.FloatRange(min=0.0),
+    help="Carve the driver where no designed contact is near with the follower swept "
+    "through this multiple of its first-order play as well (0: its target poses only), "
+    "so that the printed follower, moving inside its play, meets the driver only at the "
+    "designed contacts (README, 'Carving through the play').",
+)
+@click.option(
     "--check/--no-check",
     "do_check",
     default=False,
@@ -250,6 +262,7 @@ def geometry_command(
     drop_cut_off: bool,
     bent_links: bool,
     link_route_budget: int,
+    carve_play: float,
     do_check: bool,
     quiet: bool,
 ) -> None:
@@ -268,6 +281,7 @@ def geometry_command(
         drop_cut_off=drop_cut_off,
         bent_links=bent_links,
         link_route_budget=link_route_budget,
+        carve_play=carve_play,
     )
     if do_check:
         rep = check_parts(p, wall)

@@ -119,3 +119,18 @@ def geometry_1r1t(synth_1r1t_dir, tmp_path_factory):
     shutil.copytree(synth_1r1t_dir, out)
     rep, _ = build_and_check(out, preview=True)
     return out, rep
+
+
+def follower_plan(out):
+    """The mechanism in OUT, the tests' coarse parameters, its pair samples and its
+    follower's plan (the pieces the carve and the swept tests use)."""
+    from synth.geometry.parts import GeometryParams, choose_ribs, plan_follower
+    from synth.mechanism_io import load_mechanism, pair_samples
+
+    mech = load_mechanism(out)
+    prm = GeometryParams(samples=120)
+    pairs = pair_samples(mech, prm.samples)
+    tr = mech["motion"]["translation_mm"]
+    ribs, _ = choose_ribs(mech, pairs, prm)
+    plan = plan_follower(pairs, mech["class"], prm, (min(tr), max(tr)), ribs)
+    return mech, prm, pairs, plan

@@ -15,7 +15,7 @@ import pytest
 import trimesh
 from conftest import GEOMETRY_CARVE_POSES as CARVE
 from conftest import GEOMETRY_CHECK_ANGLES as ANGLES
-from conftest import build_and_check, synthesize_example
+from conftest import build_and_check, follower_plan, synthesize_example
 
 from mpcmech.cli import main
 from mpcmech.errors import CheckFailed
@@ -850,20 +850,6 @@ def test_post_access_finds_where_the_driver_sweeps_across_the_post():
     assert acc["pivot_enclosed"]
 
 
-def _follower_plan(out):
-    """The mechanism in OUT, the tests' coarse parameters, its pair samples and its
-    follower's plan (the pieces the carve and the swept tests use)."""
-    from synth.geometry.parts import GeometryParams, choose_ribs, plan_follower
-
-    mech = load_mechanism(out)
-    prm = GeometryParams(samples=120)
-    pairs = pair_samples(mech, prm.samples)
-    tr = mech["motion"]["translation_mm"]
-    ribs, _ = choose_ribs(mech, pairs, prm)
-    plan = plan_follower(pairs, mech["class"], prm, (min(tr), max(tr)), ribs)
-    return mech, prm, pairs, plan
-
-
 def test_swept_body_voxel_classes_give_the_half_space_answer(synth_1r1t_dir):
     """SweptBody answers from its voxel classes where they are certain and tests only the
     boundary voxels' points: on a real follower its answer is the plain half-space test of
@@ -872,7 +858,7 @@ def test_swept_body_voxel_classes_give_the_half_space_answer(synth_1r1t_dir):
 
     from synth.geometry.parts import SweptBody
 
-    mech, prm, pairs, plan = _follower_plan(synth_1r1t_dir)
+    mech, prm, pairs, plan = follower_plan(synth_1r1t_dir)
     swept = SweptBody(mech, plan.carve, poses=12)
     rng = np.random.default_rng(5)
     c1 = np.concatenate([p.c1 for p in pairs])
@@ -1057,7 +1043,7 @@ def test_link_sweep_tests_at_angles_close_enough_for_the_thinnest_feature(synth_
     )
     from synth.mechanism_io import relative_poses
 
-    mech, prm, pairs, plan = _follower_plan(synth_1r1t_dir)
+    mech, prm, pairs, plan = follower_plan(synth_1r1t_dir)
     poses = swept_poses(mech, plan.carve)
     assert poses % SWEPT_POSES == 0
     pts = np.concatenate(plan.carve.points)

@@ -17,7 +17,7 @@ import manifold3d as m3
 import numpy as np
 from scipy.spatial import ConvexHull, cKDTree
 
-from synth.geometry import link_routes, sweeps
+from synth.geometry import link_routes, play_envelope, sweeps
 from synth.geometry.forking import fork_context
 from synth.geometry.mesh_queries import near_surface
 from synth.geometry.routing import ConnectorRouter, RouteReport, polyline_hits
@@ -142,6 +142,11 @@ class GeometryParams:
     # check results there; away from every contact the driver may then stand 0.16 mm, not
     # 0.18 mm, off the follower, which the interference check measures
     carve_key_coarse_mm: float = 0.04
+    # the follower's parts that carry no designed contact at a pose are carved swept
+    # through this multiple of its first-order play as well (`play_envelope`; 0: the
+    # target poses only), the play capped at carve_play_max_deg
+    carve_play: float = 1.0
+    carve_play_max_deg: float = 2.0
     samples: int = 360
 
     def __post_init__(self) -> None:
@@ -238,6 +243,19 @@ def thick_polyline(
         np.concatenate([_sphere_pts(a, ri), _sphere_pts(b, ri)])
         for a, b, ri in zip(points[:-1], points[1:], rs, strict=True)
     ]
+
+
+def subdivided(points: np.ndarray, max_len: float) -> np.ndarray:
+    """The polyline `points` (M, 3) with points inserted so that no segment is longer
+    than `max_len` (the same path)."""
+    out = [points[:1]]
+    for a, b in zip(points[:-1], points[1:], strict=True):
+        n = max(1, int(np.ceil(np.linalg.norm(b - a) / max_len)))
+        out.append(a + (b - a) * (np.arange(1, n + 1) / n)[:, None])
+    return np.concatenate(out)
+
+
+CARVE_CONNECTOR_MM = 6.0  # plan_follower: the longest connector piece of the carve
 
 
 def _dilation_dirs() -> np.ndarray:
@@ -501,6 +519,19 @@ def web_behind_crest(
             u = np.sum((slab - ps.c2[i]) * n2[i], axis=1)
             ok &= u >= margin_mm
     return ok
+
+
+def _alive_for_play(mech: dict[str, Any], n: int) -> np.ndarray:
+    """(K, n) bool: the contacts that hold the follower, for its play: those the carve
+    leaves whose crest is not buried and, for a reach-aware synthesis, whose band material
+    is joined to the hub (`synth.search.carved_alive`); all when the file has no
+    `metrics.carved`."""
+    carved = (mech.get("metrics") or {}).get("carved")
+    k = len(mech["pairs"])
+    if not carved:
+        return np.ones((k, n), bool)
+    alive = np.asarray((carved.get("reach") or carved)["alive"], bool)
+    return alive[:, np.round(np.arange(n) * alive.shape[1] / n).astype(int) % alive.shape[1]]
 
 
 def _engaged(mech: dict[str, Any], k: int, n: int) -> np.ndarray:
@@ -863,7 +894,18 @@ def plan_follower(
     pieces.add(joint, "joint")
     # the carve's connector and joint pieces grown by their own shapes (`grown_radius`),
     # not `dilate`: 2.6× fewer carve triangles there on figure_eight_3r
-    carve.add([p for line in lines for p in thick_polyline(line, r, grow_mm=c)], "connector")
+    # in pieces ≤ CARVE_CONNECTOR_MM long: the carve sweeps each through the follower's
+    # play as far as its own bounding sphere stays off the designed contacts
+    # (`carve_cutter`), and a whole segment's sphere (radius up to 59 mm on fig11 1R at
+    # 20 mm/unit) comes near one at nearly every pose
+    carve.add(
+        [
+            p
+            for line in lines
+            for p in thick_polyline(subdivided(line, CARVE_CONNECTOR_MM), r, grow_mm=c)
+        ],
+        "connector",
+    )
     carve.add(joint_grown, "joint")
     return FollowerPlan(
         pieces,
@@ -1839,14 +1881,23 @@ def _without_pieces(
     )
 
 
-def _windows(pos: np.ndarray, near: np.ndarray, tol: np.ndarray) -> list[tuple[int, int]]:
+def _windows(
+    pos: np.ndarray, near: np.ndarray, tol: np.ndarray, brk: np.ndarray | None = None
+) -> list[tuple[int, int]]:
     """Pose windows [j0, j1] for one piece: maximal runs of poses where the piece is near,
     split so that its representative points (pos: (P+1,R,3)) stay within tol[j] of the
     chord between the window's end positions (the hull over the window then over-carves
-    by at most that much on the inside of the path). Greedy: each window grows until the
-    next pose would break the bound; the candidate ends are tested in blocks, all at once."""
+    by at most that much on the inside of the path), and so that no window runs past a
+    pose where `brk` is set (a window may end there and the next start there). Greedy:
+    each window grows until the next pose would break the bound; the candidate ends are
+    tested in blocks, all at once."""
     out = []
     npos = len(near)
+    # the first break pose after each pose (npos where none)
+    nxt = np.full(npos + 1, npos)
+    if brk is not None:
+        for j in range(npos - 1, -1, -1):
+            nxt[j] = j + 1 if j + 1 < npos and brk[j + 1] else nxt[j + 1]
     # a window may grow to end e (from e - 1) only while the piece is near at e - 1 or e
     grow = np.zeros(npos + 1, bool)
     grow[1:npos] = near[:-1] | near[1:]
@@ -1856,11 +1907,12 @@ def _windows(pos: np.ndarray, near: np.ndarray, tol: np.ndarray) -> list[tuple[i
             j += 1
             continue
         j0, j1 = j, j + 1
+        last = min(npos - 1, int(nxt[j0]))  # the window may not run past this pose
         block = 16
-        while j1 + 1 < npos and grow[j1 + 1]:
+        while j1 + 1 <= last and grow[j1 + 1]:
             # candidate ends e = j1+1 .. stop-1 (the growable run, one block at a time)
             stop = j1 + 1
-            while stop < min(npos, j1 + 1 + block) and grow[stop]:
+            while stop < min(last + 1, j1 + 1 + block) and grow[stop]:
                 stop += 1
             ends = np.arange(j1 + 1, stop)
             a = pos[j0]
@@ -1910,17 +1962,40 @@ def _key_poses(pos: np.ndarray, tol: float) -> np.ndarray:
     return np.nonzero(keep)[0]
 
 
+@dataclass(frozen=True)
+class PlayEnvelope:
+    """What `_carve_points` needs to pose a piece inside the follower's play: the joint
+    (`play_envelope.joint_of`), the driver-frame inverse and follower poses D⁻¹, M2 at the
+    carve poses (P+1, 4, 4), and the play there (rad, mm; P+1)."""
+
+    joint: tuple[str, np.ndarray, np.ndarray]
+    dinv: np.ndarray
+    m2: np.ndarray
+    rot: np.ndarray
+    tra: np.ndarray
+
+    def poses(self, j: np.ndarray, scale: float) -> np.ndarray:
+        """(len(j)·V, 4, 4) follower → driver at poses j, at every vertex of the play
+        envelope shrunk by `scale`."""
+        e = play_envelope.joint_displacements(self.joint, scale * self.rot[j], scale * self.tra[j])
+        return (self.dinv[j][:, None] @ e @ self.m2[j][:, None]).reshape(-1, 4, 4)
+
+
 def _carve_points(
-    todo: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
+    todo: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
     rel: np.ndarray,
     tols: tuple[tuple[float, float, float], tuple[float, float, float]],
+    env: PlayEnvelope | None = None,
 ) -> list[list[np.ndarray]]:
-    """Per piece (index, points, centre, near[P+1], level[P+1]): the points whose hull is
-    each of its carve windows' cutter (`carve_cutter`), (key poses × hull vertices, 3).
-    tols: the window and key-pose tolerances per level (coarse, near a contact, fine)."""
+    """Per piece (index, points, centre, near[P+1], level[P+1], scale[P+1]): the points
+    whose hull is each of its carve windows' cutter (`carve_cutter`), (key poses × hull
+    vertices, 3). tols: the window and key-pose tolerances per level (coarse, near a
+    contact, fine). A window where the piece's play scale is > 0 at every pose is posed at
+    every vertex of the follower's play envelope (`env`) shrunk by the window's least
+    scale, not only at the target (rel)."""
     win_tol, key_tol = (np.asarray(t, float) for t in tols)
     out = []
-    for i, p, c, near_i, fine_i in todo:
+    for i, p, c, near_i, fine_i, scale_i in todo:
         # representative points: the centre and the three points farthest from it
         far = np.argsort(np.linalg.norm(p - c, axis=1))[-3:]
         rep = np.concatenate([c[None], p[far]])
@@ -1930,10 +2005,20 @@ def _carve_points(
         # the other points only cost time (3-6× fewer points to pose and hull)
         ext = p[ConvexHull(p).vertices]
         windows = []
-        for w, (j0, j1) in enumerate(_windows(pos, near_i, tol)):
+        # windows end where the play scale turns 0 or stops being 0 (both ends of that
+        # step), so that the runs inside the play get windows of their own
+        live = scale_i > 0
+        brk = None
+        if env is not None and live.any():
+            turn = np.nonzero(live[1:] != live[:-1])[0]
+            brk = np.zeros(len(live), bool)
+            brk[turn] = brk[turn + 1] = True
+        for w, (j0, j1) in enumerate(_windows(pos, near_i, tol, brk)):
             level = int(fine_i[j0 : j1 + 1].max())
             key = _key_poses(pos[j0 : j1 + 1], float(key_tol[level]))
             r = rel[j0 : j1 + 1][key]
+            if brk is not None and live[j0 : j1 + 1].all():
+                r = env.poses(j0 + key, float(scale_i[j0 : j1 + 1].min()))
             # scaled by 1 + 3e-4·((i + 2w) mod 4) about its centre (< 0.003 mm): neighbours
             # in space or time never share a face exactly (see plan_follower)
             q = c + (1.0 + 3e-4 * ((i + 2 * w) % 4)) * (ext - c)
@@ -1944,7 +2029,106 @@ def _carve_points(
     return out
 
 
+def contact_carrying(plan: FollowerPlan, n_poses: int) -> np.ndarray:
+    """(carve pieces, n_poses + 1) bool: the pieces that carry a designed contact at each
+    carve pose (the ridge span around the sample of that pose, ± one span); the carve
+    takes them with the fine tolerance and never through the play."""
+    fine = np.zeros((len(plan.carve.points), n_poses + 1), bool)
+    tj = np.arange(n_poses + 1) / n_poses
+    for ip, _k, i0, i1, n in plan.carve_spans:
+        span = i1 - i0
+        ij = (tj * n) % n
+        fine[ip] = ((ij - (i0 - span)) % n) <= 3 * span
+    return fine
+
+
 CONTACT_NEAR_MM = 0.5  # carve_cutter: a piece this near an engaged contact: carve_near_mm
+
+
+def _hull_contact_distance(
+    p: np.ndarray,
+    rel: np.ndarray,
+    rinv: np.ndarray,
+    centre: np.ndarray,
+    ball: np.ndarray,
+    ctree: cKDTree,
+) -> np.ndarray:
+    """Per pose (rel (J,4,4) follower → driver, rinv its inverse): a lower bound of the
+    distance from the convex piece `p` (follower frame) to the nearest engaged contact
+    within ball[j] of its centre (inf: none). The bound is the largest signed distance to
+    the hull's facet planes, exact where the nearest point of the hull is on a facet,
+    less near its edges."""
+    eq = ConvexHull(p).equations  # (F, 4): n·x + b ≤ 0 inside, n unit
+    cj = centre @ rel[:, :3, :3].transpose(0, 2, 1) + rel[:, :3, 3]
+    found = ctree.query_ball_point(cj, ball)
+    out = np.full(len(rel), np.inf)
+    j = np.repeat(np.arange(len(rel)), [len(f) for f in found])
+    if not len(j):
+        return out
+    q = ctree.data[np.concatenate([np.asarray(f, int) for f in found])]
+    qf = np.einsum("nab,nb->na", rinv[j, :3, :3], q) + rinv[j, :3, 3]
+    d = (qf @ eq[:, :3].T + eq[:, 3]).max(axis=1)
+    np.minimum.at(out, j, np.maximum(d, 0.0))
+    return out
+
+
+PLAY_SUBSTEP_MM = 0.5  # _hull_path_gap: the longest step between sub-poses ...
+PLAY_SUBPOSES = 8  # ... and the most sub-poses per carve pose step
+
+
+def _hull_path_gap(
+    p: np.ndarray,
+    centre: np.ndarray,
+    radius: float,
+    relf: np.ndarray,
+    rinvf: np.ndarray,
+    near: np.ndarray,
+    disp: np.ndarray,
+    step: np.ndarray,
+    ctree: cKDTree,
+) -> np.ndarray:
+    """(P+1,) for one convex piece `p`: a lower bound of its distance to the nearest
+    engaged contact over its path from the pose before to the pose after each carve pose
+    (inf where it is not near). relf/rinvf: follower → driver at PLAY_SUBPOSES sub-poses
+    per carve pose step and their inverses; step (P,) its points' largest step per carve
+    pose step. Each step near the driver is split into k (a power of 2) sub-steps of at
+    most PLAY_SUBSTEP_MM, the hull's distance (`_hull_contact_distance`) taken at each
+    sub-pose, and less half a sub-step between them (the triangle inequality)."""
+    k_max = PLAY_SUBPOSES
+    npos = len(near)
+    out = np.full(npos, np.inf)
+    segs = np.nonzero((near[:-1] | near[1:]) & (np.maximum(disp[:-1], disp[1:]) > 0))[0]
+    if not len(segs):
+        return out
+    want = np.maximum(step[segs] / PLAY_SUBSTEP_MM, 1.0)
+    k = np.minimum(2 ** np.ceil(np.log2(want)).astype(int), k_max)
+    counts = k + 1
+    seg_of = np.repeat(np.arange(len(segs)), counts)
+    u = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    idx = segs[seg_of] * k_max + u * (k_max // k[seg_of])
+    sub = step[segs] / k  # the largest step between neighbouring sub-poses
+    ball = radius + CONTACT_NEAR_MM + np.maximum(disp[segs], disp[segs + 1]) + sub
+    hd = _hull_contact_distance(p, relf[idx], rinvf[idx], centre, ball[seg_of], ctree)
+    hd = np.minimum(hd, ball[seg_of] - radius)  # none within the ball: at least that far
+    seg_gap = np.minimum.reduceat(hd, np.cumsum(counts) - counts) - sub / 2
+    np.minimum.at(out, segs, seg_gap)
+    np.minimum.at(out, segs + 1, seg_gap)
+    return out
+
+
+def _path_gap(gap: np.ndarray, step: np.ndarray) -> np.ndarray:
+    """(M, P+1): the least distance to a contact over a piece's path from the pose before
+    to the pose after, from the distances at the poses (gap, lower bounds) and the
+    largest step of its points between them (step (M, P)): on a step of length s from a
+    point at distance a to one at distance b, no point comes nearer than (a + b − s) / 2
+    (triangle inequality)."""
+    with np.errstate(invalid="ignore"):  # inf − inf: both far
+        seg = (gap[:, :-1] + gap[:, 1:] - step) / 2
+    seg[np.isnan(seg)] = np.inf
+    out = gap.copy()
+    out[:, 1:] = np.minimum(out[:, 1:], seg)
+    out[:, :-1] = np.minimum(out[:, :-1], seg)
+    return out
 
 
 def carve_cutter(
@@ -1982,33 +2166,95 @@ def carve_cutter(
     than the clearance there (0.04 of 0.2 mm away from the contacts); the check measures
     the gaps and the interference on the printed parts."""
     nposes = prm.carve_poses
-    rel = relative_poses(mech, np.arange(nposes + 1) / nposes)
+    tj = np.arange(nposes + 1) / nposes
+    rel = relative_poses(mech, tj)
     tree = cKDTree(driver_fill)
     cen, rad = carve.bounds()
     margin = 1.0
     pts = carve.points
     m = len(pts)
+    # the play envelope (`play_envelope`): how far each piece can move inside the play
+    env, disp = None, np.zeros((m, nposes + 1))
+    play_rot = play_tra = np.zeros(nposes + 1)
+    if prm.carve_play > 0:
+        play_rot, play_tra = play_envelope.play_per_pose(
+            mech,
+            nposes,
+            prm.clearance_mm,
+            _alive_for_play(mech, nposes),
+            prm.carve_play_max_deg,
+        )
+        play_rot, play_tra = prm.carve_play * play_rot, prm.carve_play * play_tra
+        env = PlayEnvelope(
+            play_envelope.joint_of(mech),
+            np.linalg.inv(driver_poses(mech, tj)),
+            follower_poses(mech, tj),
+            play_rot,
+            play_tra,
+        )
+        arms = play_envelope.arm_lengths(mech, cen, rad)
+        disp = arms[:, None] * play_rot[None] + play_tra[None]
     near = np.zeros((m, nposes + 1), bool)
     # per piece and pose: 0 coarse, 1 near an engaged contact, 2 carries its designed one
     fine = np.zeros((m, nposes + 1), np.int8)
+    # per piece and pose, a lower bound of its distance to the nearest engaged contact
+    # (bounding spheres here, the piece's hull below where that is too coarse), and how
+    # far any of its points moves to the next pose (the centre's step plus the radius
+    # times the turn: the contact may lie between two poses' positions)
+    gap = np.full((m, nposes + 1), np.inf)
+    cpos = np.einsum("jab,mb->mja", rel[:, :3, :3], cen) + rel[None, :, :3, 3]
+    turn = rel[1:, :3, :3] @ rel[:-1, :3, :3].transpose(0, 2, 1)
+    theta = np.arccos(np.clip((np.trace(turn, axis1=1, axis2=2) - 1) / 2, -1.0, 1.0))
+    step = np.linalg.norm(cpos[:, 1:] - cpos[:, :-1], axis=-1) + rad[:, None] * theta[None]
+    step_at = np.maximum(np.pad(step, ((0, 0), (1, 0))), np.pad(step, ((0, 0), (0, 1))))
     ctree = cKDTree(contacts) if contacts is not None and len(contacts) else None
     for j in range(nposes + 1):
-        cj = cen @ rel[j][:3, :3].T + rel[j][:3, 3]
-        d, _ = tree.query(cj, distance_upper_bound=float(rad.max()) + margin)
-        near[:, j] = d < rad + margin
+        cj = cpos[:, j]
+        reach = rad + margin + disp[:, j]
+        d, _ = tree.query(cj, distance_upper_bound=float(reach.max()))
+        near[:, j] = d < reach
         if ctree is not None:
-            d, _ = ctree.query(cj, distance_upper_bound=float(rad.max()) + CONTACT_NEAR_MM)
+            ub = float((rad + CONTACT_NEAR_MM + disp[:, j] + step_at[:, j]).max())
+            d, _ = ctree.query(cj, distance_upper_bound=ub)
             fine[:, j] = d < rad + CONTACT_NEAR_MM
+            gap[:, j] = np.minimum(d, ub) - rad
     hulls: list[m3.Manifold] = []
     per_feature: dict[str, int] = {}
     tris_feature: dict[str, int] = {}
     if contact_piece is not None:
         fine[contact_piece] = 2
+    # the share of the play each piece is swept through at each pose: as much as keeps it
+    # CONTACT_NEAR_MM off every engaged contact, on its path between the poses too
+    scale = np.zeros((m, nposes + 1))
+    if env is not None and ctree is not None:
+        path = _path_gap(gap, step)
+        short = (path - CONTACT_NEAR_MM < disp) & near & (disp > 0)
+        # where the spheres leave too little room, the piece's own hull, at sub-poses
+        # PLAY_SUBSTEP_MM apart: a connector 6 mm long and 4 mm thick has a 5 mm sphere,
+        # and a ridge piece of fig11 1R at 20 mm/unit moves 2.2 mm from pose to pose
+        k_max = PLAY_SUBPOSES
+        relf = relative_poses(mech, np.arange(nposes * k_max + 1) / (nposes * k_max))
+        rinvf = np.linalg.inv(relf)
+        for i in np.nonzero(short.any(axis=1))[0]:
+            path[i] = np.maximum(
+                path[i],
+                _hull_path_gap(
+                    pts[i], cen[i], rad[i], relf, rinvf, near[i], disp[i], step[i], ctree
+                ),
+            )
+        with np.errstate(invalid="ignore", divide="ignore"):
+            scale = np.clip((path - CONTACT_NEAR_MM) / disp, 0.0, 1.0)
+        scale[(fine == 2) | (disp <= 0)] = 0.0
+    elif env is not None:
+        scale = np.where(disp > 0, 1.0, 0.0)
     tols = (
         (prm.carve_coarse_mm, prm.carve_near_mm, prm.carve_fine_mm),
         (prm.carve_key_coarse_mm, prm.carve_key_near_mm, prm.carve_key_fine_mm),
     )
-    todo = [(int(i), pts[i], cen[i], near[i], fine[i]) for i in np.nonzero(near.any(axis=1))[0]]
+    todo = [
+        (int(i), pts[i], cen[i], near[i], fine[i], scale[i])
+        for i in np.nonzero(near.any(axis=1))[0]
+    ]
     # The windows and key poses are Python loops over thousands of pieces (figure_eight_3r:
     # 6.3 s of the 12 s); they run in two forked processes (the workers only run numpy and
     # scipy; where there is no fork, here: `forking.fork_context`), on interleaved pieces
@@ -2017,11 +2263,11 @@ def carve_cutter(
     chunks = [todo[0::2], todo[1::2]] if len(todo) > 200 and ctx is not None else [todo]
     if len(chunks) > 1:
         with ProcessPoolExecutor(len(chunks), mp_context=ctx) as pool:
-            parts = list(pool.map(_carve_points, chunks, [rel] * 2, [tols] * 2))
+            parts = list(pool.map(_carve_points, chunks, [rel] * 2, [tols] * 2, [env] * 2))
         posed = [None] * len(todo)
         posed[0::2], posed[1::2] = parts
     else:
-        posed = _carve_points(todo, rel, tols)
+        posed = _carve_points(todo, rel, tols, env)
     for (i, *_), windows in zip(todo, posed, strict=True):
         f = carve.feature[i].rstrip("0123456789")
         for q in windows:
@@ -2036,6 +2282,15 @@ def carve_cutter(
         "fine_mm": prm.carve_fine_mm,
         "near_mm": prm.carve_near_mm,
         "coarse_mm": prm.carve_coarse_mm,
+        # the play envelope the quiet windows were swept through
+        "play": {
+            "factor": prm.carve_play,
+            "rotation_deg_max": float(np.degrees(play_rot.max())),
+            "slide_mm_max": float(play_tra.max()),
+            # of the near (piece, pose)s: swept through the whole play / through some
+            "full_fraction": float((scale[near] >= 1.0).mean()) if near.any() else 0.0,
+            "some_fraction": float((scale[near] > 0.0).mean()) if near.any() else 0.0,
+        },
     }
     return hulls, info
 
@@ -2206,14 +2461,7 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     timings["driver_sweep_s"] = time.perf_counter() - t1
 
     t2 = time.perf_counter()
-    # the carve pieces that carry a designed contact at a pose (ridge span around the
-    # sample of that pose, ± one span) are carved with the fine tolerance
-    fine = np.zeros((len(plan.carve.points), prm.carve_poses + 1), bool)
-    tj = np.arange(prm.carve_poses + 1) / prm.carve_poses
-    for ip, _k, i0, i1, n in plan.carve_spans:
-        span = i1 - i0
-        ij = (tj * n) % n
-        fine[ip] = ((ij - (i0 - span)) % n) <= 3 * span
+    fine = contact_carrying(plan, prm.carve_poses)
     engaged_c1 = np.concatenate(
         [ps.c1[_engaged(mech, k, len(ps.c1))] for k, ps in enumerate(pairs)]
     )
