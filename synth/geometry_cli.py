@@ -37,7 +37,7 @@ def build_geometry(
     drop_cut_off: bool = False,
     bent_links: bool = True,
     link_route_budget: int = DEFAULT_BUDGET,
-    carve_play: float = 1.0,
+    carve_play: float = 0.0,
 ) -> dict:
     """Build and write the parts of OUT/mechanism.json; returns timings and triangle counts."""
     from synth.geometry import export
@@ -235,13 +235,14 @@ def passed_summary(report: dict) -> str:
 )
 @click.option(
     "--carve-play",
-    default=1.0,
+    default=0.0,
     show_default=True,
     type=click.FloatRange(min=0.0),
     help="Carve the driver where no designed contact is near with the follower swept "
     "through this multiple of its first-order play as well (0: its target poses only), "
     "so that the printed follower, moving inside its play, meets the driver only at the "
-    "designed contacts (README, 'Carving through the play').",
+    "designed contacts; it also removes contacts that hold it, so the play can grow "
+    "(README, 'Carving through the play').",
 )
 @click.option(
     "--check/--no-check",

@@ -129,7 +129,7 @@ def test_the_play_carve_takes_no_contact_the_target_carve_leaves(synth_1r1t_dir)
     from synth.geometry.parts import _engaged, carve_cutter, contact_carrying
 
     mech, prm, pairs, plan = follower_plan(synth_1r1t_dir)
-    prm = dataclasses.replace(prm, carve_poses=120)
+    prm = dataclasses.replace(prm, carve_poses=120, carve_play=1.0)
     engaged = [_engaged(mech, k, len(ps.c1)) for k, ps in enumerate(pairs)]
     c1 = np.concatenate([ps.c1[e] for ps, e in zip(pairs, engaged, strict=True)])
     n1 = np.concatenate([ps.n1[e] for ps, e in zip(pairs, engaged, strict=True)])

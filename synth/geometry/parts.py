@@ -144,8 +144,10 @@ class GeometryParams:
     carve_key_coarse_mm: float = 0.04
     # the follower's parts that carry no designed contact at a pose are carved swept
     # through this multiple of its first-order play as well (`play_envelope`; 0: the
-    # target poses only), the play capped at carve_play_max_deg
-    carve_play: float = 1.0
+    # target poses only), the play capped at carve_play_max_deg. Off by default: on the
+    # K = 10 1R1T the contacts it removes held the follower (printed play 0.967° →
+    # 1.304°) and the carve took 2.4× as long (README, "Carving through the play")
+    carve_play: float = 0.0
     carve_play_max_deg: float = 2.0
     samples: int = 360
 
@@ -894,16 +896,13 @@ def plan_follower(
     pieces.add(joint, "joint")
     # the carve's connector and joint pieces grown by their own shapes (`grown_radius`),
     # not `dilate`: 2.6× fewer carve triangles there on figure_eight_3r
-    # in pieces ≤ CARVE_CONNECTOR_MM long: the carve sweeps each through the follower's
-    # play as far as its own bounding sphere stays off the designed contacts
-    # (`carve_cutter`), and a whole segment's sphere (radius up to 59 mm on fig11 1R at
-    # 20 mm/unit) comes near one at nearly every pose
+    # carving through the play: in pieces ≤ CARVE_CONNECTOR_MM long, each swept through
+    # the follower's play as far as it stays off the designed contacts (`carve_cutter`);
+    # a whole segment (up to 120 mm on fig11 1R at 20 mm/unit) comes near one at nearly
+    # every pose
+    split = CARVE_CONNECTOR_MM if prm.carve_play > 0 else np.inf
     carve.add(
-        [
-            p
-            for line in lines
-            for p in thick_polyline(subdivided(line, CARVE_CONNECTOR_MM), r, grow_mm=c)
-        ],
+        [p for line in lines for p in thick_polyline(subdivided(line, split), r, grow_mm=c)],
         "connector",
     )
     carve.add(joint_grown, "joint")
@@ -2138,6 +2137,7 @@ def carve_cutter(
     prm: GeometryParams,
     contact_piece: np.ndarray | None = None,
     contacts: np.ndarray | None = None,
+    held: np.ndarray | None = None,
 ) -> tuple[list[m3.Manifold], dict[str, Any]]:
     """The follower grown by the clearance, *swept* over the whole period, in the driver
     frame, as a union of convex hulls: for each grown convex piece and each window of
@@ -2164,7 +2164,13 @@ def carve_cutter(
     over key poses 2.1 M triangles (the carve 31 s faster). A left-out pose can stick out
     of the hull by that tolerance, which leaves the driver that much nearer the follower
     than the clearance there (0.04 of 0.2 mm away from the contacts); the check measures
-    the gaps and the interference on the printed parts."""
+    the gaps and the interference on the printed parts.
+
+    With `prm.carve_play` > 0, a window is also posed at the vertices of the follower's
+    play envelope (`play_envelope`; the play that the contacts `held` (M',3), driver frame,
+    default `contacts`, leave at the clearance), shrunk as far as keeps the piece
+    `CONTACT_NEAR_MM` off each of those contacts over its path (`_hull_path_gap`); a
+    piece carrying its designed contact is never swept so."""
     nposes = prm.carve_poses
     tj = np.arange(nposes + 1) / nposes
     rel = relative_poses(mech, tj)
@@ -2208,15 +2214,19 @@ def carve_cutter(
     step = np.linalg.norm(cpos[:, 1:] - cpos[:, :-1], axis=-1) + rad[:, None] * theta[None]
     step_at = np.maximum(np.pad(step, ((0, 0), (1, 0))), np.pad(step, ((0, 0), (0, 1))))
     ctree = cKDTree(contacts) if contacts is not None and len(contacts) else None
+    held = contacts if held is None else held
+    htree = cKDTree(held) if held is not None and len(held) else None
     for j in range(nposes + 1):
         cj = cpos[:, j]
         reach = rad + margin + disp[:, j]
         d, _ = tree.query(cj, distance_upper_bound=float(reach.max()))
         near[:, j] = d < reach
         if ctree is not None:
-            ub = float((rad + CONTACT_NEAR_MM + disp[:, j] + step_at[:, j]).max())
-            d, _ = ctree.query(cj, distance_upper_bound=ub)
+            d, _ = ctree.query(cj, distance_upper_bound=float(rad.max()) + CONTACT_NEAR_MM)
             fine[:, j] = d < rad + CONTACT_NEAR_MM
+        if htree is not None and env is not None:
+            ub = float((rad + CONTACT_NEAR_MM + disp[:, j] + step_at[:, j]).max())
+            d, _ = htree.query(cj, distance_upper_bound=ub)
             gap[:, j] = np.minimum(d, ub) - rad
     hulls: list[m3.Manifold] = []
     per_feature: dict[str, int] = {}
@@ -2226,7 +2236,7 @@ def carve_cutter(
     # the share of the play each piece is swept through at each pose: as much as keeps it
     # CONTACT_NEAR_MM off every engaged contact, on its path between the poses too
     scale = np.zeros((m, nposes + 1))
-    if env is not None and ctree is not None:
+    if env is not None and htree is not None:
         path = _path_gap(gap, step)
         short = (path - CONTACT_NEAR_MM < disp) & near & (disp > 0)
         # where the spheres leave too little room, the piece's own hull, at sub-poses
@@ -2465,7 +2475,10 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     engaged_c1 = np.concatenate(
         [ps.c1[_engaged(mech, k, len(ps.c1))] for k, ps in enumerate(pairs)]
     )
-    cutters, carve_info = carve_cutter(mech, plan.carve, dfill, prm, fine, engaged_c1)
+    # the play carve keeps off the contacts that hold the follower (the play's own)
+    held = _alive_for_play(mech, prm.samples)
+    held_c1 = np.concatenate([ps.c1[held[k]] for k, ps in enumerate(pairs)])
+    cutters, carve_info = carve_cutter(mech, plan.carve, dfill, prm, fine, engaged_c1, held_c1)
     timings["carve_hulls_s"] = time.perf_counter() - t2
     # subtracted in batches of 1000 hulls (in piece order, so each batch is a few pieces'
     # whole sweeps): 1.5× faster than one union of all of them, same result
