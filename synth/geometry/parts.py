@@ -2203,7 +2203,7 @@ def carve_cutter(
     near = np.zeros((m, nposes + 1), bool)
     # per piece and pose: 0 coarse, 1 near an engaged contact, 2 carries its designed one
     fine = np.zeros((m, nposes + 1), np.int8)
-    # per piece and pose, a lower bound of its distance to the nearest engaged contact
+    # per piece and pose, a lower bound of its distance to the nearest holding contact
     # (bounding spheres here, the piece's hull below where that is too coarse), and how
     # far any of its points moves to the next pose (the centre's step plus the radius
     # times the turn: the contact may lie between two poses' positions)
@@ -2234,7 +2234,7 @@ def carve_cutter(
     if contact_piece is not None:
         fine[contact_piece] = 2
     # the share of the play each piece is swept through at each pose: as much as keeps it
-    # CONTACT_NEAR_MM off every engaged contact, on its path between the poses too
+    # CONTACT_NEAR_MM off every holding contact, on its path between the poses too
     scale = np.zeros((m, nposes + 1))
     if env is not None and htree is not None:
         path = _path_gap(gap, step)
@@ -2246,17 +2246,15 @@ def carve_cutter(
         relf = relative_poses(mech, np.arange(nposes * k_max + 1) / (nposes * k_max))
         rinvf = np.linalg.inv(relf)
         for i in np.nonzero(short.any(axis=1))[0]:
-            path[i] = np.maximum(
-                path[i],
-                _hull_path_gap(
-                    pts[i], cen[i], rad[i], relf, rinvf, near[i], disp[i], step[i], ctree
-                ),
+            own = _hull_path_gap(
+                pts[i], cen[i], rad[i], relf, rinvf, near[i], disp[i], step[i], htree
             )
+            path[i] = np.maximum(path[i], own)
         with np.errstate(invalid="ignore", divide="ignore"):
             scale = np.clip((path - CONTACT_NEAR_MM) / disp, 0.0, 1.0)
         scale[(fine == 2) | (disp <= 0)] = 0.0
-    elif env is not None:
-        scale = np.where(disp > 0, 1.0, 0.0)
+    elif env is not None:  # no contact holds the follower: nothing to keep off
+        scale = np.where((disp > 0) & (fine < 2), 1.0, 0.0)
     tols = (
         (prm.carve_coarse_mm, prm.carve_near_mm, prm.carve_fine_mm),
         (prm.carve_key_coarse_mm, prm.carve_key_near_mm, prm.carve_key_fine_mm),
