@@ -2209,10 +2209,12 @@ def carve_cutter(
     # times the turn: the contact may lie between two poses' positions)
     gap = np.full((m, nposes + 1), np.inf)
     cpos = np.einsum("jab,mb->mja", rel[:, :3, :3], cen) + rel[None, :, :3, 3]
-    turn = rel[1:, :3, :3] @ rel[:-1, :3, :3].transpose(0, 2, 1)
-    theta = np.arccos(np.clip((np.trace(turn, axis1=1, axis2=2) - 1) / 2, -1.0, 1.0))
-    step = np.linalg.norm(cpos[:, 1:] - cpos[:, :-1], axis=-1) + rad[:, None] * theta[None]
-    step_at = np.maximum(np.pad(step, ((0, 0), (1, 0))), np.pad(step, ((0, 0), (0, 1))))
+    step = step_at = np.zeros((m, nposes))
+    if env is not None:  # only the play carve needs the steps
+        turn = rel[1:, :3, :3] @ rel[:-1, :3, :3].transpose(0, 2, 1)
+        theta = np.arccos(np.clip((np.trace(turn, axis1=1, axis2=2) - 1) / 2, -1.0, 1.0))
+        step = np.linalg.norm(cpos[:, 1:] - cpos[:, :-1], axis=-1) + rad[:, None] * theta[None]
+        step_at = np.maximum(np.pad(step, ((0, 0), (1, 0))), np.pad(step, ((0, 0), (0, 1))))
     ctree = cKDTree(contacts) if contacts is not None and len(contacts) else None
     held = contacts if held is None else held
     htree = cKDTree(held) if held is not None and len(held) else None
