@@ -207,6 +207,12 @@ def sim_command(
         )
         runs: list[dict[str, Any]] = []
         per_run: list[dict[str, Any] | None] = []
+        # the soft contacts may explain an overlap up to the clearance deep (print_overlap)
+        overlap_args = {
+            "parts": printed,
+            "built": built,
+            "soft_depth_limit_mm": params.clearance_mm,
+        }
         for g in gravities:
             last = [0.0]
 
@@ -225,7 +231,7 @@ def sim_command(
             )
             runs.append(r)
             if stop_if_left:
-                one = print_overlap(mech, out, [r], parts=printed)
+                one = print_overlap(mech, out, [r], **overlap_args)
                 per_run.append(one)
                 why = not_the_print(one, against_printed_play(checked, [r]))
                 if len(runs) < len(gravities) and why:
@@ -234,13 +240,20 @@ def sim_command(
         if per_run and all(o is not None for o in per_run):
             overlap = {**per_run[0], "runs": [x for o in per_run for x in o["runs"]]}
         else:
-            overlap = print_overlap(mech, out, runs, parts=printed)
+            overlap = print_overlap(mech, out, runs, **overlap_args)
         for r in (overlap or {}).get("runs", []):
             say(
                 f"  g={tuple(r['gravity'])}: the printed parts at the simulated poses overlap by"
                 f" at most {r['max_mm3']:.3f} mm³ (limit {OVERLAP_LIMIT_MM3} mm³;"
                 f" {r['samples_crossing']} of {r['samples']} samples cross,"
-                f" {r['volumes_computed']} measured)"
+                f" {r['volumes_computed']} measured); the model's contacts penetrate up to"
+                f" {r['max_contact_penetration_mm'] or 0:.3f} mm"
+                + (
+                    f", and explain the overlap at {r['over_limit_by_soft_contacts']} samples"
+                    f" over the limit (up to {r['soft_contact_max_depth_mm']:.3f} mm deep)"
+                    if r["over_limit_by_soft_contacts"]
+                    else ""
+                )
             )
         return built, runs, overlap
 
@@ -336,7 +349,9 @@ def sim_command(
                 "collision model: from driver angle"
                 f" {r['first_over_limit_at_driver_angle_deg']:.1f}° the printed follower at its"
                 f" simulated pose overlaps the printed driver ({r['first_over_limit_mm3']:.2f}"
-                f" mm³ there, near {tuple(r['first_over_limit_location_mm'])} mm; up to"
+                f" mm³ there, {r['first_over_limit_beyond_contacts_mm3']:.2f} mm³ of it where"
+                " the model's contacts are not as deep, near"
+                f" {tuple(r['first_over_limit_location_mm'])} mm; up to"
                 f" {r['max_mm3']:.2f} mm³ at {r['max_at_driver_angle_deg']:.1f}°;"
                 f" g={tuple(r['gravity'])}, limit {OVERLAP_LIMIT_MM3} mm³): the model lets the"
                 " follower into material the print has, so the run is not the print's beyond"

@@ -98,6 +98,24 @@ class Plant:
         pair = pair[pair >= 0]
         return np.bincount(pair, minlength=k)
 
+    def contacts_mm(self) -> tuple[np.ndarray, np.ndarray]:
+        """The active driver–follower contacts: positions (N,3) in W and penetration
+        depths (N,), mm (MuJoCo's contact distance, negated: > 0 where the geoms overlap)."""
+        ncon = self.data.ncon
+        if ncon == 0:
+            return np.zeros((0, 3)), np.zeros(0)
+        con = self.data.contact
+        g = con.geom[:ncon]
+        # a driver-side and a follower-side geom (the model excludes every other pair)
+        ours = (self.built.geom_side[g[:, 0]] >= 0) & (self.built.geom_side[g[:, 1]] >= 0)
+        return con.pos[:ncon][ours] / MM, -con.dist[:ncon][ours] / MM
+
+    def set_configuration(self, qpos: np.ndarray) -> None:
+        """Put the joints at `qpos` (a recorded configuration) and recompute the contacts."""
+        self.data.qpos[:] = qpos
+        self.data.qvel[:] = 0.0
+        mujoco.mj_forward(self.model, self.data)
+
 
 @dataclass(frozen=True)
 class RunSettings:
@@ -165,7 +183,9 @@ def run_check(
     # record every ~record_deg of the goal
     every = max(1, int(round(math.radians(s.record_deg) / omega / dt)))
     limit = built.servo.stall_torque_nm
-    recs: dict[str, list] = {k: [] for k in ("time", "phi", "goal", "torque", "contacts")}
+    recs: dict[str, list] = {
+        k: [] for k in ("time", "phi", "goal", "torque", "contacts", "penetration", "qpos")
+    }
     poses = []
     jam = None
     sat_since = None
@@ -185,6 +205,9 @@ def run_check(
         recs["goal"].append(goal)
         recs["torque"].append(tau)
         recs["contacts"].append(plant.contacts_per_pair())
+        depth = plant.contacts_mm()[1]
+        recs["penetration"].append(float(depth.max()) if len(depth) else 0.0)
+        recs["qpos"].append(plant.data.qpos.copy())  # to pose the model again (print_overlap)
         poses.append(plant.follower_pose())
         if abs(tau) >= 0.98 * limit:
             sat_since = plant.time_s if sat_since is None else sat_since
@@ -260,6 +283,8 @@ def run_check(
         "rms_orientation_error_deg": float(np.sqrt((ori**2).mean())) if len(ori) else math.nan,
         "max_translation_error_mm": float(trans.max()) if len(trans) else math.nan,
         "max_abs_torque_nm": float(np.abs(recs["torque"]).max()) if recs["torque"] else 0.0,
+        # how deep the soft contacts let the parts into each other (MuJoCo's penetration)
+        "max_contact_penetration_mm": float(max(recs["penetration"], default=0.0)),
         "contact_fraction_per_pair": (contacts > 0).mean(axis=0).tolist() if contacts.size else [],
         "min_pairs_in_contact": int(active.min()) if len(active) else 0,
         "sim_time_s": sim_time,
@@ -273,6 +298,8 @@ def run_check(
             "orientation_error_deg": ori,
             "translation_error_mm": trans,
             "contacts": contacts,
+            "penetration_mm": np.asarray(recs["penetration"]),
+            "qpos": np.asarray(recs["qpos"]),
             "sim_pose": sim,
             "target_pose": target,
         },

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import shutil
+from pathlib import Path
+
 import pytest
 
 
@@ -47,8 +51,6 @@ CI_SYNTH_BUDGET = {"pool_size": 8, "max_attempts": 16, "dx_values": (5.0,), "wor
 
 def synthesize_example(example: str, settings, out):
     """A real synthesis of examples/EXAMPLE.yaml written to OUT; returns the search result."""
-    from pathlib import Path
-
     from synth.motion import load_motion
     from synth.output import mechanism_dict, write_mechanism
     from synth.search import synthesize
@@ -60,19 +62,49 @@ def synthesize_example(example: str, settings, out):
     return result
 
 
+def built_once(tmp_path_factory: pytest.TempPathFactory, name: str, build) -> Path:
+    """A folder `build(out)` makes once per test run, shared by every pytest-xdist worker
+    (a session fixture is otherwise made once per worker: with `--dist loadfile` both
+    workers synthesized the 1R1T and built its parts, each with both cores' pools). The
+    first worker to ask builds it under an exclusive lock; the others wait for it and read
+    it. Consumers must not write into it (copy it first). Without xdist, or where
+    `fcntl` is missing, every session builds its own."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX
+        fcntl = None
+    if fcntl is None or os.environ.get("PYTEST_XDIST_WORKER") is None:
+        out = tmp_path_factory.mktemp(name) / "out"
+        build(out)
+        return out
+    root = tmp_path_factory.getbasetemp().parent / "shared"  # this run's, every worker's
+    root.mkdir(exist_ok=True)
+    out, done = root / name, root / f"{name}.done"
+    with open(root / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            if not done.exists():
+                if out.exists():  # a worker that failed to build it
+                    shutil.rmtree(out)
+                build(out)
+                done.touch()
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+    return out
+
+
 @pytest.fixture(scope="session")
 def synth_1r1t_dir(tmp_path_factory: pytest.TempPathFactory):
     from synth.search import SearchSettings
 
-    out = tmp_path_factory.mktemp("synth") / "1r1t"
-    synthesize_example("rocker_slide_1r1t", SearchSettings(**CI_SYNTH_BUDGET), out)
-    return out
+    def build(out: Path) -> None:
+        synthesize_example("rocker_slide_1r1t", SearchSettings(**CI_SYNTH_BUDGET), out)
+
+    return built_once(tmp_path_factory, "synth_1r1t", build)
 
 
 @pytest.fixture()
 def copy_of_synth_1r1t(synth_1r1t_dir, tmp_path):
-    import shutil
-
     dst = tmp_path / "1r1t"
     shutil.copytree(synth_1r1t_dir, dst)
     return dst
@@ -113,12 +145,15 @@ def build_and_check(out, **geometry_options) -> tuple[dict, bool]:
 
 @pytest.fixture(scope="session")
 def geometry_1r1t(synth_1r1t_dir, tmp_path_factory):
-    import shutil
+    """The parts of `synth_1r1t_dir` (OUT, shared: copy before writing) and check.json."""
+    import json
 
-    out = tmp_path_factory.mktemp("geom") / "1r1t"
-    shutil.copytree(synth_1r1t_dir, out)
-    rep, _ = build_and_check(out, preview=True)
-    return out, rep
+    def build(out: Path) -> None:
+        shutil.copytree(synth_1r1t_dir, out)
+        build_and_check(out, preview=True)
+
+    out = built_once(tmp_path_factory, "geometry_1r1t", build)
+    return out, json.loads((out / "check.json").read_text())
 
 
 def follower_plan(out):

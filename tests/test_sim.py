@@ -275,7 +275,19 @@ def test_driver_pieces_from_the_printed_part_keep_the_clearance(
     assert own["max_depth_mm"] <= 0.05, own
 
 
-def test_printed_parts_at_the_simulated_poses(built_from_parts) -> None:
+@pytest.fixture(scope="module")
+def run_plus_y(built_from_parts):
+    """One period at 30 rpm of the parts-fitted 1R1T model, gravity along +y, and the
+    printed parts loaded for `sim.print_overlap` (shared by the print-overlap tests)."""
+    from sim.print_overlap import printed_parts
+    from sim.run import RunSettings, run_check
+
+    out, mech, built = built_from_parts
+    run = run_check(built, (0.0, 9.81, 0.0), RunSettings(periods=1, rpm=30.0))
+    return run, printed_parts(mech, out)
+
+
+def test_printed_parts_at_the_simulated_poses(built_from_parts, run_plus_y) -> None:
     """sim.print_overlap: the printed follower at the poses MuJoCo gives it, against the
     printed driver at the simulated angles. On a real run (one period at 30 rpm, gravity
     along +y) the model keeps the follower out of the print's material (soft contacts: a
@@ -291,11 +303,10 @@ def test_printed_parts_at_the_simulated_poses(built_from_parts) -> None:
     follower and 126 g driver the +x run reaches 0.66 mm³ at 174.9°, and +y keeps to
     0.096 mm³ for the whole period."""
     from sim.cli import left_the_print, not_the_print
-    from sim.print_overlap import OVERLAP_LIMIT_MM3, print_overlap, printed_parts
-    from sim.run import RunSettings, run_check
+    from sim.print_overlap import OVERLAP_LIMIT_MM3, print_overlap
 
     out, mech, built = built_from_parts
-    run = run_check(built, (0.0, 9.81, 0.0), RunSettings(periods=1, rpm=30.0))
+    run, parts = run_plus_y
     rep = print_overlap(mech, out, [run])
     assert rep is not None
     r = rep["runs"][0]
@@ -310,13 +321,11 @@ def test_printed_parts_at_the_simulated_poses(built_from_parts) -> None:
     pose = np.array(run["_arrays"]["sim_pose"])
     pose[:, 0, 3] += 1.0
     moved["_arrays"]["sim_pose"] = pose
-    bad_rep = print_overlap(mech, out, [moved])
+    bad_rep = print_overlap(mech, out, [moved], parts=parts)
     # ... and runs a moved one again with the printed follower
     assert left_the_print(bad_rep) and left_the_print({"runs": [r, *bad_rep["runs"]]})
     assert not_the_print(bad_rep, None) == "left the printed parts"
-    # the CLI loads the parts once and poses them run by run: the same reports
-    parts = printed_parts(mech, out)
-    assert print_overlap(mech, out, [moved], parts=parts) == bad_rep
+    # the CLI loads the parts once and poses them run by run: the same report
     assert print_overlap(mech, out, [run], parts=parts) == rep
     bad = bad_rep["runs"][0]
     assert bad["max_mm3"] > OVERLAP_LIMIT_MM3 and bad["computed_over_limit"] > 0
@@ -331,10 +340,78 @@ def test_printed_parts_at_the_simulated_poses(built_from_parts) -> None:
     late = np.array(run["_arrays"]["sim_pose"])
     late[half:, 0, 3] += 1.0
     moved["_arrays"]["sim_pose"] = late
-    r_late = print_overlap(mech, out, [moved], max_volumes=8)["runs"][0]
+    r_late = print_overlap(mech, out, [moved], max_volumes=8, parts=parts)["runs"][0]
     first = r_late["first_over_limit_at_driver_angle_deg"]
     assert first is not None and first >= angles[half] - 1e-9
     assert r_late["first_over_limit_mm3"] > OVERLAP_LIMIT_MM3
+    # with the model at hand: the model, in the configuration the run recorded there, is
+    # not in the driver where the moved printed follower is — no contact explains it
+    r_late = print_overlap(mech, out, [moved], max_volumes=8, parts=parts, built=built)
+    r_late = r_late["runs"][0]
+    assert r_late["first_over_limit_at_driver_angle_deg"] == first
+    assert r_late["over_limit_by_soft_contacts"] == 0
+    assert r_late["first_over_limit_beyond_contacts_mm3"] == r_late["first_over_limit_mm3"]
+
+
+def test_print_overlap_the_soft_contacts_explain(built_from_parts, run_plus_y) -> None:
+    """sim.print_overlap with the model: where the model's own geoms overlap as deeply as
+    the printed parts do, the overlap is the soft contacts' penetration, not material the
+    model lacks. A recorded configuration of a real run with the follower turned about its
+    hinge until the printed parts overlap by more than the limit, model and print posed
+    alike: MuJoCo's contacts there explain every piece (allowed any depth), and with the
+    allowed depth below the deepest piece's, that piece counts again — the sample is over
+    the limit by what remains. On a 1R1T built like this fixture (/work/exp/ci1r1t,
+    2026-12-24): at −2.0° the printed parts overlap by 0.77 mm³ in four pieces, the
+    deepest 0.229 mm (the model's contacts 0.221 mm there), 0.60 mm³ of it in that piece,
+    deeper than the 0.2 mm clearance."""
+    from sim.print_overlap import OVERLAP_LIMIT_MM3, print_overlap
+    from sim.run import Plant
+
+    out, mech, built = built_from_parts
+    run, parts = run_plus_y
+    a = run["_arrays"]
+    i = len(a["phi"]) // 3
+    plant = Plant(built)
+    hinge = int(built.model.jnt_qposadr[built.model.joint("follower_hinge").id])
+
+    def turned(deg: float) -> dict:
+        q = np.array(a["qpos"][i])
+        q[hinge] += np.radians(deg)
+        plant.set_configuration(q)
+        one = {k: v[i : i + 1] for k, v in a.items()}
+        one["qpos"], one["sim_pose"] = q[None], plant.follower_pose()[None]
+        return dict(run, _arrays=one)
+
+    for deg in np.arange(0.2, 4.01, 0.2):
+        hits = [
+            (r, print_overlap(mech, out, [r], parts=parts)["runs"][0])
+            for r in (turned(deg), turned(-deg))
+        ]
+        hits = [h for h in hits if h[1]["max_mm3"] > OVERLAP_LIMIT_MM3]
+        if hits:
+            break
+    assert hits, "turning the follower 4° about its hinge did not reach the limit"
+    r, bare = hits[0]
+    assert bare["first_over_limit_at_driver_angle_deg"] is not None  # without the model
+    pen = Plant(built)
+    pen.set_configuration(r["_arrays"]["qpos"][0])
+    assert pen.contacts_mm()[1].max() > 0.05  # the model penetrates too
+    soft = print_overlap(mech, out, [r], parts=parts, built=built, soft_depth_limit_mm=1.0)
+    s = soft["runs"][0]
+    assert s["over_limit_by_soft_contacts"] == 1
+    assert s["first_over_limit_at_driver_angle_deg"] is None
+    depth = s["soft_contact_max_depth_mm"]
+    assert 0.05 < depth < 1.0
+    strict = print_overlap(
+        mech, out, [r], parts=parts, built=built, soft_depth_limit_mm=0.9 * depth
+    )
+    t = strict["runs"][0]
+    assert t["soft_contact_max_depth_mm"] is None or t["soft_contact_max_depth_mm"] < depth
+    beyond = t["first_over_limit_beyond_contacts_mm3"]
+    if beyond is None:  # what the shallower pieces leave is under the limit
+        assert t["over_limit_by_soft_contacts"] == 1
+    else:
+        assert OVERLAP_LIMIT_MM3 < beyond <= t["first_over_limit_mm3"]
 
 
 def test_printed_follower_pieces(geometry_1r1t) -> None:
