@@ -105,8 +105,9 @@ def write_series(out: Path, runs: list[dict[str, Any]]) -> str:
     driven), `motion_t` (motion time in [0, 1)), `orientation_error_deg`,
     `translation_error_mm`, `driver_torque_nm`, `pairs_in_contact`, `contacts_pair_<k>`
     (active contacts of pair k), then the simulated follower pose (follower frame → W):
-    `follower_x/y/z_mm` and the unit quaternion `follower_qw/qx/qy/qz`. Returns the file
-    name."""
+    `follower_x/y/z_mm` and the unit quaternion `follower_qw/qx/qy/qz`, and last
+    `contact_penetration_mm` (the deepest driver–follower contact, MuJoCo's soft contacts;
+    empty for runs recorded without it). Returns the file name."""
     import csv
 
     def contacts(a: dict[str, Any]) -> np.ndarray:
@@ -118,7 +119,8 @@ def write_series(out: Path, runs: list[dict[str, Any]]) -> str:
             "orientation_error_deg", "translation_error_mm", "driver_torque_nm",
             "pairs_in_contact"] + [f"contacts_pair_{j + 1}" for j in range(k)] + [
             "follower_x_mm", "follower_y_mm", "follower_z_mm",
-            "follower_qw", "follower_qx", "follower_qy", "follower_qz"]  # fmt: skip
+            "follower_qw", "follower_qx", "follower_qy", "follower_qz",
+            "contact_penetration_mm"]  # fmt: skip
     with open(out / SERIES_FILE, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(head)
@@ -127,6 +129,7 @@ def write_series(out: Path, runs: list[dict[str, Any]]) -> str:
             con = contacts(a)
             pose = np.asarray(a["sim_pose"]).reshape(-1, 4, 4)
             quat = Rotation.from_matrix(pose[:, :3, :3]).as_quat()[:, [3, 0, 1, 2]]
+            pen = a.get("penetration_mm")
             for j in range(len(a["phi"])):
                 c = [int(v) for v in con[j]]
                 w.writerow(
@@ -136,6 +139,7 @@ def write_series(out: Path, runs: list[dict[str, Any]]) -> str:
                         a["translation_error_mm"][j], a["torque"][j])]
                     + [sum(v > 0 for v in c), *c, *([0] * (k - len(c)))]
                     + [repr(float(x)) for x in (*pose[j, :3, 3], *quat[j])]
+                    + [repr(float(pen[j])) if pen is not None else ""]
                 )  # fmt: skip
     return SERIES_FILE
 
