@@ -1096,32 +1096,3 @@ def test_link_sweep_tests_at_angles_close_enough_for_the_thinnest_feature(synth_
         if kind == "spoke" and not lk["cut_through_by_sweep"]
     ]
     assert whole and not any(link_sweep(swept, whole)[1])
-
-
-def test_the_two_core_carve_removes_what_the_one_core_carve_removes() -> None:
-    """`parts.subtract_all` with enough cutters subtracts each half in its own forked
-    process and intersects the two results (solid − (A ∪ B) = (solid − A) ∩ (solid − B)):
-    the same solid as subtracting them all in one process — the same volume and area to
-    1e-9 of them, the same bodies and genus, watertight as written — and a different one
-    when a cutter is left out."""
-    import manifold3d as m3
-
-    from synth.geometry import parts
-    from synth.geometry.export import to_trimesh
-
-    solid = m3.Manifold.cylinder(40.0, 30.0, 30.0, 96)
-    rng = np.random.default_rng(7)
-    angle = rng.uniform(0, 2 * np.pi, 2400)
-    centre = np.c_[30 * np.cos(angle), 30 * np.sin(angle), rng.uniform(2, 38, 2400)]
-    cutters = [parts.hull(c + rng.normal(scale=0.8, size=(12, 3))) for c in centre]
-    assert len(cutters) >= 2000  # the two-process path
-    one = parts._subtract_batches(solid, cutters)
-    two = parts.subtract_all(solid, cutters)
-    assert one.volume() < solid.volume() - 100.0
-    assert abs(two.volume() - one.volume()) <= 1e-9 * one.volume()
-    assert abs(two.surface_area() - one.surface_area()) <= 1e-9 * one.surface_area()
-    assert len(two.decompose()) == len(one.decompose()) and two.genus() == one.genus()
-    mesh = to_trimesh(two)
-    assert mesh.is_watertight and mesh.is_winding_consistent
-    fewer = parts.subtract_all(solid, cutters[:-1])
-    assert abs(fewer.volume() - one.volume()) > 1e-6

@@ -183,48 +183,6 @@ def union(parts: list[m3.Manifold]) -> m3.Manifold:
     return m3.Manifold.batch_boolean(parts, m3.OpType.Add) if parts else m3.Manifold()
 
 
-def _subtract_batches(solid: m3.Manifold, cutters: list[m3.Manifold]) -> m3.Manifold:
-    """`solid` less every cutter, in batches of 1000 (in the cutters' order, so each batch
-    is a few carve pieces' whole sweeps): 1.5× faster than one union of all of them."""
-    for c in range(0, len(cutters), 1000):
-        solid = m3.Manifold.batch_boolean([solid, *cutters[c : c + 1000]], m3.OpType.Subtract)
-        solid.num_tri()  # evaluate (manifold is lazy) batch by batch
-    return solid
-
-
-# (solid, cutter halves) for the forked carve workers, which inherit them: manifold3d
-# objects cannot be pickled. Set only while `subtract_all`'s pool runs.
-_CARVE_JOB: tuple[m3.Manifold, tuple[list[m3.Manifold], ...]] | None = None
-
-
-def _carve_half(i: int) -> tuple[np.ndarray, np.ndarray]:
-    assert _CARVE_JOB is not None
-    solid, halves = _CARVE_JOB
-    mesh = _subtract_batches(solid, halves[i]).to_mesh64()  # doubles: no rounding
-    return np.asarray(mesh.vert_properties), np.asarray(mesh.tri_verts)
-
-
-def subtract_all(solid: m3.Manifold, cutters: list[m3.Manifold]) -> m3.Manifold:
-    """`solid` less the union of `cutters`. With many cutters and where processes fork,
-    on both cores: solid − (A ∪ B) = (solid − A) ∩ (solid − B), each half of the cutters
-    (in order, so each keeps whole sweeps) subtracted in its own process, then one
-    intersection here. manifold3d's booleans run on one core here (figure_eight_3r's carve,
-    23 139 hulls: 55 s of a 92 s geometry + check)."""
-    global _CARVE_JOB
-    ctx = fork_context()
-    if ctx is None or len(cutters) < 2000:
-        return _subtract_batches(solid, cutters)
-    half = len(cutters) // 2
-    _CARVE_JOB = (solid, (cutters[:half], cutters[half:]))
-    try:
-        with ProcessPoolExecutor(2, mp_context=ctx) as pool:
-            meshes = list(pool.map(_carve_half, (0, 1)))
-    finally:
-        _CARVE_JOB = None
-    a, b = (m3.Manifold(m3.Mesh64(vert_properties=v, tri_verts=t)) for v, t in meshes)
-    return m3.Manifold.batch_boolean([a, b], m3.OpType.Intersect)
-
-
 def _sphere_pts(c: np.ndarray, r: float, n: int = 12) -> np.ndarray:
     """Points of a small polyhedral sphere (for thick polylines as hulls of balls)."""
     g = np.linspace(0, np.pi, n // 2 + 1)[1:-1]
@@ -2522,8 +2480,12 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     held_c1 = np.concatenate([ps.c1[held[k]] for k, ps in enumerate(pairs)])
     cutters, carve_info = carve_cutter(mech, plan.carve, dfill, prm, fine, engaged_c1, held_c1)
     timings["carve_hulls_s"] = time.perf_counter() - t2
+    # subtracted in batches of 1000 hulls (in piece order, so each batch is a few pieces'
+    # whole sweeps): 1.5× faster than one union of all of them, same result
     driver = m3.Manifold.batch_boolean([driver, *horn_cut], m3.OpType.Subtract)
-    driver = subtract_all(driver, cutters)
+    for c in range(0, len(cutters), 1000):
+        driver = m3.Manifold.batch_boolean([driver, *cutters[c : c + 1000]], m3.OpType.Subtract)
+        driver.num_tri()  # evaluate (manifold is lazy) batch by batch
     timings["carve_s"] = time.perf_counter() - t2
     timings["carve_pieces"] = carve_info["pieces"]
     t4 = time.perf_counter()
