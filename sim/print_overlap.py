@@ -25,13 +25,18 @@ import math
 from pathlib import Path
 from typing import Any, NamedTuple
 
-import fcl
 import numpy as np
 
 from sim.model import BuiltModel
 from sim.part_pieces import load_part_mesh
 from sim.run import Plant
-from synth.geometry.checks import CheckSettings, interference, may_overlap, solid_tiles
+from synth.geometry.checks import (
+    CheckSettings,
+    interference,
+    may_overlap,
+    solid_tiles,
+    surface_distance,
+)
 from synth.geometry.mesh_queries import manifold_of, mesh_object
 from synth.mechanism_io import driver_poses
 
@@ -92,8 +97,9 @@ def overlap_pieces(parts: PrintedParts, rel: np.ndarray) -> list[dict[str, Any]]
             if v <= 0:
                 continue
             verts = np.asarray(inter.to_mesh().vert_properties, float)[:, :3]
-            d_drv = _surface_distance(parts.surfaces[0], verts, np.eye(4))
-            d_fol = _surface_distance(parts.surfaces[1], verts, rel)
+            d_drv = surface_distance(None, verts, parts.surfaces[0])
+            local = (verts - rel[:3, 3]) @ rel[:3, :3]  # driver frame → follower frame
+            d_fol = surface_distance(None, local, parts.surfaces[1])
             out.append(
                 {
                     "mm3": float(v),
@@ -102,23 +108,6 @@ def overlap_pieces(parts: PrintedParts, rel: np.ndarray) -> list[dict[str, Any]]
                 }
             )
     return out
-
-
-def _surface_distance(surface: Any, points: np.ndarray, pose: np.ndarray) -> np.ndarray:
-    """Unsigned distance (mm) of `points` (driver frame) to a part's surface posed by
-    `pose` (part frame → driver frame): a point against the triangles' BVH (python-fcl)."""
-    inv = np.linalg.inv(pose)
-    local = points @ inv[:3, :3].T + inv[:3, 3]
-    ball = fcl.Sphere(1e-9)
-    request = fcl.DistanceRequest()
-    return np.array(
-        [
-            fcl.distance(
-                fcl.CollisionObject(ball, fcl.Transform(p)), surface, request, fcl.DistanceResult()
-            )
-            for p in local
-        ]
-    )
 
 
 def contact_share(
@@ -235,7 +224,10 @@ def print_overlap(
                     first = int(i)
                     break
         j = int(np.argmax(vol))
-        deepest = max(soft, key=lambda i: soft[i]["depth_mm"], default=None)
+        # the deepest overlap the contacts explained (samples where they explained none
+        # are not the soft contacts')
+        explained = [i for i in soft if soft[i]["mm3"] > 0]
+        deepest = max(explained, key=lambda i: soft[i]["depth_mm"], default=None)
         pen = np.asarray(a.get("penetration_mm", []), float)
         out.append(
             {

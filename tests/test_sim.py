@@ -393,9 +393,8 @@ def test_print_overlap_the_soft_contacts_explain(built_from_parts, run_plus_y) -
     assert hits, "turning the follower 4° about its hinge did not reach the limit"
     r, bare = hits[0]
     assert bare["first_over_limit_at_driver_angle_deg"] is not None  # without the model
-    pen = Plant(built)
-    pen.set_configuration(r["_arrays"]["qpos"][0])
-    assert pen.contacts_mm()[1].max() > 0.05  # the model penetrates too
+    plant.set_configuration(r["_arrays"]["qpos"][0])
+    assert plant.contacts_mm()[1].max() > 0.05  # the model penetrates too
     soft = print_overlap(mech, out, [r], parts=parts, built=built, soft_depth_limit_mm=1.0)
     s = soft["runs"][0]
     assert s["over_limit_by_soft_contacts"] == 1

@@ -579,12 +579,18 @@ def _posed_bounds(verts: np.ndarray, mats: np.ndarray) -> np.ndarray:
     return np.stack([x.min(axis=1), x.max(axis=1)], axis=1)
 
 
-def surface_distance(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
+def surface_distance(
+    mesh: trimesh.Trimesh | None,
+    points: np.ndarray,
+    surface: fcl.CollisionObject | None = None,
+) -> np.ndarray:
     """Distance (mm) from each of `points` (M,3) to the nearest point of the mesh's surface,
     by python-fcl's BVH (a zero-radius sphere per point). figure_eight_3r's 2160 c2
     samples: 0.8 s with the tree's build against 1.1 s for trimesh's closest_point, the
-    same distances to 5e-6 mm."""
-    surface = fcl.CollisionObject(bvh_model(mesh), fcl.Transform())
+    same distances to 5e-6 mm. `surface`: the mesh's `mesh_queries.mesh_object`, when the
+    caller queries it more than once (then `mesh` is not needed)."""
+    if surface is None:
+        surface = fcl.CollisionObject(bvh_model(mesh), fcl.Transform())
     point = fcl.Sphere(0.0)
     request = fcl.DistanceRequest()
     out = np.empty(len(points))
