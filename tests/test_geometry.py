@@ -1096,3 +1096,37 @@ def test_link_sweep_tests_at_angles_close_enough_for_the_thinnest_feature(synth_
         if kind == "spoke" and not lk["cut_through_by_sweep"]
     ]
     assert whole and not any(link_sweep(swept, whole)[1])
+
+
+def test_3r_connectors_go_round_the_ball_posts_opening():
+    # two plates' anchors on either side of −z, below a 3R pivot: the straight connector
+    # between them passes under the pivot, through the cone the ball post sweeps
+    from synth.geometry.parts import around_post_cone, opening_half_angle_deg, plate_anchor
+
+    half = opening_half_angle_deg(25.0)
+    a = plate_anchor(np.array([40.0, 0.0, -40.0]), np.array([0.0, 0.0, 1.0]), "3R")
+    b = plate_anchor(np.array([-30.0, 10.0, -45.0]), np.array([0.0, 0.0, 1.0]), "3R")
+    # the 3R anchor lies on the core's ray from the pivot (same angle off −z)
+    assert np.allclose(a, 0.3 * np.array([40.0, 0.0, -40.0]))
+    line = np.array([[40.0, 0.0, -40.0], a, b, [-30.0, 10.0, -45.0]])
+
+    def off_minus_z(p: np.ndarray) -> np.ndarray:
+        return np.degrees(np.arccos(-p[:, 2] / np.linalg.norm(p, axis=1)))
+
+    straight = a + np.linspace(0, 1, 9)[:, None] * (b - a)
+    assert off_minus_z(straight).min() < half  # the straight route is in the opening
+    bent = around_post_cone(line, half, 5.0, inner_mm=6.4)
+    assert np.allclose(bent[0], line[0]) and np.allclose(bent[-1], line[-1])
+    rho = np.linalg.norm(bent, axis=1)
+    lim = half + np.degrees(np.arctan2(5.0, rho))
+    assert (off_minus_z(bent)[1:-1] >= lim[1:-1] - 1e-9).all()
+    # points are turned about the pivot, not moved in or out
+    assert np.allclose(
+        rho[1:-1],
+        np.linalg.norm(
+            np.concatenate(
+                [line[k] + np.arange(1, 9)[:, None] / 8 * (line[k + 1] - line[k]) for k in range(3)]
+            )[:-1],
+            axis=1,
+        ),
+    )

@@ -413,12 +413,45 @@ def plate_anchor(core: np.ndarray, pn: np.ndarray, cls: str) -> np.ndarray:
     plane to the axis and then along it (a segment on the axis sweeps nothing while the
     follower turns and slides; the earlier route, level from the core to 0.3 of its radius,
     swept a disc at the core's height and cut a driver band into 14 pieces on fig11 at
-    20 mm/unit). Where the plane is too steep for that (|n_z| < 0.5) and for 3R: 0.3 of
-    the core's distance from the axis, at the core's height."""
-    if cls in ("1R", "1R1T") and abs(pn[2]) >= 0.5:
+    20 mm/unit). Where the plane is too steep for that (|n_z| < 0.5): 0.3 of the core's
+    distance from the axis, at the core's height. 3R: 0.3 of the way from the pivot to
+    the core, on the core's ray, so that core → anchor → pivot keeps the core's angle from
+    the ball post below the pivot (at the core's height, a lower plate's anchor sat 17° off
+    −z, inside the post's opening cone, which cut its connector off: figure_eight_3r at
+    20 mm/unit came out in 5 bodies, 2026-12-24)."""
+    if cls == "3R":
+        return 0.3 * np.asarray(core, dtype=float)
+    if abs(pn[2]) >= 0.5:
         z = core[2] + (pn[0] * core[0] + pn[1] * core[1]) / pn[2]
         return np.array([0.0, 0.0, z])
     return np.array([0.3 * core[0], 0.3 * core[1], core[2]])
+
+
+def around_post_cone(
+    line: np.ndarray, half_deg: float, radius_mm: float, inner_mm: float = 0.0, steps: int = 8
+) -> np.ndarray:
+    """The polyline `line` (3R, follower frame, pivot at the origin) with each segment
+    split in `steps` and every point turned away from −z, about the pivot, until it lies
+    at least `half_deg` plus the angle `radius_mm` subtends at its distance off −z: the
+    ball post comes up along −z (tilting up to the opening's half angle less 5° in this
+    frame), so a connector there would be cut by the opening (`follower_joint_cut`) or
+    hit the post. Points already outside stay where they are; so do the endpoints and
+    points within `inner_mm` of the pivot (inside the socket's shell)."""
+    out = [line[0]]
+    last = len(line) - 2
+    for j, (a, b) in enumerate(zip(line[:-1], line[1:], strict=True)):
+        for u in np.arange(1, steps + 1) / steps:
+            q = a + u * (b - a)
+            rho = float(np.linalg.norm(q))
+            if (j < last or u < 1) and rho > inner_mm:
+                lim = np.deg2rad(half_deg) + np.arctan2(radius_mm, rho)
+                polar = np.arccos(np.clip(-q[2] / rho, -1.0, 1.0))
+                if polar < lim:
+                    h = float(np.hypot(q[0], q[1]))
+                    az = q[:2] / h if h > 1e-9 else np.array([1.0, 0.0])
+                    q = rho * np.array([np.sin(lim) * az[0], np.sin(lim) * az[1], -np.cos(lim)])
+            out.append(q)
+    return np.array(out)
 
 
 def _ridge_on_plate(
@@ -751,11 +784,14 @@ def plan_follower(
     motion_translation: tuple[float, float],
     ribs: list[tuple[float, ...]] | None = None,
     router: ConnectorRouter | None = None,
+    post_tilt_deg: float = 25.0,
 ) -> FollowerPlan:
     """Convex pieces of the follower (before booleans) and of its clearance-grown copy.
     `ribs`: per band, the plate's rib angles (`choose_ribs`). `router`: replaces a
     connector's fixed route where a planned one keeps off more of the driver's path
-    (`routing.ConnectorRouter`); None: the fixed routes."""
+    (`routing.ConnectorRouter`); None: the fixed routes. `post_tilt_deg` (3R): the ball
+    post's largest tilt in the follower frame; the connectors keep out of the opening
+    cone `follower_joint_cut` makes for it (`around_post_cone`)."""
     c = prm.clearance_mm
     a, b = prm.ridge_along_mm, prm.ridge_across_mm
     pieces, carve = Pieces(), Pieces()
@@ -825,7 +861,14 @@ def plan_follower(
     r = prm.connector_radius_mm
     routes: list[RouteReport] = []
 
+    rs = prm.joint_ball_d_mm / 2 + prm.clearance_mm + prm.wall_mm + 1.0  # 3R socket shell
+
     def connect(line: np.ndarray) -> np.ndarray:
+        if cls == "3R":
+            # clear of the opening's wall (its radius at the pivot, r0, and the connector's)
+            half = opening_half_angle_deg(post_tilt_deg)
+            r0 = (0.5 * prm.joint_pin_d_mm + c) / np.cos(np.deg2rad(half)) + 0.5
+            return around_post_cone(line, half, r0 + r + c + 0.5, inner_mm=rs)
         if router is None:
             return line
         rep = router.route(line)
@@ -878,7 +921,6 @@ def plan_follower(
             }
         )
     else:
-        rs = prm.joint_ball_d_mm / 2 + prm.clearance_mm + prm.wall_mm + 1.0
         joint.append(_sphere_pts(np.zeros(3), rs, 24))
         joint_grown.append(_sphere_pts(np.zeros(3), grown_radius(rs, c, 24), 24))
         lines.append(connect(np.array([bottom, anchors[order[0]], [0.0, 0.0, 0.0]])))
@@ -920,20 +962,32 @@ def plan_follower(
     )
 
 
+def opening_half_angle_deg(tilt_deg: float) -> float:
+    """3R: the half angle of the follower's opening for the ball post (degrees): the
+    post's largest tilt in the follower frame + 5°, at most 80°."""
+    return min(tilt_deg + 5.0, 80.0)
+
+
 def follower_joint_cut(
-    plan: FollowerPlan, cls: str, prm: GeometryParams, tilt_deg: float = 25.0
+    plan: FollowerPlan,
+    cls: str,
+    prm: GeometryParams,
+    tilt_deg: float = 25.0,
+    length_mm: float = 60.0,
 ) -> m3.Manifold:
     """What is removed from the follower for its joint: the bore, or the socket + opening.
     3R: the opening below the socket is a cone around −z whose half angle is the post's
     largest tilt in the follower frame (`tilt_deg`) + 5°, and whose radius at the ball
-    centre already clears the post (radius + clearance + 0.5 mm)."""
+    centre already clears the post (radius + clearance + 0.5 mm). `length_mm`: how far
+    down it reaches; as far as the follower does, or a plate below it stays in the post's
+    way (figure_eight_3r at 20 mm/unit: 38 mm³ at 13 of 360 angles with 60 mm)."""
     if cls in ("1R", "1R1T"):
         z0 = plan.info["boss_z_mm"][0]
         return cylinder_z(plan.info["bore_d_mm"] / 2, z0 - 1, plan.info["bore_top_z_mm"])
     rsock = plan.info["socket_d_mm"] / 2
-    half = np.deg2rad(min(tilt_deg + 5.0, 80.0))
+    half = np.deg2rad(opening_half_angle_deg(tilt_deg))
     r0 = (0.5 * prm.joint_pin_d_mm + prm.clearance_mm) / np.cos(half) + 0.5
-    length = 60.0
+    length = length_mm
     cone = m3.Manifold.cylinder(length, r0, r0 + length * np.tan(half), 64).mirror((0, 0, 1))
     plan.info["opening_half_angle_deg"] = float(np.degrees(half))
     return union([m3.Manifold.sphere(rsock, 48), cone])
@@ -2373,7 +2427,12 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     traces = _traces(mech, pairs, prm, 360) if routed or ring_web(cls) else None
     ribs, rib_report = choose_ribs(mech, pairs, prm, traces=traces)
     router = connector_router(mech, pairs, prm, traces=traces) if routed else None
-    plan = plan_follower(pairs, cls, prm, (float(min(tr)), float(max(tr))), ribs, router)
+    # the post's largest tilt seen from the follower: angle between M2(t)ᵀ(−z) and −z
+    m2 = follower_poses(mech, np.arange(360) / 360)
+    tilt = float(np.degrees(np.arccos(np.clip(m2[:, 2, 2], -1.0, 1.0))).max())
+    plan = plan_follower(
+        pairs, cls, prm, (float(min(tr)), float(max(tr))), ribs, router, post_tilt_deg=tilt
+    )
     timings["ribs_s"] = time.perf_counter() - t0
 
     # follower: ridges ∪ webs ∪ plates ∪ connectors ∪ joint ∪ post ∪ pad, then the joint
@@ -2386,10 +2445,9 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     # 1R/1R1T: the post rises on the joint axis from the top plate's anchor (it sweeps
     # nothing there); 3R: from the top plate's core
     foot = anchor_top if cls in ("1R", "1R1T") and anchor_top[0] == 0.0 else core_top
-    # the post's largest tilt seen from the follower: angle between M2(t)ᵀ(−z) and −z
-    m2 = follower_poses(mech, np.arange(360) / 360)
-    tilt = float(np.degrees(np.arccos(np.clip(m2[:, 2, 2], -1.0, 1.0))).max())
-    joint_cut = follower_joint_cut(plan, cls, prm, tilt)
+    # 3R: the opening reaches as far down as any follower material could
+    reach = max(float(np.linalg.norm(ps.c2, axis=1).max()) for ps in pairs)
+    joint_cut = follower_joint_cut(plan, cls, prm, tilt, max(60.0, reach + 20.0))
 
     def pad_pieces(pad_c: np.ndarray, thick: float) -> dict[str, Any]:
         """Post, tag pad (top face at pad_c, `thick` deep) and the pad's holes."""
