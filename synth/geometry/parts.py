@@ -867,8 +867,7 @@ def plan_follower(
         if cls == "3R":
             # clear of the opening's wall (its radius at the pivot, r0, and the connector's)
             half = opening_half_angle_deg(post_tilt_deg)
-            r0 = (0.5 * prm.joint_pin_d_mm + c) / np.cos(np.deg2rad(half)) + 0.5
-            return around_post_cone(line, half, r0 + r + c + 0.5, inner_mm=rs)
+            line = around_post_cone(line, half, post_cone_margin_mm(prm, half), inner_mm=rs)
         if router is None:
             return line
         rep = router.route(line)
@@ -960,6 +959,15 @@ def plan_follower(
         web_fraction=web_fraction,
         connectors=[rep.as_dict() for rep in routes],
     )
+
+
+def post_cone_margin_mm(prm: GeometryParams, half_deg: float) -> float:
+    """3R: how far a connector's axis keeps off −z beyond the opening's half angle
+    (`around_post_cone`): the opening's radius at the pivot, the connector's radius grown
+    by the clearance, and 0.5 mm."""
+    c = prm.clearance_mm
+    r0 = (0.5 * prm.joint_pin_d_mm + c) / np.cos(np.deg2rad(half_deg)) + 0.5
+    return r0 + prm.connector_radius_mm + c + 0.5
 
 
 def opening_half_angle_deg(tilt_deg: float) -> float:
@@ -1884,16 +1892,26 @@ def _routed_link(
 
 def _points_in(piece: m3.Manifold, most: int = 20_000) -> np.ndarray:
     """Points of a grid (0.75 mm, coarser if the bounding box would hold more than `most`)
-    that lie inside the solid."""
-    import trimesh
+    that lie inside the solid: per grid layer, the even-odd rule on the solid's slice at
+    that height. (trimesh's ray test, with no embree here, holds every ray's candidate
+    triangles at once: on a 14 000 mm³ band piece of figure_eight_3r at 20 mm/unit,
+    1 000 rays of it took 8 GB and 20 000 more than 24 GB, 2026-12-24.)"""
+    from matplotlib.path import Path as PolyPath
 
-    mesh = piece.to_mesh()
-    tm = trimesh.Trimesh(np.asarray(mesh.vert_properties)[:, :3], mesh.tri_verts, process=False)
-    lo, hi = tm.bounds
+    x0, y0, z0, x1, y1, z1 = piece.bounding_box()
+    lo, hi = np.array([x0, y0, z0]), np.array([x1, y1, z1])
     h = max(0.75, float(np.prod(hi - lo) / most) ** (1 / 3))
     axes = [np.arange(lo[a] + h / 2, hi[a], h) for a in range(3)]
-    g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    return g[tm.contains(g)] if len(g) else g
+    gx, gy = np.meshgrid(axes[0], axes[1], indexing="ij")
+    xy = np.column_stack([gx.ravel(), gy.ravel()])
+    out = []
+    for z in axes[2]:
+        inside = np.zeros(len(xy), bool)
+        for poly in piece.slice(float(z)).to_polygons():
+            inside ^= PolyPath(np.asarray(poly)).contains_points(xy)
+        if inside.any():
+            out.append(np.column_stack([xy[inside], np.full(int(inside.sum()), z)]))
+    return np.concatenate(out) if out else np.zeros((0, 3))
 
 
 def _tube_fill(a: np.ndarray, b: np.ndarray, r: float, step: float = 0.5) -> np.ndarray:
@@ -2420,16 +2438,21 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     pairs = pair_samples(mech, prm.samples)
     d_x = float(mech["driver"]["axis_point"][0])
     tr = mech["motion"].get("translation_mm") or [0.0]
-    # 3R keeps the fixed routes: its connectors must reach a pivot the driver surrounds,
-    # and routed ones cut a 904 mm³ band piece off figure_eight_3r's driver (2026-12-22)
+    # 3R keeps the fixed routes. With the driver round the pivot, routed ones cut a
+    # 904 mm³ band piece off figure_eight_3r's driver (2026-12-22). With it beside the
+    # pivot (`--c1-radius-max-mm`) at 20 mm/unit, the fixed routes' sweep takes 374 of
+    # the 496 engaged contacts lost at K = 9, but routed ones cut a whole band off there
+    # (printed closure 0.558 -> 0.711) and at K = 11 cut eight of eleven bands off the
+    # hub (printed closure 0.000; 2026-12-24): the router keeps off the contacts, not
+    # off the spokes that the driver's links need.
     routed = prm.route_connectors and cls in ("1R", "1R1T")
-    # the driver's paths in the follower frame, for the ribs and the routes (3R: neither)
+    # the driver's paths in the follower frame, for the ribs and the routes
     traces = _traces(mech, pairs, prm, 360) if routed or ring_web(cls) else None
     ribs, rib_report = choose_ribs(mech, pairs, prm, traces=traces)
-    router = connector_router(mech, pairs, prm, traces=traces) if routed else None
     # the post's largest tilt seen from the follower: angle between M2(t)ᵀ(−z) and −z
     m2 = follower_poses(mech, np.arange(360) / 360)
     tilt = float(np.degrees(np.arccos(np.clip(m2[:, 2, 2], -1.0, 1.0))).max())
+    router = connector_router(mech, pairs, prm, traces=traces) if routed else None
     plan = plan_follower(
         pairs, cls, prm, (float(min(tr)), float(max(tr))), ribs, router, post_tilt_deg=tilt
     )
@@ -2624,7 +2647,7 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
         # per connection (consecutive plates, then the lowest plate to the joint)
         "connectors": {
             "radius_mm": prm.connector_radius_mm,
-            "routed": bool(prm.route_connectors and cls in ("1R", "1R1T")),
+            "routed": routed,
             "connections": plan.connectors,
         },
         "support": sup_info,
