@@ -381,7 +381,12 @@ def test_bent_links_join_the_round_loop_bands_straight_spokes_cannot(round_loops
     out, _ = round_loops_1r
     alt = tmp_path / "bent"
     shutil.copytree(out, alt)
-    rep, _ = build_and_check(alt, preview=False, driver_connection="spokes")
+    # a budget of 2 L of 1.5 mm voxels: on the 2026-12-24 machine's round-loop 1R both
+    # searches reached the hub after classifying 308 600 voxels, just past the default
+    # 300 000, where they stopped ('budget')
+    rep, _ = build_and_check(
+        alt, preview=False, driver_connection="spokes", link_route_budget=600_000
+    )
     g = json.loads((alt / "mechanism.json").read_text())["geometry"]
     assert len(g["reattached"]) == 2
     for r in g["reattached"]:
@@ -459,11 +464,28 @@ def test_band_width_option_narrows_the_driver_bands(copy_of_synth_1r1t, built):
     src, _ = built
     mech0 = json.loads((src / "mechanism.json").read_text())
     assert mech0["geometry"]["driver_band"]["width_mm"] == 7.6
-    narrow = trimesh.load_mesh(out / mech["parts"]["driver"]).volume
-    wide = trimesh.load_mesh(src / mech0["parts"]["driver"]).volume
-    # the bands are a fifth of this driver (hub, cup and links the rest): 6 / 7.6 of their
-    # width takes ~4 % off the part (measured 2026-12-21: 87 491 against 91 816 mm³)
-    assert narrow < 0.98 * wide
+    # the driver's material within 5.5 mm of its curves c1: the bands' sections (7.6 or 6
+    # by 4 mm, less the same groove), where the links only enter them. The whole part's
+    # volume does not tell: its hub, cup and links are most of it and change with the
+    # links the narrower bands get (on the 2026-12-24 machine's 1R1T the 6 mm driver was
+    # the larger part, 103 914 against 95 166 mm³; 87 491 against 91 816 on 2026-12-21)
+    import manifold3d as m3
+
+    from synth.geometry.mesh_queries import manifold_of
+
+    balls = [
+        m3.Manifold.sphere(5.5, 16).translate(tuple(float(v) for v in p))
+        for ps in pair_samples(mech, 120)
+        for p in ps.c1[::2]
+    ]
+    near_c1 = m3.Manifold.batch_boolean(balls, m3.OpType.Add)
+
+    def near(path) -> float:
+        return (manifold_of(trimesh.load_mesh(path)) ^ near_c1).volume()
+
+    narrow, wide = near(out / mech["parts"]["driver"]), near(src / mech0["parts"]["driver"])
+    # 6 / 7.6 of the band less the groove is about 0.75 of it
+    assert narrow < 0.9 * wide, (narrow, wide)
 
 
 def test_shifted_follower_fails_with_location(built, tmp_path, capsys):

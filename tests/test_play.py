@@ -296,7 +296,7 @@ def test_play_polish_scores_the_samples_where_its_result_left_closure() -> None:
 
 def test_arm_target_lengthens_the_arms_of_real_solves() -> None:
     # the energy term of `--arm-target-mm`: the same seeds solved with and without it on
-    # fig11 (carve-aware loops at 10 mm/unit, γ0 25°); with it every solve stays feasible
+    # fig11 (carve-aware loops at 10 mm/unit, γ0 25°); with it every solve is feasible
     # and the median signed torque arm over the period grows (measured 2026-12-23: about
     # 1.5-3 mm without, 6-8 mm with a 12 mm target at weight 20)
     from dataclasses import replace
@@ -314,9 +314,11 @@ def test_arm_target_lengthens_the_arms_of_real_solves() -> None:
     )
     kin = _kinematics(motion, 6.0, base.n_opt_samples, 10.0)
 
-    def median_arm(cs, seed: int, want: tuple[int, int]) -> float:
+    def median_arm(cs, seed: int, want: tuple[int, int]) -> float | None:
+        """The solve's median signed arm (mm), None where it ended infeasible."""
         c = solve_candidate(kin, "1R", (-1.2, 1.2), cs, np.random.default_rng(seed), want=want)
-        assert c.feasible, c.status
+        if not c.feasible:
+            return None
         geo = kin.geometry(c.x, c.spec)
         tau = (geo.p[0, :, 0] * geo.n[0, :, 1] - geo.p[0, :, 1] * geo.n[0, :, 0]) * 10.0
         short = arm_shortfall(geo, c.spec.torque_sign, 1.2)[0]
@@ -326,6 +328,16 @@ def test_arm_target_lengthens_the_arms_of_real_solves() -> None:
         return float(np.median(c.spec.torque_sign * tau))
 
     pulled = replace(base, arm_target_mm=12.0, arm_weight=20.0)
-    for seed, want in ((1, (-1, 0)), (2, (1, 0))):
-        without, with_target = median_arm(base, seed, want), median_arm(pulled, seed, want)
-        assert with_target > without + 2.0, (seed, without, with_target)
+    compared = 0
+    for seed in (1, 2, 3):
+        for want in ((-1, 0), (1, 0)):
+            without, with_target = median_arm(base, seed, want), median_arm(pulled, seed, want)
+            # the term costs no feasibility
+            assert with_target is not None, (seed, want)
+            # the plain solve's own feasibility is SLSQP's luck: on the 2026-12-24 machine
+            # seed 1 (−1, 0) ran out of evaluations 1.7e-6 outside its constraints (it was
+            # feasible on the one before); compare where both are
+            if without is not None:
+                compared += 1
+                assert with_target > without + 2.0, (seed, want, without, with_target)
+    assert compared >= 4

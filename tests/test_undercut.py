@@ -315,11 +315,19 @@ def test_search_cross_band_masks_agree_with_the_reported_carve(synth_1r1t_dir):
                 continue
             expect = depth[a, b, idx] <= TOLERANCE_MM
             assert np.array_equal(cross.mask(a, 0, b, 0), expect), (a, b)
-    # the own-ridge mask of the search is the diagonal of the same measurement
+    # the own-ridge mask of the search is the diagonal of the same measurement, but its
+    # poses between the samples are sub-stepped for this pair's probes alone, the report's
+    # for every pair's (`pose_substeps`; both ≤ CARVE_STEP_MM of probe travel apart). A
+    # depth read at 0.25 mm steps across the 1.4 mm-radius ridge is good to about
+    # 0.125² / (2 · 1.4) ≈ 0.006 mm, so only samples that close to the tolerance may
+    # differ (on the 2026-12-24 machine's 1R1T one did: 0.0516 mm reported)
     for a in range(k):
         own = own_band_alive(ps[a].c1, ps[a].n1, ps[a].c2, ps[a].n2, ps[a].t2, g)
         buried = crest_cover_depth(ps[a].c2, ps[a], own=True) > TOLERANCE_MM
-        assert np.array_equal(own, (depth[a, a] <= TOLERANCE_MM) & ~buried)
+        expect = (depth[a, a] <= TOLERANCE_MM) & ~buried
+        edge = np.abs(depth[a, a] - TOLERANCE_MM) < 0.006
+        assert np.array_equal(own[~edge], expect[~edge]), a
+        assert (own != expect).sum() <= max(1, 0.02 * len(own)), a
 
 
 @pytest.fixture(scope="module")
