@@ -648,8 +648,7 @@ def connector_router(
     g = np.arange(-1.0, 1.0001, 0.5 / 8.0)
     cube = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
     if mech["class"] == "3R":
-        rs = prm.joint_ball_d_mm / 2 + prm.clearance_mm + prm.wall_mm + 1.0
-        keep = rs * cube[np.linalg.norm(cube, axis=1) <= 1.0]
+        keep = socket_shell_radius_mm(prm) * cube[np.linalg.norm(cube, axis=1) <= 1.0]
     else:
         rb = prm.joint_boss_d_mm / 2
         zlo = float(c2[:, 2].min()) - prm.ridge_along_mm - prm.plate_thickness_mm - 1.0
@@ -861,7 +860,7 @@ def plan_follower(
     r = prm.connector_radius_mm
     routes: list[RouteReport] = []
 
-    rs = prm.joint_ball_d_mm / 2 + prm.clearance_mm + prm.wall_mm + 1.0  # 3R socket shell
+    rs = socket_shell_radius_mm(prm)  # 3R
 
     def connect(line: np.ndarray) -> np.ndarray:
         if cls == "3R":
@@ -961,13 +960,23 @@ def plan_follower(
     )
 
 
+def socket_shell_radius_mm(prm: GeometryParams) -> float:
+    """3R: the outer radius of the follower's shell round the ball's socket."""
+    return prm.joint_ball_d_mm / 2 + prm.clearance_mm + prm.wall_mm + 1.0
+
+
+def opening_radius_at_pivot_mm(prm: GeometryParams, half_deg: float) -> float:
+    """3R: the opening's radius at the ball centre, which already clears the post
+    (radius + clearance, over the cone's cos, + 0.5 mm)."""
+    return (0.5 * prm.joint_pin_d_mm + prm.clearance_mm) / np.cos(np.deg2rad(half_deg)) + 0.5
+
+
 def post_cone_margin_mm(prm: GeometryParams, half_deg: float) -> float:
     """3R: how far a connector's axis keeps off −z beyond the opening's half angle
     (`around_post_cone`): the opening's radius at the pivot, the connector's radius grown
     by the clearance, and 0.5 mm."""
-    c = prm.clearance_mm
-    r0 = (0.5 * prm.joint_pin_d_mm + c) / np.cos(np.deg2rad(half_deg)) + 0.5
-    return r0 + prm.connector_radius_mm + c + 0.5
+    r0 = opening_radius_at_pivot_mm(prm, half_deg)
+    return r0 + prm.connector_radius_mm + prm.clearance_mm + 0.5
 
 
 def opening_half_angle_deg(tilt_deg: float) -> float:
@@ -993,8 +1002,9 @@ def follower_joint_cut(
         z0 = plan.info["boss_z_mm"][0]
         return cylinder_z(plan.info["bore_d_mm"] / 2, z0 - 1, plan.info["bore_top_z_mm"])
     rsock = plan.info["socket_d_mm"] / 2
-    half = np.deg2rad(opening_half_angle_deg(tilt_deg))
-    r0 = (0.5 * prm.joint_pin_d_mm + prm.clearance_mm) / np.cos(half) + 0.5
+    half_deg = opening_half_angle_deg(tilt_deg)
+    half = np.deg2rad(half_deg)
+    r0 = opening_radius_at_pivot_mm(prm, half_deg)
     length = length_mm
     cone = m3.Manifold.cylinder(length, r0, r0 + length * np.tan(half), 64).mirror((0, 0, 1))
     plan.info["opening_half_angle_deg"] = float(np.degrees(half))
