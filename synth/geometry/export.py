@@ -13,7 +13,7 @@ import numpy as np
 import trimesh
 
 from mpcmech import jsonio
-from synth.geometry.parts import UNPRINTABLE_MM3, points_near
+from synth.geometry.parts import UNPRINTABLE_MM3, compose, points_near
 from synth.mechanism_io import driver_poses, follower_poses
 
 
@@ -56,8 +56,8 @@ def clean(man: m3.Manifold, min_volume_mm3: float = 1e-3) -> tuple[m3.Manifold, 
     keep = [c for c in comps if c.volume() > min_volume_mm3]
     if len(keep) == len(comps):
         return man, 0
-    # the shells are disjoint, so their union is their composition
-    return m3.Manifold.batch_boolean(keep, m3.OpType.Add), len(comps) - len(keep)
+    # the shells are disjoint: composed side by side, not unioned (`parts.compose`)
+    return compose(keep), len(comps) - len(keep)
 
 
 def _shell_volumes(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:

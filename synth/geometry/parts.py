@@ -183,6 +183,27 @@ def union(parts: list[m3.Manifold]) -> m3.Manifold:
     return m3.Manifold.batch_boolean(parts, m3.OpType.Add) if parts else m3.Manifold()
 
 
+def compose(bodies: list[m3.Manifold]) -> m3.Manifold:
+    """One solid of disjoint `bodies` (e.g. some of a `decompose()`), without a boolean:
+    their meshes side by side. A union would test every triangle pair of bodies whose boxes
+    overlap; on figure_eight_3r at 20 mm/unit (K = 11) that union of a driver's kept
+    bodies went past 16 GB (2026-12-24)."""
+    bodies = [b for b in bodies if not b.is_empty()]
+    if len(bodies) <= 1:
+        return bodies[0] if bodies else m3.Manifold()
+    meshes = [b.to_mesh() for b in bodies]
+    verts = [np.asarray(m.vert_properties)[:, :3] for m in meshes]
+    offsets = np.cumsum([0] + [len(v) for v in verts[:-1]])
+    faces = np.concatenate(
+        [np.asarray(m.tri_verts) + o for m, o in zip(meshes, offsets, strict=True)]
+    )
+    mesh = m3.Mesh(
+        vert_properties=np.ascontiguousarray(np.concatenate(verts), dtype=np.float32),
+        tri_verts=np.ascontiguousarray(faces, dtype=np.uint32),
+    )
+    return m3.Manifold(mesh)
+
+
 def _sphere_pts(c: np.ndarray, r: float, n: int = 12) -> np.ndarray:
     """Points of a small polyhedral sphere (for thick polylines as hulls of balls)."""
     g = np.linspace(0, np.pi, n // 2 + 1)[1:-1]
@@ -525,7 +546,7 @@ def drop_plate_islands(follower: m3.Manifold) -> tuple[m3.Manifold, list[float]]
     if not small.any():
         return follower, []
     keep = [c for c, sm in zip(comps, small, strict=True) if not sm]
-    return m3.Manifold.batch_boolean(keep, m3.OpType.Add), [float(v) for v in vols[small]]
+    return compose(keep), [float(v) for v in vols[small]]
 
 
 def web_behind_crest(
@@ -628,10 +649,15 @@ def connector_router(
     prm: GeometryParams,
     poses: int = 360,
     traces: tuple[np.ndarray, np.ndarray] | None = None,
+    reserved: np.ndarray | None = None,
+    post_cone: tuple[float, float] | None = None,
 ) -> ConnectorRouter:
     """The router of the follower's connectors (`routing.ConnectorRouter`): the driver's
     paths over the period (`_traces`) and the space in front of every crest, on a 1 mm grid
-    over the follower's reach (the curves ± 12 mm, 30 mm below them for the joint)."""
+    over the follower's reach (the curves ± 12 mm, 30 mm below them for the joint; 3R: and
+    the socket). `reserved`: the driver links' traces (`reserved_link_traces`).
+    `post_cone` (3R): (half angle in degrees, margin in mm) of the ball post's opening
+    (`around_post_cone`), which the routes keep out of."""
     contact, body = traces if traces is not None else _traces(mech, pairs, prm, poses)
     s = np.linspace(0.05, CREST_FRONT_MM, 8)
     crest = np.concatenate(
@@ -641,6 +667,10 @@ def connector_router(
     lo = c2.min(axis=0) - 12.0
     hi = c2.max(axis=0) + 12.0
     lo[2] -= 18.0
+    if mech["class"] == "3R":
+        # the routes end at the pivot
+        rs = socket_shell_radius_mm(prm) + 4.0
+        lo, hi = np.minimum(lo, -rs), np.maximum(hi, rs)
     # the joint, which `follower_joint_cut` hollows again (a route across it would be cut
     # there): 3R the socket shell (a planned route ran 3.4 mm from figure_eight_3r's pivot,
     # inside the cavity, before it was kept out; 3R is not routed by default), 1R/1R1T the
@@ -649,6 +679,8 @@ def connector_router(
     cube = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
     if mech["class"] == "3R":
         keep = socket_shell_radius_mm(prm) * cube[np.linalg.norm(cube, axis=1) <= 1.0]
+        if post_cone is not None:
+            keep = np.concatenate([keep, _cone_points(lo, hi, *post_cone, prm)])
     else:
         rb = prm.joint_boss_d_mm / 2
         zlo = float(c2[:, 2].min()) - prm.ridge_along_mm - prm.plate_thickness_mm - 1.0
@@ -657,8 +689,65 @@ def connector_router(
         disc = rb * sq[np.linalg.norm(sq, axis=1) <= 1.0]
         keep = np.concatenate([np.column_stack([disc, np.full(len(disc), zz)]) for zz in z])
     return ConnectorRouter(
-        contact, body, crest, prm.connector_radius_mm + prm.clearance_mm, lo, hi, keepout=keep
+        contact,
+        body,
+        crest,
+        prm.connector_radius_mm + prm.clearance_mm,
+        lo,
+        hi,
+        keepout=keep,
+        reserved=reserved,
     )
+
+
+def _cone_points(
+    lo: np.ndarray, hi: np.ndarray, half_deg: float, margin_mm: float, prm: GeometryParams
+) -> np.ndarray:
+    """Points (1 mm grid in the box lo–hi) of the ball post's opening below the pivot,
+    outside the socket's shell: where `around_post_cone` turns a connector out of (its
+    half angle plus the angle `margin_mm` subtends, less the connector's grown radius,
+    which the router adds)."""
+    axes = [np.arange(lo[a], hi[a] + 0.5, 1.0) for a in range(3)]
+    g = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    rho = np.linalg.norm(g, axis=1)
+    polar = np.arccos(np.clip(-g[:, 2] / np.maximum(rho, 1e-9), -1.0, 1.0))
+    grown = prm.connector_radius_mm + prm.clearance_mm
+    lim = np.deg2rad(half_deg) + np.arctan2(max(margin_mm - grown, 0.0), rho)
+    return g[(rho > socket_shell_radius_mm(prm)) & (polar < lim)]
+
+
+def reserved_link_traces(
+    mech: dict[str, Any],
+    pairs: list[PairSamples],
+    prm: GeometryParams,
+    links: list[tuple[str, int, int, float]],
+    poses: int = 360,
+    grid_mm: float = 0.5,
+    step_mm: float = 1.0,
+) -> np.ndarray:
+    """Follower-frame points of the driver's spokes `links` (`choose_links`, kind
+    "spoke") over the period, at poses close enough that no point steps more than
+    `step_mm` (the router's voxel), rounded to `grid_mm` and deduplicated (a 3R at
+    20 mm/unit: 10⁸ points else)."""
+    fills = [
+        _spoke_fill(sp[:2], sp[2:4], sp[4:8], step=1.0)
+        for sp in (spoke_points(pairs[k], i, z, prm) for kind, k, i, z in links if kind == "spoke")
+    ]
+    if not fills:
+        return np.zeros((0, 3))
+    fill = np.concatenate(fills)
+    g = np.linalg.inv(relative_poses(mech, np.arange(poses) / poses))
+    g = refine_poses(g, pose_substeps(g, fill, step_mm))
+    off = 1 << 20  # cells packed in one int64, 21 bits per axis (±500 m at 0.5 mm)
+    cells = []
+    for a in range(0, len(g), 16):
+        z = np.einsum("tab,jb->tja", g[a : a + 16, :3, :3], fill) + g[a : a + 16, None, :3, 3]
+        c = np.rint(z.reshape(-1, 3) / grid_mm).astype(np.int64) + off
+        cells.append(np.unique((c[:, 0] << 42) | (c[:, 1] << 21) | c[:, 2]))
+    key = np.unique(np.concatenate(cells))
+    mask = (1 << 21) - 1
+    ijk = np.stack([key >> 42, (key >> 21) & mask, key & mask], axis=1) - off
+    return ijk * grid_mm
 
 
 def choose_ribs(
@@ -795,6 +884,7 @@ def plan_follower(
     a, b = prm.ridge_along_mm, prm.ridge_across_mm
     pieces, carve = Pieces(), Pieces()
     plates, pns, cores = [], [], []
+    outlines: list[sweeps.PlateOutline] = []
     web_fraction: list[float] = []  # per band, the samples whose web is built
     spans: list[tuple[int, int, int, int, int]] = []
     s = max(1, prm.carve_stride)
@@ -855,6 +945,7 @@ def plan_follower(
         carve.add(prisms, f"plate{k}")
         pns.append(pn)
         cores.append(core)
+        outlines.append(outline)
     order = np.argsort([cc[2] for cc in cores])
     anchors = [plate_anchor(cc, nn, cls) for cc, nn in zip(cores, pns, strict=True)]
     r = prm.connector_radius_mm
@@ -862,22 +953,29 @@ def plan_follower(
 
     rs = socket_shell_radius_mm(prm)  # 3R
 
-    def connect(line: np.ndarray) -> np.ndarray:
+    def connect(line: np.ndarray, starts: np.ndarray | None = None) -> np.ndarray:
         if cls == "3R":
             # clear of the opening's wall (its radius at the pivot, r0, and the connector's)
             half = opening_half_angle_deg(post_tilt_deg)
             line = around_post_cone(line, half, post_cone_margin_mm(prm, half), inner_mm=rs)
         if router is None:
             return line
-        rep = router.route(line)
+        rep = router.route(line, starts)
         routes.append(rep)
         return rep.points
 
-    # consecutive plates (sorted by height) joined by a three-segment polyline: from each
-    # core to its anchor (plate_anchor), between the anchors — or the router's route
     lines: list[np.ndarray] = []
-    for ia, ib in zip(order[:-1], order[1:], strict=True):
-        lines.append(connect(np.array([cores[ia], anchors[ia], anchors[ib], cores[ib]])))
+    if cls == "3R" and router is not None:
+        # routed 3R: every plate straight to the pivot (a star: the pivot is the one point
+        # that sweeps nothing), from whichever point of the plate the router leaves best
+        for k in range(len(pairs)):
+            starts = plate_points(outlines[k])
+            lines.append(connect(np.array([cores[k], anchors[k], [0.0, 0.0, 0.0]]), starts))
+    else:
+        # consecutive plates (sorted by height) joined by a three-segment polyline: from
+        # each core to its anchor (plate_anchor), between the anchors — or the router's
+        for ia, ib in zip(order[:-1], order[1:], strict=True):
+            lines.append(connect(np.array([cores[ia], anchors[ia], anchors[ib], cores[ib]])))
     zlo = min(float(ps.c2[:, 2].min()) for ps in pairs) - a - prm.plate_thickness_mm
     bottom = cores[order[0]]
     joint: list[np.ndarray] = []
@@ -921,7 +1019,8 @@ def plan_follower(
     else:
         joint.append(_sphere_pts(np.zeros(3), rs, 24))
         joint_grown.append(_sphere_pts(np.zeros(3), grown_radius(rs, c, 24), 24))
-        lines.append(connect(np.array([bottom, anchors[order[0]], [0.0, 0.0, 0.0]])))
+        if router is None:
+            lines.append(connect(np.array([bottom, anchors[order[0]], [0.0, 0.0, 0.0]])))
         info.update(
             {
                 "center": [0, 0, 0],
@@ -958,6 +1057,26 @@ def plan_follower(
         web_fraction=web_fraction,
         connectors=[rep.as_dict() for rep in routes],
     )
+
+
+def plate_points(outline: sweeps.PlateOutline, spacing_mm: float = 1.0) -> np.ndarray:
+    """Points of a plate's mid-plane on a `spacing_mm` grid (inside an odd number of the
+    outline's contours), the core first: where a routed connector may leave the plate."""
+    from matplotlib.path import Path as MplPath
+
+    polys = [np.asarray(p, float) for p in outline.polygons if len(p) >= 3]
+    if not polys:
+        return outline.core[None]
+    allp = np.concatenate(polys)
+    xs = np.arange(allp[:, 0].min(), allp[:, 0].max() + spacing_mm, spacing_mm)
+    ys = np.arange(allp[:, 1].min(), allp[:, 1].max() + spacing_mm, spacing_mm)
+    q = np.stack(np.meshgrid(xs, ys, indexing="ij"), -1).reshape(-1, 2)
+    odd = np.zeros(len(q), bool)
+    for p in polys:
+        odd ^= MplPath(p).contains_points(q)
+    q = q[odd]
+    pts = outline.core + q[:, :1] * outline.e1 + q[:, 1:] * outline.e2
+    return np.concatenate([outline.core[None], pts])
 
 
 def socket_shell_radius_mm(prm: GeometryParams) -> float:
@@ -1957,9 +2076,7 @@ def _without_pieces(
                 keep[b], entry["dropped"] = False, True
     if all(keep):
         return driver
-    return m3.Manifold.batch_boolean(
-        [b for b, k in zip(bodies, keep, strict=True) if k], m3.OpType.Add
-    )
+    return compose([b for b, k in zip(bodies, keep, strict=True) if k])
 
 
 def _windows(
@@ -2448,24 +2565,54 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     pairs = pair_samples(mech, prm.samples)
     d_x = float(mech["driver"]["axis_point"][0])
     tr = mech["motion"].get("translation_mm") or [0.0]
-    # 3R keeps the fixed routes. With the driver round the pivot, routed ones cut a
-    # 904 mm³ band piece off figure_eight_3r's driver (2026-12-22). With it beside the
-    # pivot (`--c1-radius-max-mm`) at 20 mm/unit, the fixed routes' sweep takes 374 of
-    # the 496 engaged contacts lost at K = 9, but routed ones cut a whole band off there
-    # (printed closure 0.558 -> 0.711) and at K = 11 cut eight of eleven bands off the
-    # hub (printed closure 0.000; 2026-12-24): the router keeps off the contacts, not
-    # off the spokes that the driver's links need.
-    routed = prm.route_connectors and cls in ("1R", "1R1T")
+    # a cup's wall goes round the whole follower, pivot and all: no post reaches a 3R's
+    # ball through its sweep, so 3R bands that stay off the post's circle get no cup
+    no_cup = prm.driver_connection == "spokes" or (
+        cls == "3R" and prm.driver_connection == "auto" and bands_clear_of_post(pairs, prm, d_x)
+    )
+    # 3R: routed only on spokes, and keeping off the spokes' traces (`reserved_link_traces`).
+    # With the driver round the pivot (a cup), routed ones cut a 904 mm³ band piece off
+    # figure_eight_3r's driver (2026-12-22). On spokes (`--c1-radius-max-mm`, 20 mm/unit),
+    # the fixed routes' sweep took 374 of the 496 engaged contacts lost at K = 9, and
+    # routes that kept off the contacts only cut a band off the hub there and eight of
+    # eleven at K = 11 (2026-12-24).
+    routed = prm.route_connectors and (cls in ("1R", "1R1T") or no_cup)
     # the driver's paths in the follower frame, for the ribs and the routes
     traces = _traces(mech, pairs, prm, 360) if routed or ring_web(cls) else None
     ribs, rib_report = choose_ribs(mech, pairs, prm, traces=traces)
     # the post's largest tilt seen from the follower: angle between M2(t)ᵀ(−z) and −z
     m2 = follower_poses(mech, np.arange(360) / 360)
     tilt = float(np.degrees(np.arccos(np.clip(m2[:, 2, 2], -1.0, 1.0))).max())
-    router = connector_router(mech, pairs, prm, traces=traces) if routed else None
-    plan = plan_follower(
-        pairs, cls, prm, (float(min(tr)), float(max(tr))), ribs, router, post_tilt_deg=tilt
-    )
+    motion_tr = (float(min(tr)), float(max(tr)))
+    router = None
+    if routed and cls == "3R":
+        # the spokes the follower leaves whole without its connectors: the routes keep
+        # off their traces, so the links chosen below (with the connectors) can be those
+        fixed = plan_follower(pairs, cls, prm, motion_tr, ribs, None, post_tilt_deg=tilt)
+        bare = Pieces(
+            [
+                p
+                for p, f in zip(fixed.carve.points, fixed.carve.feature, strict=True)
+                if f != "connector"
+            ],
+            [f for f in fixed.carve.feature if f != "connector"],
+        )
+        spokes, _ = choose_links(
+            mech, pairs, bare, prm, None, swept=SweptBody(mech, bare, swept_poses(mech, bare))
+        )
+        half = opening_half_angle_deg(tilt)
+        router = connector_router(
+            mech,
+            pairs,
+            prm,
+            traces=traces,
+            reserved=reserved_link_traces(mech, pairs, prm, spokes),
+            post_cone=(half, post_cone_margin_mm(prm, half)),
+        )
+        timings["reserved_links"] = float(len(spokes))
+    elif routed:
+        router = connector_router(mech, pairs, prm, traces=traces)
+    plan = plan_follower(pairs, cls, prm, motion_tr, ribs, router, post_tilt_deg=tilt)
     timings["ribs_s"] = time.perf_counter() - t0
 
     # follower: ridges ∪ webs ∪ plates ∪ connectors ∪ joint ∪ post ∪ pad, then the joint
@@ -2529,11 +2676,6 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
 
     # driver: bands along c1, spokes to the hub, hub + horn flange; then carved
     t1 = time.perf_counter()
-    # a cup's wall goes round the whole follower, pivot and all: no post reaches a 3R's
-    # ball through its sweep, so 3R bands that stay off the post's circle get no cup
-    no_cup = prm.driver_connection == "spokes" or (
-        cls == "3R" and prm.driver_connection == "auto" and bands_clear_of_post(pairs, prm, d_x)
-    )
     cup = None if no_cup else plan_cup(mech, pairs, plan.carve, prm)
     # the swept follower, for the link choice and the re-attachment
     swept = SweptBody(mech, plan.carve, swept_poses(mech, plan.carve))

@@ -93,7 +93,9 @@ class ConnectorRouter:
     crest (a connector there buries c2). All (M,3), mm. `radius_mm`: the connector's
     radius grown by the clearance. `lo`, `hi`: the box the routes may use; `voxel_mm`.
     `keepout`: points the routes keep off but that no hit count includes (the joint's
-    socket or bore, which the joint cut takes out of the follower again)."""
+    socket or bore, which the joint cut takes out of the follower again). `reserved`:
+    points of the driver's links over the period (3R, `parts.reserved_link_traces`): a
+    route through them would cut a band off the hub, so they count as contact hits."""
 
     def __init__(
         self,
@@ -105,8 +107,10 @@ class ConnectorRouter:
         hi: np.ndarray,
         voxel_mm: float = 1.0,
         keepout: np.ndarray | None = None,
+        reserved: np.ndarray | None = None,
     ) -> None:
         self.contact, self.crest = contact, crest
+        self.reserved = np.zeros((0, 3)) if reserved is None else reserved
         # band hits only rank routes that tie on contacts and crests: every 8th point
         # (the band bodies' traces are millions of points, 4 s of hit counts on the 3R)
         self.body = body[::_BODY_STRIDE]
@@ -117,9 +121,11 @@ class ConnectorRouter:
         self.shape = tuple(int(v) for v in np.ceil((np.asarray(hi) - self.lo) / h).astype(int) + 1)
         # distance from a voxel centre to the nearest occupied voxel centre, less the
         # half-diagonal (an obstacle point lies anywhere in its voxel): a lower bound
-        self.clear = self._distance([contact, body, crest])
+        self.clear = self._distance([contact, body, crest, self.reserved])
         self.keep_clear = self._distance([np.zeros((0, 3)) if keepout is None else keepout])
         self._graph: csr_matrix | None = None
+        # target voxel → (costs, predecessors) of its Dijkstra tree
+        self._trees: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def _cells(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Voxel indices (M,3) of points (M,3), and which of them lie in the grid."""
@@ -217,24 +223,52 @@ class ConnectorRouter:
         path[0], path[-1] = a, b
         return self._shorten(path)
 
+    def plan_from_any(self, starts: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """The cheapest voxel path to b from whichever of `starts` (M,3) is cheapest to
+        leave from (e.g. any point of a plate), shortened; that start and b at its ends.
+        One Dijkstra tree per target, kept: all of a 3R's connectors end at the pivot."""
+        if self._graph is None:
+            self._graph = self._build_graph()
+        t = self._voxel(b)
+        if t not in self._trees:
+            # entering a voxel costs that voxel: grown from b, the path costs are those of
+            # the reversed paths up to their two end voxels
+            self._trees[t] = dijkstra(self._graph, indices=t, return_predecessors=True)
+        dist, pred = self._trees[t]
+        ids = np.array([self._voxel(p) for p in starts])
+        j = int(np.argmin(dist[ids]))
+        if not np.isfinite(dist[ids[j]]):
+            return np.array([starts[0], b])
+        chain = [int(ids[j])]
+        while chain[-1] != t and pred[chain[-1]] >= 0:
+            chain.append(int(pred[chain[-1]]))
+        idx = np.array(np.unravel_index(np.array(chain), self.shape)).T
+        path = self.lo + idx * self.h
+        path[0], path[-1] = starts[j], b
+        return self._shorten(path)
+
     def hits(self, line: np.ndarray) -> tuple[int, int, int]:
-        """(engaged-contact, crest, band) points within the grown radius of `line` (band:
-        of every `_BODY_STRIDE`-th point)."""
+        """(engaged-contact and reserved, crest, band) points within the grown radius of
+        `line` (band: of every `_BODY_STRIDE`-th point)."""
         return (
-            polyline_hits(self.contact, line, self.r),
+            polyline_hits(self.contact, line, self.r) + polyline_hits(self.reserved, line, self.r),
             polyline_hits(self.crest, line, self.r),
             polyline_hits(self.body, line, self.r),
         )
 
-    def route(self, fixed: np.ndarray) -> RouteReport:
-        """The better of the fixed polyline and a planned route between its ends."""
+    def route(self, fixed: np.ndarray, starts: np.ndarray | None = None) -> RouteReport:
+        """The better of the fixed polyline and a planned route between its ends (with
+        `starts`: from the cheapest of those points to the fixed route's end)."""
         fc, fr, fb = self.hits(fixed)
         best, planned, hc = fixed, False, (fc, fr, fb)
         # only where the fixed route costs designed contacts or crests: a route that only
         # grazes band bodies is left (the driver's links and re-attachment handle those,
         # and on the passing carve-aware 1R a planned route moved a thin place onto it)
         if fc + fr > 0:
-            cand = self.plan(fixed[0], fixed[-1])
+            if starts is None:
+                cand = self.plan(fixed[0], fixed[-1])
+            else:
+                cand = self.plan_from_any(starts, fixed[-1])
             cc, cr, cb = self.hits(cand)
             if (cc + cr, cb, _length(cand)) < (fc + fr, fb, _length(fixed)):
                 best, planned, hc = cand, True, (cc, cr, cb)
