@@ -1152,3 +1152,30 @@ def test_3r_connectors_go_round_the_ball_posts_opening():
             axis=1,
         ),
     )
+
+
+def test_compose_keeps_disjoint_bodies_and_their_nesting():
+    """`parts.compose` puts disjoint bodies side by side without a boolean: the same
+    bodies, volume and triangles as their union, with a body inside another's cavity (boxes
+    overlapping) kept; `export.clean` uses it when it drops a zero-volume shell."""
+    import manifold3d as m3
+
+    from synth.geometry import export
+    from synth.geometry.parts import compose
+
+    shell = m3.Manifold.sphere(10.0, 48) - m3.Manifold.sphere(8.0, 48)
+    core = m3.Manifold.sphere(5.0, 48)
+    side = m3.Manifold.cube((2.0, 2.0, 2.0)).translate((20.0, 0.0, 0.0))
+    union = m3.Manifold.batch_boolean([shell, core, side], m3.OpType.Add)
+    both = compose(union.decompose())
+    assert both.status() == m3.Error.NoError
+    assert len(both.decompose()) == 3
+    assert both.volume() == pytest.approx(union.volume(), rel=1e-6)
+    assert both.num_tri() == union.num_tri()
+    mesh = export.to_trimesh(both)
+    assert mesh.is_watertight and mesh.volume == pytest.approx(union.volume(), rel=1e-5)
+    assert compose([]).is_empty() and compose([core]).volume() == pytest.approx(core.volume())
+    # a sliver shell (zero volume) beside them is dropped, the rest composed
+    sliver = m3.Manifold.cube((1.0, 1.0, 1e-7)).translate((-30.0, 0.0, 0.0))
+    cleaned, n = export.clean(compose([*union.decompose(), sliver]))
+    assert n == 1 and len(cleaned.decompose()) == 3

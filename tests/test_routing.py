@@ -67,6 +67,33 @@ def test_clean_fixed_route_is_kept():
     np.testing.assert_allclose(rep.points, fixed)
 
 
+def test_route_from_any_start_leaves_where_the_way_is_free():
+    """A plate (starts on x = −10, y from −15 to 15) behind a wall with a hole at y = 10:
+    the route leaves from the plate point in front of the hole, and a reserved place (a
+    driver link's trace) counts as a hit like a contact."""
+    wall = _wall_with_hole(hole_y=10.0)
+    starts = np.stack([np.full(31, -10.0), np.arange(-15.0, 15.01, 1.0), np.zeros(31)], axis=1)
+    lo, hi = np.array([-15.0, -22.0, -22.0]), np.array([15.0, 22.0, 22.0])
+    empty = np.zeros((0, 3))
+    router = ConnectorRouter(wall, empty, empty, 2.0, lo, hi)
+    fixed = np.array([[-10.0, -10.0, 0.0], [10.0, 0.0, 0.0]])
+    rep = router.route(fixed, starts)
+    assert rep.planned and rep.contact_hits == 0
+    assert abs(rep.points[0][1] - 10.0) <= 3.0  # left from in front of the hole
+    assert any(np.allclose(rep.points[0], s) for s in starts)
+    np.testing.assert_allclose(rep.points[-1], fixed[-1])
+    # the hole reserved (a link passes through it) and no way round the wall's edges
+    # (the box ends at them): no clean route, and the hits say so
+    g = np.arange(-3.5, 3.51, 0.5)
+    plug = np.stack(np.meshgrid([0.0], 10.0 + g, g, indexing="ij"), -1).reshape(-1, 3)
+    tight_lo, tight_hi = np.array([-15.0, -20.0, -20.0]), np.array([15.0, 20.0, 20.0])
+    blocked = ConnectorRouter(wall, empty, empty, 2.0, tight_lo, tight_hi, reserved=plug)
+    rep = blocked.route(fixed, starts)
+    assert rep.contact_hits > 0
+    through_hole = np.array([[-10.0, 10.0, 0.0], [10.0, 10.0, 0.0]])
+    assert blocked.hits(through_hole)[0] == polyline_hits(plug, through_hole, 2.0) > 0
+
+
 def test_polyline_hits_counts_points_once():
     pts = np.array([[0.0, 0.5, 0.0], [5.0, 0.5, 0.0], [5.0, 3.0, 0.0]])
     line = np.array([[0.0, 0.0, 0.0], [5.0, 0.0, 0.0], [5.0, 5.0, 0.0]])
