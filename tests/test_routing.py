@@ -138,3 +138,48 @@ def test_real_routes_keep_off_the_engaged_contacts(geometry_1r1t):
     routed_total = sum(r["contact_hits"] for r in rows)
     assert routed_total < fixed_total
     assert int(cut.sum()) <= routed_total
+
+
+def test_reserved_link_traces_cover_the_spoke_at_every_pose(synth_1r1t_dir):
+    """`parts.reserved_link_traces` on the CI 1R1T: the follower-frame points of a spoke
+    over the period, deduplicated on a grid, lie within the grid's half diagonal of every
+    point the spoke's fill takes at 720 driver angles (none of its places is left out),
+    and none lies farther than that from one of them (no place it never visits)."""
+    from scipy.spatial import cKDTree
+
+    from synth.geometry.parts import (
+        _spoke_fill,
+        default_spokes,
+        reserved_link_traces,
+        spoke_points,
+    )
+    from synth.mechanism_io import load_mechanism, relative_poses
+    from synth.undercut import pose_substeps
+
+    mech = load_mechanism(synth_1r1t_dir)
+    prm = GeometryParams()
+    pairs = pair_samples(mech, 360)
+    k, i, z = default_spokes(pairs, prm)[0]
+    grid = 0.5
+    pts = reserved_link_traces(mech, pairs, prm, [("spoke", k, i, z)], grid_mm=grid, step_mm=1.0)
+    sp = spoke_points(pairs[k], i, z, prm)
+    fill = _spoke_fill(sp[:2], sp[2:4], sp[4:8], step=1.0)
+    half_diagonal = 0.5 * np.sqrt(3.0) * grid
+    tree = cKDTree(pts)
+
+    def visited(n_poses: int) -> np.ndarray:
+        g = np.linalg.inv(relative_poses(mech, np.arange(n_poses) / n_poses))
+        return (np.einsum("tab,jb->tja", g[:, :3, :3], fill) + g[:, None, :3, 3]).reshape(-1, 3)
+
+    # at the poses it traced (360 refined until no point steps more than 1 mm): every
+    # place rounded to the grid, and only those
+    s = pose_substeps(np.linalg.inv(relative_poses(mech, np.arange(360) / 360)), fill, 1.0)
+    exact = visited(360 * s)
+    assert tree.query(exact)[0].max() <= half_diagonal + 1e-6
+    assert cKDTree(exact).query(pts)[0].max() <= half_diagonal + 1e-6
+    # between them (720 angles, not all traced): within half a step more
+    assert tree.query(visited(720))[0].max() <= half_diagonal + 0.5
+    assert len(np.unique(np.rint(pts / grid), axis=0)) == len(pts)  # deduplicated
+    assert 0 < len(pts) < len(exact)
+    # no link, no points
+    assert reserved_link_traces(mech, pairs, prm, [("arm", k, i, float("nan"))]).shape == (0, 3)
