@@ -651,11 +651,13 @@ def connector_router(
     traces: tuple[np.ndarray, np.ndarray] | None = None,
     reserved: np.ndarray | None = None,
     post_cone: tuple[float, float] | None = None,
+    body_penalties: tuple[float, ...] | None = None,
 ) -> ConnectorRouter:
     """The router of the follower's connectors (`routing.ConnectorRouter`): the driver's
     paths over the period (`_traces`) and the space in front of every crest, on a 1 mm grid
     over the follower's reach (the curves ± 12 mm, 30 mm below them for the joint; 3R: and
-    the socket). `reserved`: the driver links' traces (`reserved_link_traces`).
+    the socket). `reserved`: the driver links' traces (`reserved_link_traces`);
+    `body_penalties`: `ConnectorRouter`'s, None for its default.
     `post_cone` (3R): (half angle in degrees, margin in mm) of the ball post's opening
     (`around_post_cone`), which the routes keep out of."""
     contact, body = traces if traces is not None else _traces(mech, pairs, prm, poses)
@@ -697,7 +699,16 @@ def connector_router(
         hi,
         keepout=keep,
         reserved=reserved,
+        **({} if body_penalties is None else {"body_penalties": body_penalties}),
     )
+
+
+# 3R: routes planned with band-body traces costing as much as the contacts (routing's
+# _PENALTY) and with them costing 5 (they are the uncarved bands, which pass through the
+# plates themselves), the better kept per connector. figure_eight_3r at 20 mm/unit,
+# K = 11, contact and reserved hits of the 11 routes: 1240 with the first alone, 1540 with
+# the second alone, 1027 the better of the two (2026-12-24)
+ROUTE_BODY_PENALTIES_3R = (200.0, 5.0)
 
 
 def _cone_points(
@@ -2608,6 +2619,7 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
             traces=traces,
             reserved=reserved_link_traces(mech, pairs, prm, spokes),
             post_cone=(half, post_cone_margin_mm(prm, half)),
+            body_penalties=ROUTE_BODY_PENALTIES_3R,
         )
         timings["reserved_links"] = float(len(spokes))
     elif routed:

@@ -92,6 +92,11 @@ class ConnectorRouter:
     carve probes); body: of the driver's band bodies; crest: the space in front of every
     crest (a connector there buries c2). All (M,3), mm. `radius_mm`: the connector's
     radius grown by the clearance. `lo`, `hi`: the box the routes may use; `voxel_mm`.
+    `body_penalties`: the cost factors of a voxel near the band bodies' traces alone
+    (their uncarved sections, which pass through the follower's own plates wherever the
+    carve takes them away: on figure_eight_3r at 20 mm/unit every point of one plate lay
+    within the grown radius of one), one route planned with each; by default the
+    contacts' only.
     `keepout`: points the routes keep off but that no hit count includes (the joint's
     socket or bore, which the joint cut takes out of the follower again). `reserved`:
     points of the driver's links over the period (3R, `parts.reserved_link_traces`): a
@@ -108,6 +113,7 @@ class ConnectorRouter:
         voxel_mm: float = 1.0,
         keepout: np.ndarray | None = None,
         reserved: np.ndarray | None = None,
+        body_penalties: tuple[float, ...] = (_PENALTY,),
     ) -> None:
         self.contact, self.crest = contact, crest
         self.reserved = np.zeros((0, 3)) if reserved is None else reserved
@@ -122,10 +128,17 @@ class ConnectorRouter:
         # distance from a voxel centre to the nearest occupied voxel centre, less the
         # half-diagonal (an obstacle point lies anywhere in its voxel): a lower bound
         self.clear = self._distance([contact, body, crest, self.reserved])
+        # the band bodies' traces alone, where they may cost less than the rest
+        self.body_penalties = tuple(float(p) for p in body_penalties)
+        self.hard_clear = (
+            self._distance([contact, crest, self.reserved])
+            if any(p != _PENALTY for p in self.body_penalties)
+            else self.clear
+        )
         self.keep_clear = self._distance([np.zeros((0, 3)) if keepout is None else keepout])
-        self._graph: csr_matrix | None = None
-        # target voxel → (costs, predecessors) of its Dijkstra tree
-        self._trees: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._graphs: dict[float, csr_matrix] = {}  # per body penalty
+        # (body penalty, target voxel) → (costs, predecessors) of its Dijkstra tree
+        self._trees: dict[tuple[float, int], tuple[np.ndarray, np.ndarray]] = {}
 
     def _cells(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Voxel indices (M,3) of points (M,3), and which of them lie in the grid."""
@@ -152,10 +165,16 @@ class ConnectorRouter:
         out[ok] = g[i[:, 0], i[:, 1], i[:, 2]]
         return out
 
-    def _build_graph(self) -> csr_matrix:
+    def _graph(self, body_penalty: float) -> csr_matrix:
+        if body_penalty not in self._graphs:
+            self._graphs[body_penalty] = self._build_graph(body_penalty)
+        return self._graphs[body_penalty]
+
+    def _build_graph(self, body_penalty: float) -> csr_matrix:
         n = int(np.prod(self.shape))
         ids = np.arange(n).reshape(self.shape)
-        cost = np.where(self.clear >= self.r, 1.0, _PENALTY) * self.h
+        cost = np.where(self.hard_clear >= self.r, 1.0, _PENALTY)
+        cost = np.where((self.clear < self.r) & (cost == 1.0), body_penalty, cost) * self.h
         # the keep-out (the joint) is as good as closed: a route only enters it at its end
         cost = np.where(self.keep_clear >= self.r, cost, _KEEPOUT_PENALTY * self.h)
         rows, cols, w = [], [], []
@@ -207,12 +226,10 @@ class ConnectorRouter:
             i = j
         return np.asarray(out)
 
-    def plan(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    def plan(self, a: np.ndarray, b: np.ndarray, body_penalty: float = _PENALTY) -> np.ndarray:
         """The cheapest voxel path from a to b, shortened; a and b themselves at its ends."""
-        if self._graph is None:
-            self._graph = self._build_graph()
         s, t = self._voxel(a), self._voxel(b)
-        _, pred = dijkstra(self._graph, indices=s, return_predecessors=True)
+        _, pred = dijkstra(self._graph(body_penalty), indices=s, return_predecessors=True)
         chain = [t]
         while chain[-1] != s and pred[chain[-1]] >= 0:
             chain.append(int(pred[chain[-1]]))
@@ -223,18 +240,21 @@ class ConnectorRouter:
         path[0], path[-1] = a, b
         return self._shorten(path)
 
-    def plan_from_any(self, starts: np.ndarray, b: np.ndarray) -> np.ndarray:
+    def plan_from_any(
+        self, starts: np.ndarray, b: np.ndarray, body_penalty: float = _PENALTY
+    ) -> np.ndarray:
         """The cheapest voxel path to b from whichever of `starts` (M,3) is cheapest to
         leave from (e.g. any point of a plate), shortened; that start and b at its ends.
         One Dijkstra tree per target, kept: all of a 3R's connectors end at the pivot."""
-        if self._graph is None:
-            self._graph = self._build_graph()
         t = self._voxel(b)
-        if t not in self._trees:
+        key = (body_penalty, t)
+        if key not in self._trees:
             # entering a voxel costs that voxel: grown from b, the path costs are those of
             # the reversed paths up to their two end voxels
-            self._trees[t] = dijkstra(self._graph, indices=t, return_predecessors=True)
-        dist, pred = self._trees[t]
+            self._trees[key] = dijkstra(
+                self._graph(body_penalty), indices=t, return_predecessors=True
+            )
+        dist, pred = self._trees[key]
         ids = np.array([self._voxel(p) for p in starts])
         j = int(np.argmin(dist[ids]))
         if not np.isfinite(dist[ids[j]]):
@@ -265,11 +285,12 @@ class ConnectorRouter:
         # grazes band bodies is left (the driver's links and re-attachment handle those,
         # and on the passing carve-aware 1R a planned route moved a thin place onto it)
         if fc + fr > 0:
-            if starts is None:
-                cand = self.plan(fixed[0], fixed[-1])
-            else:
-                cand = self.plan_from_any(starts, fixed[-1])
-            cc, cr, cb = self.hits(cand)
-            if (cc + cr, cb, _length(cand)) < (fc + fr, fb, _length(fixed)):
-                best, planned, hc = cand, True, (cc, cr, cb)
+            for penalty in self.body_penalties:
+                if starts is None:
+                    cand = self.plan(fixed[0], fixed[-1], penalty)
+                else:
+                    cand = self.plan_from_any(starts, fixed[-1], penalty)
+                cc, cr, cb = self.hits(cand)
+                if (cc + cr, cb, _length(cand)) < (hc[0] + hc[1], hc[2], _length(best)):
+                    best, planned, hc = cand, True, (cc, cr, cb)
         return RouteReport(best, planned, *hc, fc, fr, fb, _length(best))
