@@ -553,6 +553,12 @@ def test_contacts_off_the_driven_body_do_not_count_for_printed_closure(built, tm
     assert pc["driver_bodies"] >= 2
     assert pc["per_pair_fraction"] == [0.0] * len(pc["per_pair_fraction"])
     assert pc["E_valiTime"] == 0.0
+    step = 360.0 / pc["samples"]
+    assert pc["open_at_deg"] == [[0.0, 360.0 - step]]  # free over the whole period
+    # the intact part's open runs: as many samples as its closure misses
+    pc0 = rep0["results"]["printed_closure"]
+    n_open = sum(round((b - a) / step) + 1 for a, b in pc0["open_at_deg"])
+    assert n_open == round(pc0["samples"] * (1.0 - pc0["E_valiTime"]))
     fail = [f for f in rep["failures"] if f["check"] == "printed_closure"]
     assert fail and "the driven driver's surface" in fail[0]["message"]
     assert fail[0]["angle_deg"] is not None

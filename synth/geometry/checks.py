@@ -694,6 +694,31 @@ def interference(
     return vol, loc
 
 
+def _open_runs_deg(open_: np.ndarray) -> list[list[float]]:
+    """Runs of True in a periodic (N,) mask over the driver angle, as [first, last]
+    degrees (a run over 360° → 0° is one run, its last angle past 360)."""
+    n = len(open_)
+    if not open_.any():
+        return []
+    if open_.all():
+        return [[0.0, 360.0 * (n - 1) / n]]
+    start = int(np.argmin(open_))  # a closed sample: runs do not wrap from here
+    runs, first = [], None
+    for j in range(start, start + n + 1):
+        on = bool(open_[j % n]) and j < start + n
+        if on and first is None:
+            first = j
+        elif not on and first is not None:
+            runs.append(
+                [
+                    round(360.0 * (first % n) / n, 2),
+                    round(360.0 * (first % n + j - 1 - first) / n, 2),
+                ]
+            )
+            first = None
+    return sorted(runs)
+
+
 def _angle(j: int, n: int, offset: float = 0.0) -> float:
     return 360.0 * (j + offset) / n
 
@@ -1043,6 +1068,9 @@ def _run_checks(
         "E_valiTime": e_vali,
         "E_maxDist": float(dist.max()),
         "per_pair_fraction": [float(printed[k * n : (k + 1) * n].mean()) for k in range(k_pairs)],
+        # where the printed parts leave the follower free: runs of driver angles, degrees
+        "open_at_deg": _open_runs_deg(dist >= -st.closure_epsilon),
+        "samples": n,
         "epsilon": st.closure_epsilon,
         "driver_bodies": max(1, len(bodies)),
         # E_valiTime with one condition waived (only when closure fails)

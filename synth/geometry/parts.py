@@ -105,8 +105,9 @@ class GeometryParams:
     # the follower turns and slides; one slanted into the boss wall swept a cone that
     # shaved a 0.18 mm wedge off a driver band on the carve-aware 1R)
     joint_roof_mm: float = 1.5
-    # 1R/1R1T connectors take a planned route where the fixed one (plate_anchor) crosses
-    # the driver's path (synth.geometry.routing); 3R keeps the fixed routes
+    # connectors take a planned route where the fixed one (plate_anchor) crosses the
+    # driver's path (synth.geometry.routing); a 3R only when its driver is on spokes
+    # (build_parts), with a cup it keeps the fixed routes
     route_connectors: bool = True
     horn: str = "x-series"
     horn_params: dict[str, float] = field(default_factory=dict)
@@ -675,7 +676,7 @@ def connector_router(
         lo, hi = np.minimum(lo, -rs), np.maximum(hi, rs)
     # the joint, which `follower_joint_cut` hollows again (a route across it would be cut
     # there): 3R the socket shell (a planned route ran 3.4 mm from figure_eight_3r's pivot,
-    # inside the cavity, before it was kept out; 3R is not routed by default), 1R/1R1T the
+    # inside the cavity, before it was kept out), 1R/1R1T the
     # boss under the lowest plate, up to the bore's top
     g = np.arange(-1.0, 1.0001, 0.5 / 8.0)
     cube = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
