@@ -110,6 +110,32 @@ class Plant:
         ours = (self.built.geom_side[g[:, 0]] >= 0) & (self.built.geom_side[g[:, 1]] >= 0)
         return con.pos[:ncon][ours] / MM, -con.dist[:ncon][ours] / MM
 
+    def strongest_contacts(self, top: int = 8) -> list[dict[str, Any]]:
+        """The `top` driver–follower contacts carrying the largest normal force (N), with
+        position in W (mm), penetration (mm), the designed pair of each side's geom (None
+        for a printed piece that is no pair's) and the geoms' names: what a jam presses."""
+        ncon = self.data.ncon
+        out = []
+        f6 = np.zeros(6)
+        for i in range(ncon):
+            con = self.data.contact[i]
+            g0, g1 = int(con.geom[0]), int(con.geom[1])
+            if self.built.geom_side[g0] < 0 and self.built.geom_side[g1] < 0:
+                continue
+            mujoco.mj_contactForce(self.model, self.data, i, f6)
+            pairs = [int(self.built.geom_pair[g]) for g in (g0, g1)]
+            out.append(
+                {
+                    "normal_force_n": float(f6[0]),
+                    "position_mm": [round(float(v) / MM, 3) for v in con.pos],
+                    "penetration_mm": float(-con.dist / MM),
+                    "pairs": [p if p >= 0 else None for p in pairs],
+                    "geoms": [self.model.geom(g).name for g in (g0, g1)],
+                }
+            )
+        out.sort(key=lambda c: -c["normal_force_n"])
+        return out[:top]
+
     def set_configuration(self, qpos: np.ndarray) -> None:
         """Put the joints at `qpos` (a recorded configuration) and recompute the contacts."""
         self.data.qpos[:] = qpos
@@ -223,6 +249,8 @@ def run_check(
                 "torque_nm": tau,
                 "lag_deg": lag,
                 "time_s": plant.time_s,
+                # where it presses: the designed contacts, or other printed material
+                "contacts": plant.strongest_contacts(),
             }
             if s.stop_on_jam:
                 break

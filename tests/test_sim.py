@@ -459,6 +459,25 @@ def test_printed_follower_pieces(geometry_1r1t) -> None:
     run = run_check(built, (9.81, 0.0, 0.0), RunSettings(periods=1, rpm=40.0, stop_on_jam=False))
     r = print_overlap(mech, out, [run])["runs"][0]
     assert r["samples"] > 300 and r["max_mm3"] <= OVERLAP_LIMIT_MM3, r
+    # what presses where the parts go deepest into each other (a jam records the same
+    # list): the strongest contacts, each with its force, place, depth and geoms (a
+    # designed pair's or a printed piece that is none's)
+    plant = Plant(built, (9.81, 0.0, 0.0))
+    arrays = run["_arrays"]
+    deepest = int(np.argmax(arrays["penetration_mm"]))
+    assert arrays["penetration_mm"][deepest] > 0.0
+    plant.set_configuration(arrays["qpos"][deepest])
+    contacts = plant.strongest_contacts()
+    forces = [c["normal_force_n"] for c in contacts]
+    assert forces and forces == sorted(forces, reverse=True) and min(forces) >= 0.0
+    for c in contacts:
+        assert len(c["position_mm"]) == 3 and len(c["geoms"]) == 2
+        assert all(p is None or 0 <= p < len(mech["pairs"]) for p in c["pairs"])
+    pos, _ = plant.contacts_mm()
+    assert any(np.allclose(c["position_mm"], p, atol=1e-3) for p in pos for c in contacts[:1])
+    jam = run["jam_detail"]
+    if jam is not None and not jam.get("diverged"):
+        assert jam["contacts"] and jam["contacts"][0]["normal_force_n"] >= 0.0
 
 
 def test_error_is_compared_with_the_printed_play_at_the_same_driver_angle(tmp_path: Path):
