@@ -451,9 +451,9 @@ def test_printed_follower_pieces(geometry_1r1t) -> None:
     assert missing["near"] > 100 and missing["uncovered"] == 0, missing
     kept = built.geometry.driver_patches.patches[::2]
     assert missing_material(mech, drv, fol, kept)["uncovered"] > 0.1 * missing["near"]
-    # gravity along +x, driven on through the jam (this fixture is not carve-aware and not
-    # in form closure once carved; where it jams moves with its printed shapes: 217.3°
-    # since the connectors are routed, 2026-12-22): the printed parts at every simulated
+    # gravity along +x, driven on through any jam (this fixture is not carve-aware and not
+    # in form closure once carved; it jammed at 217.3° once the connectors were routed,
+    # 2026-12-22, and did not on 2026-12-24's machine): the printed parts at every simulated
     # pose, the stalled ones too, stay under the limit (0.0017 mm³ then) — a jam of the
     # printed shapes, not of phantom material
     run = run_check(built, (9.81, 0.0, 0.0), RunSettings(periods=1, rpm=40.0, stop_on_jam=False))
@@ -474,7 +474,7 @@ def test_printed_follower_pieces(geometry_1r1t) -> None:
         assert len(c["position_mm"]) == 3 and len(c["geoms"]) == 2
         assert all(p is None or 0 <= p < len(mech["pairs"]) for p in c["pairs"])
     pos, _ = plant.contacts_mm()
-    assert any(np.allclose(c["position_mm"], p, atol=1e-3) for p in pos for c in contacts[:1])
+    assert any(np.allclose(contacts[0]["position_mm"], p, atol=1e-3) for p in pos)
     jam = run["jam_detail"]
     if jam is not None and not jam.get("diverged"):
         assert jam["contacts"] and jam["contacts"][0]["normal_force_n"] >= 0.0

@@ -702,20 +702,16 @@ def _open_runs_deg(open_: np.ndarray) -> list[list[float]]:
         return []
     if open_.all():
         return [[0.0, 360.0 * (n - 1) / n]]
-    start = int(np.argmin(open_))  # a closed sample: runs do not wrap from here
-    runs, first = [], None
-    for j in range(start, start + n + 1):
-        on = bool(open_[j % n]) and j < start + n
-        if on and first is None:
-            first = j
-        elif not on and first is not None:
-            runs.append(
-                [
-                    round(360.0 * (first % n) / n, 2),
-                    round(360.0 * (first % n + j - 1 - first) / n, 2),
-                ]
-            )
-            first = None
+    start = int(np.argmin(open_))  # a closed sample: no run wraps past it
+    edges = np.diff(np.concatenate([[0], np.roll(open_, -start).astype(int), [0]]))
+    firsts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    runs = [
+        [
+            round(360.0 * int((f + start) % n) / n, 2),
+            round(360.0 * int((f + start) % n + e - 1 - f) / n, 2),
+        ]
+        for f, e in zip(firsts, ends, strict=True)
+    ]
     return sorted(runs)
 
 

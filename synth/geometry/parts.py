@@ -345,6 +345,14 @@ class Pieces:
         self.points += other.points
         self.feature += other.feature
 
+    def without(self, feature: str) -> Pieces:
+        """The pieces of every other feature."""
+        keep = [f != feature for f in self.feature]
+        return Pieces(
+            [p for p, k in zip(self.points, keep, strict=True) if k],
+            [f for f, k in zip(self.feature, keep, strict=True) if k],
+        )
+
     def solid(self) -> m3.Manifold:
         return union([hull(p) for p in self.points])
 
@@ -2601,14 +2609,7 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
         # the spokes the follower leaves whole without its connectors: the routes keep
         # off their traces, so the links chosen below (with the connectors) can be those
         fixed = plan_follower(pairs, cls, prm, motion_tr, ribs, None, post_tilt_deg=tilt)
-        bare = Pieces(
-            [
-                p
-                for p, f in zip(fixed.carve.points, fixed.carve.feature, strict=True)
-                if f != "connector"
-            ],
-            [f for f in fixed.carve.feature if f != "connector"],
-        )
+        bare = fixed.carve.without("connector")
         spokes, _ = choose_links(
             mech, pairs, bare, prm, None, swept=SweptBody(mech, bare, swept_poses(mech, bare))
         )

@@ -255,7 +255,8 @@ class ConnectorRouter:
                 self._graph(body_penalty), indices=t, return_predecessors=True
             )
         dist, pred = self._trees[key]
-        ids = np.array([self._voxel(p) for p in starts])
+        idx = np.clip(np.rint((starts - self.lo) / self.h).astype(int), 0, np.array(self.shape) - 1)
+        ids = np.ravel_multi_index(tuple(idx.T), self.shape)  # `_voxel` of each start
         j = int(np.argmin(dist[ids]))
         if not np.isfinite(dist[ids[j]]):
             return np.array([starts[0], b])
