@@ -108,6 +108,22 @@ class WatchdogExpired(ServoError):
     pass
 
 
+class BusWatchdogTripped(ServoError):
+    """The servo's own Bus Watchdog fired: it stopped the motion by itself because no
+    packet came for longer than the armed time (a stalled host loop), and it ignores
+    goal writes until the watchdog is cleared. A motion recorded after this is not the
+    commanded one, so the run stops here instead of carrying on with a still shaft."""
+
+    def __init__(self, dxl_id: int, position_rad: float) -> None:
+        self.dxl_id = dxl_id
+        self.position_rad = position_rad
+        super().__init__(
+            f"servo {dxl_id} stopped by its bus watchdog at driver angle "
+            f"{_deg(position_rad)}: the host did not talk to it within the armed time "
+            "(a stalled control loop)"
+        )
+
+
 class _Terminated(BaseException):
     """SIGTERM, raised in the main thread so the guard's cleanup runs."""
 
@@ -135,6 +151,9 @@ class ServoState:
     moving: bool
     position_trajectory_rad: float  # the servo's own profile reference
     velocity_trajectory_rad_s: float
+    # Bus Watchdog (98) reads -1 once it fired: the servo stopped itself because the
+    # host went quiet for longer than the armed time, and ignores goal writes since.
+    bus_watchdog_tripped: bool = False
 
     @property
     def position_deg(self) -> float:
@@ -163,6 +182,7 @@ STATE_BLOCK: tuple[tuple[int, int], ...] = (
     (T.ADDR_POSITION_TRAJECTORY, 4),
     (T.ADDR_PRESENT_INPUT_VOLTAGE, 2),
     (T.ADDR_PRESENT_TEMPERATURE, 1),
+    (T.ADDR_BUS_WATCHDOG, 1),  # inside 70..146, so the direct fallback read has it too
 )
 STATE_BLOCK_LEN = sum(size for _, size in STATE_BLOCK)
 
@@ -205,6 +225,7 @@ def _decode_state(
         velocity_trajectory_rad_s=T.velocity_units_to_rad_s(
             get(T.ADDR_VELOCITY_TRAJECTORY, 4, True)
         ),
+        bus_watchdog_tripped=get(T.ADDR_BUS_WATCHDOG, 1, True) == -1,
     )
 
 
@@ -704,7 +725,7 @@ class ServoBus:
         if self.last_states:
             last = self.last_states[min(self.last_states)]
             angle = f" at driver angle {_deg(last.position_rad)}"
-        if isinstance(exc, JamDetected | HardwareFault):
+        if isinstance(exc, JamDetected | HardwareFault | BusWatchdogTripped):
             return AbortedSafely(f"{exc}; {safe}")
         if isinstance(exc, KeyboardInterrupt):
             return AbortedSafely(f"interrupted (Ctrl-C){angle}; {safe}")
@@ -992,6 +1013,9 @@ class XSeriesServo:
         if st.hardware_error:
             self._emergency_stop(velocity_mode)
             raise HardwareFault(self.id, st.hardware_error, st.position_rad)
+        if st.bus_watchdog_tripped:
+            self._emergency_stop(velocity_mode)
+            raise BusWatchdogTripped(self.id, st.position_rad)
         if jam is not None:
             event = jam.update(st, velocity_mode=velocity_mode)
             if event is not None:

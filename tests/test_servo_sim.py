@@ -24,6 +24,7 @@ from rig import dxl_table as T
 from rig.servo import (
     BusError,
     BusLost,
+    BusWatchdogTripped,
     HardwareFault,
     JamDetected,
     JamDetector,
@@ -363,7 +364,10 @@ def test_jam_detector_stops_a_stalled_motion_with_torque_off(
             jammed_at.append(st.time)
 
     with pytest.raises(AbortedSafely) as err:
-        with bus.guard():
+        # The jam detector is under test, not the bus watchdog: 0.5 s keeps a pause of
+        # this loaded test process (CI once stalled it >0.1 s before 45°, and the servo
+        # stopped itself) from ending the motion before the jam.
+        with bus.guard(servo_watchdog_s=0.5):
             s.torque_on()
             s.run_velocity(math.radians(120), duration_s=3.0, jam=jam, on_state=on_state)
     msg = str(err.value)
@@ -454,6 +458,31 @@ def test_lost_bus_is_one_line_and_the_servo_watchdog_stops_the_motor(
     assert vbus.servo(1).get("bus_watchdog") == -1  # Bus Watchdog Error
     assert vbus.servo(1).torque_on  # stopped, not limp: that is what the servo does
     assert not os.path.exists(vbus.port)  # the link went with the bus
+
+
+def test_a_stalled_host_loop_stopped_by_the_servo_watchdog_ends_the_run(
+    bus: ServoBus, vbus: VirtualBus
+) -> None:
+    s = _velocity_servo(bus)
+    stalled: list[float] = []
+
+    def on_state(st) -> None:  # type: ignore[no-untyped-def]
+        if not stalled and st.position_rad > math.radians(20):
+            stalled.append(st.position_rad)
+            time.sleep(0.3)  # the loop hangs longer than the servo's 0.1 s bus watchdog
+
+    with pytest.raises(AbortedSafely) as err:
+        with bus.guard(servo_watchdog_s=0.1):
+            s.torque_on()
+            s.run_velocity(math.radians(90), duration_s=3.0, on_state=on_state)
+    msg = str(err.value)
+    assert msg.startswith("servo 1 stopped by its bus watchdog at driver angle ")
+    assert msg.endswith("torque off") and "\n" not in msg
+    assert isinstance(err.value.__cause__, BusWatchdogTripped)
+    # It stopped where the loop hung, not 3 s of commanded motion later.
+    assert math.degrees(err.value.__cause__.position_rad) < 20 + 90 * 0.3 + 5
+    assert not vbus.servo(1).torque_on
+    assert vbus.servo(1).get("bus_watchdog") == 0  # cleared again on the way out
 
 
 def test_timed_disconnect_fault(tmp_path: Path) -> None:
