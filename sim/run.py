@@ -115,6 +115,7 @@ class Plant:
         position in W (mm), penetration (mm), the designed pair of each side's geom (None
         for a printed piece that is no pair's) and the geoms' names: what a jam presses."""
         ncon = self.data.ncon
+        cls = self.built.mech["class"]
         out = []
         f6 = np.zeros(6)
         for i in range(ncon):
@@ -124,10 +125,16 @@ class Plant:
                 continue
             mujoco.mj_contactForce(self.model, self.data, i, f6)
             pairs = [int(self.built.geom_pair[g]) for g in (g0, g1)]
+            pos = np.asarray(con.pos) / MM
+            normal = np.asarray(con.frame[:3])  # from geom 0 towards geom 1
             out.append(
                 {
                     "normal_force_n": float(f6[0]),
-                    "position_mm": [round(float(v) / MM, 3) for v in con.pos],
+                    "position_mm": [round(float(v), 3) for v in pos],
+                    "normal": [round(float(v), 4) for v in normal],
+                    # how this contact's normal force loads the follower's motion: near 0
+                    # it presses into the joint, and friction holds it (synth.friction)
+                    "push_angle_deg": round(float(push_angle_deg(cls, pos, normal)), 2),
                     "penetration_mm": float(-con.dist / MM),
                     "pairs": [p if p >= 0 else None for p in pairs],
                     "geoms": [self.model.geom(g).name for g in (g0, g1)],
@@ -185,6 +192,19 @@ def _lock_note(mech: dict[str, Any], jam: dict[str, Any], mu: float) -> str:
     return (
         f"; push angles there {angles} (friction angle {phi:.1f}° at μ {mu:g}; the"
         f" smallest needs {gain:.0f}× the normal force of a push along the motion, synth.friction)"
+    )
+
+
+def _hardest_contact_note(jam: dict[str, Any]) -> str:
+    """Where the jam presses hardest, as a clause for the message (empty if nothing
+    touches): position, force, and that contact's own push angle."""
+    if not jam.get("contacts"):
+        return ""
+    c = jam["contacts"][0]
+    x, y, z = c["position_mm"]
+    return (
+        f"; pressed hardest at ({x:.1f}, {y:.1f}, {z:.1f}) mm, {c['normal_force_n']:.1f} N,"
+        f" push angle {c['push_angle_deg']:.1f}° ({' / '.join(c['geoms'])})"
     )
 
 
@@ -280,6 +300,7 @@ def run_check(
             else (
                 f"torque {jam['torque_nm']:.2f} N·m (limit {limit:.2f}), lag {jam['lag_deg']:.1f}°"
                 + _lock_note(mech, jam, built.physics.friction)
+                + _hardest_contact_note(jam)
             )
         )
         fails.append(f"jam at driver angle {jam['driver_angle_deg']:.1f}°: {what}")

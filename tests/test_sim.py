@@ -141,6 +141,8 @@ def test_cli_report(cli_run: tuple[int, dict, str], mech_dir: Path) -> None:
     if jam is not None and not jam.get("diverged"):
         assert len(jam["push_angle_deg"]) == k
         assert any(f.startswith("jam at") and "push" in f for f in summary["runs"][0]["failures"])
+        if jam["contacts"]:
+            assert any("pressed hardest at" in f for f in summary["runs"][0]["failures"])
     # the exit code follows the verdict, and a failure is named in one line
     assert rc == (0 if summary["pass"] else 3), err
     if rc == 3:
@@ -472,6 +474,9 @@ def test_printed_follower_pieces(geometry_1r1t) -> None:
     assert forces and forces == sorted(forces, reverse=True) and min(forces) >= 0.0
     for c in contacts:
         assert len(c["position_mm"]) == 3 and len(c["geoms"]) == 2
+        # MuJoCo's contact normal, and its push angle about the follower's joint
+        assert abs(np.linalg.norm(c["normal"]) - 1.0) < 1e-3
+        assert 0.0 <= c["push_angle_deg"] <= 90.0
         assert all(p is None or 0 <= p < len(mech["pairs"]) for p in c["pairs"])
     pos, _ = plant.contacts_mm()
     assert any(np.allclose(contacts[0]["position_mm"], p, atol=1e-3) for p in pos)
