@@ -206,8 +206,10 @@ def passed_summary(report: dict) -> str:
     default=False,
     show_default=True,
     help="1R/1R1T: move and thicken the follower's tag pad so that its centre of mass "
-    "lies on the joint axis (gravity then has no moment about the joint in any "
-    "orientation; mechanism.json geometry.balance reports it).",
+    "lies on the joint axis; 3R: add a counterweight (a ball on an arm from the socket, "
+    "opposite the centre of mass) so that it lies on the pivot (gravity then has no "
+    "moment about the joint in any orientation; mechanism.json geometry.balance reports "
+    "it).",
 )
 @click.option(
     "--drop-cut-off/--keep-cut-off",

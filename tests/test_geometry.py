@@ -1185,3 +1185,59 @@ def test_compose_keeps_disjoint_bodies_and_their_nesting():
     sliver = m3.Manifold.cube((1.0, 1.0, 1e-7)).translate((-30.0, 0.0, 0.0))
     cleaned, n = export.clean(compose([*union.decompose(), sliver]))
     assert n == 1 and len(cleaned.decompose()) == 3
+
+
+def test_a_3r_counterweight_puts_the_centre_of_mass_on_the_pivot():
+    """`balance_follower_3r` (`mpcmech geometry --balance` on a 3R): a follower whose mass
+    lies off to one side of its ball (a 30 mm block 50 mm out, on the socket's shell) gets
+    a ball on an arm opposite it, refined on the built solid until the centre of mass is
+    within 0.05 mm of the pivot; the arm starts in the shell, so the solid stays one body.
+    A follower whose weight would have to go into the post's opening (a cone round −z) is
+    left unbalanced, with the reason."""
+    import manifold3d as m3
+
+    from synth.geometry.parts import (
+        GeometryParams,
+        balance_follower_3r,
+        counterweight_pieces,
+        hull,
+        socket_shell_radius_mm,
+        thick_polyline,
+        union,
+        volume_centroid,
+    )
+
+    prm = GeometryParams()
+    rs = socket_shell_radius_mm(prm)
+    shell = m3.Manifold.sphere(rs, 48)
+    socket = m3.Manifold.sphere(prm.joint_ball_d_mm / 2 + prm.clearance_mm, 48)
+    start = rs - 1.0
+
+    def follower(block_at: np.ndarray) -> m3.Manifold:
+        """The shell round the socket, a rod out to a 30 mm block, less the socket."""
+        block = m3.Manifold.cube((30.0, 30.0, 30.0), center=True).translate(tuple(block_at))
+        rod = hull(thick_polyline(np.array([np.zeros(3), block_at]), 3.0)[0])
+        return union([shell, rod, block]) - socket
+
+    heavy = np.array([50.0, 5.0, 10.0])
+    base = follower(heavy)
+
+    def with_weight(w: np.ndarray, radius: float) -> m3.Manifold:
+        pieces = [hull(p) for p in counterweight_pieces(w, radius, start)]
+        return union([follower(heavy), *pieces]) - socket
+
+    _, com0 = volume_centroid(base)
+    assert np.linalg.norm(com0) > 40.0
+    weight, rep = balance_follower_3r(with_weight, base, start, 30.0)
+    assert weight is not None and rep["balanced"], rep
+    w, radius = weight
+    solid = with_weight(w, radius)
+    _, com = volume_centroid(solid)
+    assert np.linalg.norm(com) <= 0.05 and rep["com_off_pivot_mm"] <= 0.05
+    assert rep["com_off_pivot_before_mm"] == pytest.approx(np.linalg.norm(com0), abs=1e-6)
+    assert np.dot(w, com0) < 0  # opposite the mass it balances
+    assert 8.0 <= radius <= 20.0 and len(solid.decompose()) == 1
+    # mass above the pivot would send the weight down the post's opening: refused
+    high = follower(np.array([5.0, 0.0, 60.0]))
+    none, rep_high = balance_follower_3r(with_weight, high, start, 30.0)
+    assert none is None and not rep_high["balanced"] and "opening" in rep_high["reason"]

@@ -2577,6 +2577,86 @@ def balance_follower(
     return chosen, report
 
 
+COUNTERWEIGHT_ARM_MM = 4.0  # balance_follower_3r: the arm's radius
+COUNTERWEIGHT_REACH_MM = 55.0  # ... the weight's distance from the pivot it aims for
+COUNTERWEIGHT_R_MM = (8.0, 20.0)  # ... the weight's radius, least and most
+COUNTERWEIGHT_CONE_MARGIN_DEG = 15.0  # ... how far the arm keeps off the post's opening
+
+
+def counterweight_pieces(
+    w: np.ndarray, radius: float, start_mm: float, grow_mm: float = 0.0
+) -> list[np.ndarray]:
+    """A 3R counterweight's convex pieces (follower frame, mm): a ball of `radius` at `w`
+    on an arm from `start_mm` out along its direction from the pivot (inside the
+    socket's shell, which the joint cut then clears). `grow_mm`: grown, for the carve."""
+    d = w / np.linalg.norm(w)
+    arm = thick_polyline(np.array([start_mm * d, w]), COUNTERWEIGHT_ARM_MM, grow_mm)
+    return [*arm, _sphere_pts(w, grown_radius(radius, grow_mm, 24), 24)]
+
+
+def balance_follower_3r(
+    with_weight: Any, base: m3.Manifold, start_mm: float, cone_half_deg: float
+) -> tuple[tuple[np.ndarray, float] | None, dict[str, Any]]:
+    """Put a 3R follower's centre of mass on the pivot with a counterweight: a ball on an
+    arm from the socket's shell, opposite the centre of mass. Its weight then has no moment
+    about the ball joint in any orientation. Without it gravity turns the follower through
+    its play, where the driver meets it off its target pose: figure_eight_3r at 20
+    mm/unit, printed follower 53 mm off centre, jams with gravity −z and +x (2026-12-24).
+
+    `with_weight(w, radius)` builds the follower with the weight's ball centred at w
+    (follower frame); `base` is it without. The ball's radius is chosen for a reach near
+    `COUNTERWEIGHT_REACH_MM` (within `COUNTERWEIGHT_R_MM`); its centre is then refined by
+    Newton steps on the built solid (the ball moves the first moment by its volume per mm,
+    the arm by about half its own). Returns (centre, radius), or None where the arm would
+    point into the post's opening (a cone of `cone_half_deg` round −z), and a report."""
+    vol0, com0 = volume_centroid(base)
+    before = float(np.linalg.norm(com0))
+    report: dict[str, Any] = {"com_off_pivot_before_mm": before, "balanced": False}
+    moment = vol0 * before  # mm⁴ the weight must balance
+    d = -com0 / max(before, 1e-12)
+    from_down = float(np.degrees(np.arccos(np.clip(-d[2], -1.0, 1.0))))
+    if from_down < cone_half_deg + COUNTERWEIGHT_CONE_MARGIN_DEG:
+        report["reason"] = (
+            f"the counterweight's direction is {from_down:.1f}° from −z, inside the post's"
+            f" opening ({cone_half_deg:.1f}° + {COUNTERWEIGHT_CONE_MARGIN_DEG:g}°)"
+        )
+        return None, report
+    a2 = np.pi * COUNTERWEIGHT_ARM_MM**2
+    r = COUNTERWEIGHT_REACH_MM
+    arm_moment = a2 * (r - start_mm) * (r + start_mm) / 2
+    radius = float(
+        np.clip(np.cbrt(max(moment - arm_moment, 0.0) / r / (4 / 3 * np.pi)), *COUNTERWEIGHT_R_MM)
+    )
+    vb = 4 / 3 * np.pi * radius**3
+    # reach r: vb·r + a2·(r² − s²)/2 = moment
+    qa, qb, qc = a2 / 2, vb, -moment - a2 * start_mm**2 / 2
+    r = float((-qb + np.sqrt(qb * qb - 4 * qa * qc)) / (2 * qa))
+    w = r * d
+    builds = 0
+    while builds < 6:
+        vol, com = volume_centroid(with_weight(w, radius))
+        builds += 1
+        if np.linalg.norm(com) <= BALANCE_TOL_MM:
+            break
+        reach = float(np.linalg.norm(w))
+        w = w - vol * com / (vb + a2 * (reach - start_mm) / 2)
+    after = float(np.linalg.norm(com))
+    report.update(
+        {
+            "com_off_pivot_mm": after,
+            "balanced": after <= BALANCE_TOL_MM,
+            "counterweight": {
+                "centre_mm": [float(v) for v in w],
+                "radius_mm": radius,
+                "arm_radius_mm": COUNTERWEIGHT_ARM_MM,
+                "volume_mm3": float(vol - vol0),
+            },
+            "builds": builds,
+        }
+    )
+    return (w, radius), report
+
+
 def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     """Build all parts of a mechanism (see module docstring)."""
     timings: dict[str, float] = {}
@@ -2676,6 +2756,24 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
         # the trial solids only measure the centre of mass; the follower is built below
         chosen, balance = balance_follower(with_pad, pad_c, side_f, foot[:2])
     tag_f_pose, post_line, post_r = chosen["pose"], chosen["line"], chosen["radii"]
+    if prm.balance and cls == "3R":
+        base = union([plan.pieces.solid(), *plan.plates, *(hull(p) for p in chosen["post"])])
+        base = union([base, hull(chosen["pad"])])
+        cut = union([joint_cut, *chosen["holes"]])
+        start = socket_shell_radius_mm(prm) - 1.0
+
+        def with_weight(w: np.ndarray, radius: float) -> m3.Manifold:
+            pieces = counterweight_pieces(w, radius, start)
+            return union([base, *(hull(p) for p in pieces)]) - cut
+
+        weight, balance = balance_follower_3r(
+            with_weight, base - cut, start, float(plan.info["opening_half_angle_deg"])
+        )
+        if weight is not None:
+            plan.pieces.add(counterweight_pieces(*weight, start), "counterweight")
+            plan.carve.add(
+                counterweight_pieces(*weight, start, grow_mm=prm.clearance_mm), "counterweight"
+            )
     plan.pieces.add(chosen["post"], "post")
     plan.pieces.add(chosen["pad"], "pad")
     plan.carve.add(
