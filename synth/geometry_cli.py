@@ -33,6 +33,7 @@ def build_geometry(
     quiet: bool = True,
     driver_connection: str = "auto",
     band_width: float = 7.6,
+    band_chamfer: float = 0.0,
     balance: bool = False,
     drop_cut_off: bool = False,
     bent_links: bool = True,
@@ -52,6 +53,7 @@ def build_geometry(
         samples=samples,
         driver_connection=driver_connection,
         band_width_mm=band_width,
+        band_chamfer_mm=band_chamfer,
         balance=balance,
         drop_cut_off=drop_cut_off,
         bent_links=bent_links,
@@ -202,6 +204,15 @@ def passed_summary(report: dict) -> str:
     "groove of the 2.8 mm ridge plus clearance must fit with a wall either side.",
 )
 @click.option(
+    "--band-chamfer",
+    default=0.0,
+    show_default=True,
+    type=click.FloatRange(min=0.0),
+    help="Cut the two rims of each driver band's contact face at 45° by this much (mm). "
+    "A 3R band's side faces face its pivot: a ridge meeting a rim there presses the "
+    "follower into its ball joint, and no turn of the follower relieves it (docs/sim.md).",
+)
+@click.option(
     "--balance/--no-balance",
     default=False,
     show_default=True,
@@ -261,6 +272,7 @@ def geometry_command(
     carve_poses: int,
     driver_connection: str,
     band_width: float,
+    band_chamfer: float,
     balance: bool,
     drop_cut_off: bool,
     bent_links: bool,
@@ -280,6 +292,7 @@ def geometry_command(
         quiet=quiet,
         driver_connection=driver_connection,
         band_width=band_width,
+        band_chamfer=band_chamfer,
         balance=balance,
         drop_cut_off=drop_cut_off,
         bent_links=bent_links,

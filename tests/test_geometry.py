@@ -1241,3 +1241,27 @@ def test_a_3r_counterweight_puts_the_centre_of_mass_on_the_pivot():
     high = follower(np.array([5.0, 0.0, 60.0]))
     none, rep_high = balance_follower_3r(with_weight, high, start, 30.0)
     assert none is None and not rep_high["balanced"] and "opening" in rep_high["reason"]
+
+
+def test_a_chamfered_band_section_leans_its_rims_45_degrees(synth_1r1t_dir):
+    """`--band-chamfer`: the band's section keeps its deep corners and its contact face
+    through c1, and cuts the face's two rims at 45°: six corners, the face narrower by
+    twice the chamfer, the cut faces' normals 45° from n1 and from b (the rectangle's
+    side faces lie along b, which on a 3R points nearly through the pivot)."""
+    from synth.geometry.sweeps import driver_frames, driver_section_points
+
+    ps = pair_samples(load_mechanism(synth_1r1t_dir), 90)[0]
+    rect = driver_section_points(ps, slice(None), 4.0, 0.0, 6.0)
+    cham = driver_section_points(ps, slice(None), 4.0, 0.0, 6.0, 1.5)
+    assert rect.shape[1:] == (4, 3) and cham.shape[1:] == (6, 3)
+    assert np.allclose(cham[:, :2], rect[:, :2])  # the deep corners
+    n, b = driver_frames(ps)
+    rel = cham - ps.c1[:, None, :]
+    u, v = np.einsum("mpk,mk->mp", rel, n), np.einsum("mpk,mk->mp", rel, b)
+    face = np.abs(u) < 1e-9  # corners on the contact face (through c1)
+    assert (face.sum(axis=1) == 2).all()
+    assert np.allclose(np.abs(v[face]), 1.5)  # 6 mm wide, 1.5 mm off each rim
+    # each cut runs from (0, ±(w/2 − c)) to (−c, ±w/2): 45° to both n1 and b
+    for a, z in ((2, 3), (5, 4)):
+        du, dv = u[:, a] - u[:, z], v[:, a] - v[:, z]
+        assert np.allclose(np.abs(du), 1.5) and np.allclose(np.abs(dv), 1.5)

@@ -88,6 +88,9 @@ class GeometryParams:
     # the ridge) was carved, across most of its width, down to c1 by the ridge passing at
     # other poses, leaving knife-edged rims (carve-aware 1R: 53 -> 16 thin rays of 4000)
     band_over_mm: float = 0.0
+    # the band's contact-face corners cut at 45° by this much (0: a rectangle); on a 3R the
+    # rim faces the pivot (sweeps.driver_section_points)
+    band_chamfer_mm: float = 0.0
     band_width_mm: float = 7.6  # driver rectangle across (b1)
     hub_radius_mm: float = 6.0
     spokes_per_band: int = 3
@@ -1683,7 +1686,12 @@ def plan_driver(
     for k, ps in enumerate(pairs):
         n = len(ps.c1)
         sec = sweeps.driver_section_points(
-            ps, slice(None), prm.band_depth_mm, prm.band_over_mm, prm.band_width_mm
+            ps,
+            slice(None),
+            prm.band_depth_mm,
+            prm.band_over_mm,
+            prm.band_width_mm,
+            prm.band_chamfer_mm,
         )
         # hulls of 4 consecutive rectangles, stride 2: neighbours overlap in volume
         # (every other piece 0.01 mm larger: no exactly shared faces, see plan_follower)
@@ -1693,6 +1701,7 @@ def plan_driver(
             prm.band_depth_mm + _JITTER,
             prm.band_over_mm + _JITTER,
             prm.band_width_mm + 2 * _JITTER,
+            prm.band_chamfer_mm,
         )
         pieces.add(
             [

@@ -267,16 +267,29 @@ def driver_section_points(
     depth_mm: float,
     over_mm: float,
     width_mm: float,
+    chamfer_mm: float = 0.0,
 ) -> np.ndarray:
     """Rectangle sections of the driver band at sample(s) `i`, driver frame, (4,3) per i.
 
     Spans −depth..+over along n1 from c1 (the band reaches `over_mm` past the contact
     into the space the ridge occupies, so carving leaves a groove around the ridge) and
     ±width/2 along b = t1 × n1. Corner order: (−d,−w), (−d,+w), (+o,+w), (+o,−w).
+    `chamfer_mm` > 0: the two corners of the contact face cut at 45° by that much, (6,3)
+    per i: (−d,−w), (−d,+w), (+o−c,+w), (+o,+w−c), (+o,−w+c), (+o−c,−w). The band's
+    side faces face along b; on a 3R that is nearly through the pivot, and a ridge that
+    meets the rim there presses the follower into its ball, which no turn of the
+    follower can relieve (figure_eight_3r at 20 mm/unit, balanced: jam at 180.8°, 359 N
+    at push angle 13.4°, 2026-12-24); a chamfer's face leans 45° off it.
     """
     n, b = driver_frames(ps)
-    us = np.array([-depth_mm, -depth_mm, over_mm, over_mm])
-    vs = 0.5 * width_mm * np.array([-1.0, 1.0, 1.0, -1.0])
+    h = 0.5 * width_mm
+    if chamfer_mm > 0:
+        c = min(chamfer_mm, h - 0.5, depth_mm + over_mm - 0.5)
+        us = np.array([-depth_mm, -depth_mm, over_mm - c, over_mm, over_mm, over_mm - c])
+        vs = np.array([-h, h, h, h - c, -h + c, -h])
+    else:
+        us = np.array([-depth_mm, -depth_mm, over_mm, over_mm])
+        vs = h * np.array([-1.0, 1.0, 1.0, -1.0])
     c = ps.c1[i]
     return c[..., None, :] + us[:, None] * n[i][..., None, :] + vs[:, None] * b[i][..., None, :]
 
