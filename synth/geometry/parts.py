@@ -2631,10 +2631,10 @@ def balance_follower_3r(
         )
         return None, report
     a2 = np.pi * COUNTERWEIGHT_ARM_MM**2
-    r = COUNTERWEIGHT_REACH_MM
-    arm_moment = a2 * (r - start_mm) * (r + start_mm) / 2
+    aim = COUNTERWEIGHT_REACH_MM
+    arm_moment = a2 * (aim - start_mm) * (aim + start_mm) / 2
     radius = float(
-        np.clip(np.cbrt(max(moment - arm_moment, 0.0) / r / (4 / 3 * np.pi)), *COUNTERWEIGHT_R_MM)
+        np.clip(np.cbrt(max(moment - arm_moment, 0.0) / aim / (4 / 3 * np.pi)), *COUNTERWEIGHT_R_MM)
     )
     vb = 4 / 3 * np.pi * radius**3
     # reach r: vb·r + a2·(r² − s²)/2 = moment
@@ -2766,8 +2766,8 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
         chosen, balance = balance_follower(with_pad, pad_c, side_f, foot[:2])
     tag_f_pose, post_line, post_r = chosen["pose"], chosen["line"], chosen["radii"]
     if prm.balance and cls == "3R":
-        base = union([plan.pieces.solid(), *plan.plates, *(hull(p) for p in chosen["post"])])
-        base = union([base, hull(chosen["pad"])])
+        posts = [hull(p) for p in chosen["post"]]
+        base = union([plan.pieces.solid(), *plan.plates, *posts, hull(chosen["pad"])])
         cut = union([joint_cut, *chosen["holes"]])
         start = socket_shell_radius_mm(prm) - 1.0
 
