@@ -124,6 +124,14 @@ def _friction_lock(mech: dict[str, Any], mu: float) -> dict[str, Any]:
     is_flag=True,
     help="the same as --follower-model printed",
 )
+@click.option(
+    "--workers",
+    type=click.IntRange(min=1, max=64),
+    default=2,
+    show_default=True,
+    help="gravity directions run at once (forked processes sharing the built model; each"
+    " run's real-time factor is still that of one core)",
+)
 @click.option("--viewer", is_flag=True, help="open MuJoCo's passive viewer (needs a display)")
 @click.option("--quiet", is_flag=True, help="no progress output")
 @click.option("--json", "as_json", is_flag=True, help="print summary.json as one line")
@@ -138,6 +146,7 @@ def sim_command(
     designed: bool,
     follower_model: str,
     printed_follower: bool,
+    workers: int,
     viewer: bool,
     quiet: bool,
     as_json: bool,
@@ -156,7 +165,8 @@ def sim_command(
         write_plots,
         write_summary,
     )
-    from sim.run import RunSettings, run_check
+    from sim.run import RunSettings, run_checks
+    from synth.geometry.forking import fork_context
     from synth.mechanism_io import load_mechanism
 
     mech = load_mechanism(out)
@@ -213,16 +223,24 @@ def sim_command(
             "built": built,
             "soft_depth_limit_mm": params.clearance_mm,
         }
-        for g in gravities:
-            last = [0.0]
+        marks = [0.0] * len(gravities)
+        together = fork_context() is not None and len(gravities) > 1
 
-            def progress(frac: float, g=g, last=last) -> None:
-                if show and frac - last[0] >= 0.05:
-                    last[0] = frac
+        def progress(i: int, frac: float) -> None:
+            # runs in parallel print a line at each tenth; one run redraws its line
+            step = 0.1 if together else 0.05
+            if show and frac - marks[i] >= step:
+                marks[i] = frac
+                g = gravities[i]
+                if together:
+                    click.echo(f"  g={g}: {100 * frac:5.1f} %", err=True)
+                else:
                     click.echo(f"\r  g={g}: {100 * frac:5.1f} %", err=True, nl=False)
 
-            r = run_check(built, g, settings, progress)
-            if show:
+        results = run_checks(built, gravities, settings, progress, workers=workers)
+        for r in results:
+            g = tuple(r["gravity"])
+            if show and not together:
                 click.echo("", err=True)
             say(
                 f"  g={g}: {'pass' if r['pass'] else 'FAIL'}, max orientation error"
@@ -236,6 +254,7 @@ def sim_command(
                 why = not_the_print(one, against_printed_play(checked, [r]))
                 if len(runs) < len(gravities) and why:
                     say(f"  this run {why}: no more capsule runs")
+                    results.close()
                     break
         if per_run and all(o is not None for o in per_run):
             overlap = {**per_run[0], "runs": [x for o in per_run for x in o["runs"]]}

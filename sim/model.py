@@ -76,10 +76,15 @@ class PhysicsParams:
 
     timestep_s: float = 0.0005
     friction: float = DEFAULT_FRICTION  # PLA on PLA, sliding
-    # contact stiffness: time constant 4 × timestep, critically damped; impedance high
-    # from the first 0.1 mm of penetration so that contacts stay stiff at this scale
+    # contact stiffness: time constant 4 × timestep, critically damped. The impedance
+    # rises from 0 at first touch to 0.95 at 0.1 mm of penetration: the force grows
+    # continuously with penetration, like an elastic contact's. Full impedance from
+    # first touch (0.95–0.99, tried to 2026-12-24) made the solver's forces
+    # ill-conditioned where a corner of the printed follower, shared by several of its
+    # convex pieces, touches a corner of the driver's: 10⁵–10⁷ N of contact forces at
+    # 0.03 mm of penetration, and kicks that spun a 3R follower to 15 rad/s (docs/sim.md)
     solref: tuple[float, float] = (0.002, 1.0)
-    solimp: tuple[float, float, float, float, float] = (0.95, 0.99, 0.0001, 0.5, 2.0)
+    solimp: tuple[float, float, float, float, float] = (0.0, 0.95, 0.0001, 0.5, 2.0)
     # the printed parts' density: solid PLA. The parts are ridges, plates and thin bands
     # printed with >= 3 perimeters (README, "Printing"), so most of their volume is wall;
     # set it lower (e.g. --density 900) for a sparse infill in thick parts

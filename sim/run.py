@@ -8,9 +8,12 @@ SI inside MuJoCo; results in mm and degrees.
 
 from __future__ import annotations
 
+import gc
 import math
+import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -19,11 +22,15 @@ import numpy as np
 
 from sim.model import MM, BuiltModel
 from synth.friction import force_gain, friction_angle_deg, push_angle_deg
+from synth.geometry.forking import fork_context
 from synth.mechanism_io import follower_poses, mechanism_motion, pair_samples
 
 # Acceptance limits per class (issue 4): orientation (deg), translation (mm)
 ORIENTATION_LIMIT_DEG = {"1R": 1.0, "1R1T": 1.0, "3R": 2.0}
 TRANSLATION_LIMIT_MM = 0.5
+
+
+_VOIDING_WARNINGS = ("mjWARN_CONTACTFULL", "mjWARN_CNSTRFULL", "mjWARN_BADQACC")
 
 
 class Plant:
@@ -86,6 +93,16 @@ class Plant:
         m[:3, :3] = self.data.xmat[self._fid].reshape(3, 3)
         m[:3, 3] = self.data.xpos[self._fid] / MM
         return m
+
+    def solver_warnings(self) -> dict[str, int]:
+        """MuJoCo's warnings that void a run, with their counts: the arena full (contacts
+        or constraint rows solver_fault) or unstable accelerations (mjWARN_BADQACC)."""
+        out = {}
+        for name in _VOIDING_WARNINGS:
+            n = int(self.data.warning[getattr(mujoco.mjtWarning, name)].number)
+            if n:
+                out[name] = n
+        return out
 
     def contacts_per_pair(self) -> np.ndarray:
         """Number of active driver–follower contacts of each pair (K,)."""
@@ -234,6 +251,7 @@ def run_check(
     }
     poses = []
     jam = None
+    solver_fault: dict[str, Any] | None = None
     sat_since = None
     wall0 = time.perf_counter()
     n_steps = 0
@@ -242,7 +260,14 @@ def run_check(
         # goal: constant speed after a smooth start (profile acceleration)
         goal = omega * (t * t / (2 * s.ramp_s) if t < s.ramp_s else t - s.ramp_s / 2)
         plant.set_goal(min(goal, total + math.radians(2)))
-        plant.step(every)
+        try:
+            plant.step(every)
+        except (mujoco.FatalError, ValueError) as e:  # MuJoCo's engine error (arena full)
+            solver_fault = {
+                "driver_angle_deg": math.degrees(plant.driver_angle_rad),
+                "error": str(e).splitlines()[0],
+            }
+            break
         n_steps += every
         phi = plant.driver_angle_rad
         tau = plant.driver_torque_nm
@@ -277,6 +302,10 @@ def run_check(
         if not np.all(np.isfinite(plant.data.qpos)):
             jam = {"driver_angle_deg": math.degrees(phi), "diverged": True}
             break
+        if solver_fault is None and (w := plant.solver_warnings()):
+            # MuJoCo ran out of room for contacts or constraints, or its accelerations
+            # blew up: from here it solver_fault contacts the parts have
+            solver_fault = {"driver_angle_deg": math.degrees(phi), "warnings": w}
         if phi >= total or plant.time_s > t_end + 2.0:
             break
         if progress is not None:
@@ -285,7 +314,7 @@ def run_check(
     phi = np.asarray(recs["phi"])
     tt = np.mod(phi / (2 * math.pi), 1.0)
     target = follower_poses(mech, tt, motion)
-    sim = np.asarray(poses)
+    sim = np.asarray(poses).reshape(-1, 4, 4)  # none when MuJoCo stopped at once
     rel = np.einsum("nji,njk->nik", target[:, :3, :3], sim[:, :3, :3])
     ori = rotation_angle_deg(rel)
     trans = np.linalg.norm(sim[:, :3, 3] - target[:, :3, 3], axis=1)
@@ -304,6 +333,17 @@ def run_check(
             )
         )
         fails.append(f"jam at driver angle {jam['driver_angle_deg']:.1f}°: {what}")
+    if solver_fault is not None and "error" in solver_fault:
+        fails.append(
+            f"MuJoCo stopped at driver angle {solver_fault['driver_angle_deg']:.1f}°:"
+            f" {solver_fault['error']}"
+        )
+    elif solver_fault is not None:
+        fails.append(
+            f"MuJoCo warned at driver angle {solver_fault['driver_angle_deg']:.1f}°: "
+            + ", ".join(f"{k} ×{n}" for k, n in solver_fault["warnings"].items())
+            + " (contacts or constraints solver_fault: the run is not the parts')"
+        )
     bad_o = np.nonzero(ori > o_lim)[0]
     bad_t = np.nonzero(trans > s.translation_limit_mm)[0] if cls == "1R1T" else np.array([])
     for idx, what, val, lim, unit in (
@@ -325,6 +365,7 @@ def run_check(
         "failures": fails,
         "jam": jam is not None,
         "jam_detail": jam,
+        "solver_warnings": solver_fault,
         "periods": s.periods,
         "periods_completed": float(phi[-1] / (2 * math.pi)) if len(phi) else 0.0,
         "rpm": s.rpm,
@@ -353,3 +394,59 @@ def run_check(
             "target_pose": target,
         },
     }
+
+
+# --- every gravity direction, in parallel where the platform forks -------------------
+
+_WORKER: tuple[BuiltModel, RunSettings, Callable[[int, float], None] | None] | None = None
+
+
+def _init_run_worker(
+    built: BuiltModel, settings: RunSettings, progress: Callable[[int, float], None] | None
+) -> None:
+    global _WORKER
+    _WORKER = (built, settings, progress)
+
+
+def _run_one(job: tuple[int, tuple[float, float, float]]) -> dict[str, Any]:
+    assert _WORKER is not None
+    built, settings, progress = _WORKER
+    i, g = job
+    return run_check(built, g, settings, (lambda f: progress(i, f)) if progress else None)
+
+
+def run_checks(
+    built: BuiltModel,
+    gravities: list[tuple[float, float, float]],
+    settings: RunSettings | None = None,
+    progress: Callable[[int, float], None] | None = None,
+    workers: int = 2,
+) -> Iterator[dict[str, Any]]:
+    """`run_check` in every gravity direction, yielded in the given order. The runs are
+    independent, so up to `workers` run at once, each in a forked process that inherits
+    the compiled model (a large model is never pickled, and its memory is shared until
+    written; each run makes its own MjData). `progress(i, fraction)` is called from the
+    run of gravities[i]. Where the platform does not fork, or for one run, they run here
+    one after another. Stopping the iteration early cancels the runs not yet started."""
+    s = settings or RunSettings()
+    ctx = fork_context()
+    n = min(workers, len(gravities), os.cpu_count() or 1)
+    if ctx is None or n < 2:
+        for i, g in enumerate(gravities):
+            yield run_check(built, g, s, (lambda f, i=i: progress(i, f)) if progress else None)
+        return
+    gc.collect()
+    gc.freeze()  # the children's reference counting leaves the parent's objects shared
+    try:
+        with ProcessPoolExecutor(
+            n, mp_context=ctx, initializer=_init_run_worker, initargs=(built, s, progress)
+        ) as pool:
+            futures = [pool.submit(_run_one, (i, g)) for i, g in enumerate(gravities)]
+            try:
+                for f in futures:
+                    yield f.result()
+            finally:
+                for f in futures:
+                    f.cancel()
+    finally:
+        gc.unfreeze()
