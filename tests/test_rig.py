@@ -433,12 +433,23 @@ def test_report_rebuilds_from_a_partial_log(
     # cut the servo log mid-line, as a killed process would leave it
     servo = rig_dir / "log" / "servo.csv"
     text = servo.read_text()
-    servo.write_text(text[: len(text) - 7])
+    torn = text[: len(text) - 7]
+    servo.write_text(torn)
     assert run_cli(["rig", "report", str(out), "--quiet"]) == 4
     again = summary_of(out)
     assert again["status"] == "aborted"
-    assert again["samples"] == first["samples"] - 1  # only the torn row is lost
     assert again["tracked_frames"] == first["tracked_frames"]
+    # Only the torn row is lost: the report is that of the log cut cleanly before it.
+    # (Not simply first − 1 samples: the stamp filter, segments_of, drops the samples
+    # whose round trip is well above the segment's median, and one row fewer moves the
+    # median; under load a sample near the threshold then flips — seen in CI,
+    # 2026-12-24, 76 against 77.)
+    servo.write_text(torn[: torn.rfind("\n") + 1])
+    assert run_cli(["rig", "report", str(out), "--quiet"]) == 4
+    clean = summary_of(out)
+    assert clean["samples"] == again["samples"]
+    assert clean["rms_orientation_error_deg"] == again["rms_orientation_error_deg"]
+    servo.write_text(torn)
     # The errors are not compared with the first report: a frame whose exposure falls in
     # the lost row's interval is (rightly) no longer matched to a driver angle, which moves
     # the RMS of a short aborted run by more than any fixed tolerance. The rebuild itself
