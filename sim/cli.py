@@ -165,8 +165,7 @@ def sim_command(
         write_plots,
         write_summary,
     )
-    from sim.run import RunSettings, run_checks
-    from synth.geometry.forking import fork_context
+    from sim.run import RunSettings, parallel_runs, run_checks
     from synth.mechanism_io import load_mechanism
 
     mech = load_mechanism(out)
@@ -224,7 +223,7 @@ def sim_command(
             "soft_depth_limit_mm": params.clearance_mm,
         }
         marks = [0.0] * len(gravities)
-        together = fork_context() is not None and len(gravities) > 1
+        together = parallel_runs(len(gravities), workers) > 1
 
         def progress(i: int, frac: float) -> None:
             # runs in parallel print a line at each tenth; one run redraws its line

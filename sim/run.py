@@ -96,7 +96,7 @@ class Plant:
 
     def solver_warnings(self) -> dict[str, int]:
         """MuJoCo's warnings that void a run, with their counts: the arena full (contacts
-        or constraint rows solver_fault) or unstable accelerations (mjWARN_BADQACC)."""
+        or constraint rows dropped) or unstable accelerations (mjWARN_BADQACC)."""
         out = {}
         for name in _VOIDING_WARNINGS:
             n = int(self.data.warning[getattr(mujoco.mjtWarning, name)].number)
@@ -304,7 +304,7 @@ def run_check(
             break
         if solver_fault is None and (w := plant.solver_warnings()):
             # MuJoCo ran out of room for contacts or constraints, or its accelerations
-            # blew up: from here it solver_fault contacts the parts have
+            # blew up: from here it dropped contacts the parts have
             solver_fault = {"driver_angle_deg": math.degrees(phi), "warnings": w}
         if phi >= total or plant.time_s > t_end + 2.0:
             break
@@ -342,7 +342,7 @@ def run_check(
         fails.append(
             f"MuJoCo warned at driver angle {solver_fault['driver_angle_deg']:.1f}°: "
             + ", ".join(f"{k} ×{n}" for k, n in solver_fault["warnings"].items())
-            + " (contacts or constraints solver_fault: the run is not the parts')"
+            + " (contacts or constraints dropped: the run is not the parts')"
         )
     bad_o = np.nonzero(ori > o_lim)[0]
     bad_t = np.nonzero(trans > s.translation_limit_mm)[0] if cls == "1R1T" else np.array([])
@@ -408,11 +408,26 @@ def _init_run_worker(
     _WORKER = (built, settings, progress)
 
 
+def _progress_of(
+    progress: Callable[[int, float], None] | None, i: int
+) -> Callable[[float], None] | None:
+    """The run-level progress callback of run i."""
+    return (lambda f: progress(i, f)) if progress else None
+
+
 def _run_one(job: tuple[int, tuple[float, float, float]]) -> dict[str, Any]:
     assert _WORKER is not None
     built, settings, progress = _WORKER
     i, g = job
-    return run_check(built, g, settings, (lambda f: progress(i, f)) if progress else None)
+    return run_check(built, g, settings, _progress_of(progress, i))
+
+
+def parallel_runs(n_runs: int, workers: int) -> int:
+    """How many runs `run_checks` runs at once: 1 (here, one after another) where the
+    platform does not fork."""
+    if fork_context() is None:
+        return 1
+    return max(1, min(workers, n_runs, os.cpu_count() or 1))
 
 
 def run_checks(
@@ -429,17 +444,19 @@ def run_checks(
     run of gravities[i]. Where the platform does not fork, or for one run, they run here
     one after another. Stopping the iteration early cancels the runs not yet started."""
     s = settings or RunSettings()
-    ctx = fork_context()
-    n = min(workers, len(gravities), os.cpu_count() or 1)
-    if ctx is None or n < 2:
+    n = parallel_runs(len(gravities), workers)
+    if n < 2:
         for i, g in enumerate(gravities):
-            yield run_check(built, g, s, (lambda f, i=i: progress(i, f)) if progress else None)
+            yield run_check(built, g, s, _progress_of(progress, i))
         return
     gc.collect()
     gc.freeze()  # the children's reference counting leaves the parent's objects shared
     try:
         with ProcessPoolExecutor(
-            n, mp_context=ctx, initializer=_init_run_worker, initargs=(built, s, progress)
+            n,
+            mp_context=fork_context(),
+            initializer=_init_run_worker,
+            initargs=(built, s, progress),
         ) as pool:
             futures = [pool.submit(_run_one, (i, g)) for i, g in enumerate(gravities)]
             try:
