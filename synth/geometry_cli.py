@@ -39,6 +39,7 @@ def build_geometry(
     bent_links: bool = True,
     link_route_budget: int = DEFAULT_BUDGET,
     carve_play: float = 0.0,
+    carve_play_core: float = 0.0,
 ) -> dict:
     """Build and write the parts of OUT/mechanism.json; returns timings and triangle counts."""
     from synth.geometry import export
@@ -59,6 +60,7 @@ def build_geometry(
         bent_links=bent_links,
         link_route_budget=link_route_budget,
         carve_play=carve_play,
+        carve_play_core_mm=carve_play_core,
     )
     t0 = time.perf_counter()
     parts = build_parts(mech, prm)
@@ -258,6 +260,16 @@ def passed_summary(report: dict) -> str:
     "(README, 'Carving through the play').",
 )
 @click.option(
+    "--carve-play-core",
+    default=0.0,
+    show_default=True,
+    type=click.FloatRange(min=0.0),
+    help="With --carve-play: leave the middle of each driver band, ± this across its "
+    "contact face (mm), to the target carve, so that the play carve clears the bands' "
+    "rims and side faces, the links and the hub but cannot cut a band through (0: it "
+    "carves everywhere).",
+)
+@click.option(
     "--check/--no-check",
     "do_check",
     default=False,
@@ -278,6 +290,7 @@ def geometry_command(
     bent_links: bool,
     link_route_budget: int,
     carve_play: float,
+    carve_play_core: float,
     do_check: bool,
     quiet: bool,
 ) -> None:
@@ -298,6 +311,7 @@ def geometry_command(
         bent_links=bent_links,
         link_route_budget=link_route_budget,
         carve_play=carve_play,
+        carve_play_core=carve_play_core,
     )
     if do_check:
         rep = check_parts(p, wall)

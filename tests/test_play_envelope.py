@@ -151,13 +151,55 @@ def test_the_play_carve_takes_no_contact_the_target_carve_leaves(synth_1r1t_dir)
                 hit[np.asarray(idx)[sd < -1e-6]] = True
         return hit
 
-    target, _ = carve_cutter(
+    target, _, target_in_play = carve_cutter(
         mech, plan.carve, fill, dataclasses.replace(prm, carve_play=0.0), fine, c1
     )
-    play, info = carve_cutter(mech, plan.carve, fill, prm, fine, c1)
+    play, info, in_play = carve_cutter(mech, plan.carve, fill, prm, fine, c1)
+    assert not target_in_play.any() and len(in_play) == len(play)
+    assert info["play"]["windows"] == in_play.sum() > 0
     assert info["play"]["rotation_deg_max"] > 0 and info["play"]["slide_mm_max"] > 0
     assert info["play"]["some_fraction"] > 0.2
     tris = lambda hs: sum(h.num_tri() for h in hs)  # noqa: E731
     assert tris(play) > tris(target)
     taken_by_play, taken_by_target = inside(play), inside(target)
     assert not (taken_by_play & ~taken_by_target).any()
+
+
+def test_the_play_carve_leaves_the_band_cores_to_the_target_carve(synth_1r1t_dir) -> None:
+    """With a band core (`--carve-play-core`) the driver is, inside the core, what the
+    target carve alone leaves, and outside it what the full play carve leaves; and on
+    this mechanism the play carve does reach into the cores (else the option would do
+    nothing here and the test would prove nothing)."""
+    import dataclasses
+
+    from conftest import follower_plan
+
+    from synth.geometry.parts import (
+        _engaged,
+        band_core,
+        carve_cutter,
+        carve_driver,
+        contact_carrying,
+        plan_driver,
+        subtract_batched,
+    )
+
+    mech, prm, pairs, plan = follower_plan(synth_1r1t_dir)
+    prm = dataclasses.replace(prm, carve_poses=120, carve_play=1.0, carve_play_core_mm=1.5)
+    c1 = np.concatenate([ps.c1[_engaged(mech, k, len(ps.c1))] for k, ps in enumerate(pairs)])
+    pieces, fill, _ = plan_driver(pairs, prm)
+    bands = pieces.solid()
+    cutters, _, in_play = carve_cutter(
+        mech, plan.carve, fill, prm, contact_carrying(plan, prm.carve_poses), c1
+    )
+    core = band_core(pairs, prm)
+    full = carve_driver(bands, cutters, in_play)
+    kept = carve_driver(bands, cutters, in_play, core)
+    target = subtract_batched(bands, [c for c, p in zip(cutters, in_play, strict=True) if not p])
+    vol = lambda m: m.volume()  # noqa: E731
+    # inside the core: the target carve's driver; outside: the full play carve's
+    assert vol(kept ^ core) == pytest.approx(vol(target ^ core), rel=1e-6, abs=1e-3)
+    assert vol(kept - core) == pytest.approx(vol(full - core), rel=1e-6, abs=1e-3)
+    # the play carve takes out of the cores what the core option keeps
+    assert vol(target ^ core) - vol(full ^ core) > 1.0
+    assert vol(full) < vol(kept) < vol(target)

@@ -153,6 +153,13 @@ class GeometryParams:
     # 1.304°) and the carve took 2.4× as long (README, "Carving through the play")
     carve_play: float = 0.0
     carve_play_max_deg: float = 2.0
+    # with carve_play: the middle of each driver band, ±this across its contact face
+    # (mm), is left to the target carve (`band_core`): the play carve then shapes the
+    # band's rims and side faces, links and hub, and cannot cut a band through (0: it
+    # carves everywhere). On figure_eight_3r at 20 mm/unit the play carve cut a
+    # 4 620 mm³ band piece off (185 engaged contact samples with it, twenty-third
+    # session); the jams it was meant for were ridges on rims and side faces.
+    carve_play_core_mm: float = 0.0
     samples: int = 360
 
     def __post_init__(self) -> None:
@@ -1903,7 +1910,7 @@ def reattach_pieces(
         for best in order[:attempts]:
             kind, k, i, z_axis, pts = cands[best]
             fill = _spoke_fill(pts[:2], pts[2:4], pts[4:8])
-            cutters, _ = carve_cutter(mech, carve, fill, prm)
+            cutters, _, _ = carve_cutter(mech, carve, fill, prm)
             link = m3.Manifold.batch_boolean([hull(pts), *cutters], m3.OpType.Subtract)
             severed = not link_spans(link, pts)
             joined = False
@@ -2040,7 +2047,7 @@ def _routed_link(
             return None, info
         segs.append(riser)
         fills.append(column)
-    cutters, _ = carve_cutter(mech, carve, np.concatenate(fills), prm)
+    cutters, _, _ = carve_cutter(mech, carve, np.concatenate(fills), prm)
     link = m3.Manifold.batch_boolean([union([hull(q) for q in segs]), *cutters], m3.OpType.Subtract)
     trial = union([driver, link])
     body = [c for c in trial.decompose() if _holds(c, p_main)]
@@ -2213,13 +2220,14 @@ def _carve_points(
     rel: np.ndarray,
     tols: tuple[tuple[float, float, float], tuple[float, float, float]],
     env: PlayEnvelope | None = None,
-) -> list[list[np.ndarray]]:
+) -> list[list[tuple[np.ndarray, bool]]]:
     """Per piece (index, points, centre, near[P+1], level[P+1], scale[P+1]): the points
     whose hull is each of its carve windows' cutter (`carve_cutter`), (key poses × hull
-    vertices, 3). tols: the window and key-pose tolerances per level (coarse, near a
-    contact, fine). A window where the piece's play scale is > 0 at every pose is posed at
-    every vertex of the follower's play envelope (`env`) shrunk by the window's least
-    scale, not only at the target (rel)."""
+    vertices, 3), and whether the window is posed inside the play. tols: the window and
+    key-pose tolerances per level (coarse, near a contact, fine). A window where the
+    piece's play scale is > 0 at every pose is posed at every vertex of the follower's
+    play envelope (`env`) shrunk by the window's least scale, not only at the target
+    (rel)."""
     win_tol, key_tol = (np.asarray(t, float) for t in tols)
     out = []
     for i, p, c, near_i, fine_i, scale_i in todo:
@@ -2244,13 +2252,19 @@ def _carve_points(
             level = int(fine_i[j0 : j1 + 1].max())
             key = _key_poses(pos[j0 : j1 + 1], float(key_tol[level]))
             r = rel[j0 : j1 + 1][key]
-            if brk is not None and live[j0 : j1 + 1].all():
+            in_play = brk is not None and bool(live[j0 : j1 + 1].all())
+            if in_play:
                 r = env.poses(j0 + key, float(scale_i[j0 : j1 + 1].min()))
             # scaled by 1 + 3e-4·((i + 2w) mod 4) about its centre (< 0.003 mm): neighbours
             # in space or time never share a face exactly (see plan_follower)
             q = c + (1.0 + 3e-4 * ((i + 2 * w) % 4)) * (ext - c)
             windows.append(
-                (np.matmul(q, r[:, :3, :3].transpose(0, 2, 1)) + r[:, None, :3, 3]).reshape(-1, 3)
+                (
+                    (np.matmul(q, r[:, :3, :3].transpose(0, 2, 1)) + r[:, None, :3, 3]).reshape(
+                        -1, 3
+                    ),
+                    in_play,
+                )
             )
         out.append(windows)
     return out
@@ -2358,6 +2372,51 @@ def _path_gap(gap: np.ndarray, step: np.ndarray) -> np.ndarray:
     return out
 
 
+def subtract_batched(body: m3.Manifold, cutters: list[m3.Manifold]) -> m3.Manifold:
+    """body minus the union of `cutters`, subtracted in batches of 1000 hulls (in piece
+    order, so each batch is a few pieces' whole sweeps): 1.5× faster than one union of all
+    of them, the same result."""
+    for c in range(0, len(cutters), 1000):
+        body = m3.Manifold.batch_boolean([body, *cutters[c : c + 1000]], m3.OpType.Subtract)
+        body.num_tri()  # evaluate (manifold is lazy) batch by batch
+    return body
+
+
+def carve_driver(
+    driver: m3.Manifold,
+    cutters: list[m3.Manifold],
+    in_play: np.ndarray,
+    core: m3.Manifold | None = None,
+) -> m3.Manifold:
+    """The driver less the carve's hulls (`carve_cutter`; in_play marks those posed inside
+    the play); with a `core` (`band_core`), what the play's hulls alone would take out of
+    it is left: (D − T − P) ∪ ((D − T) ∩ core), T the target hulls, P the play's."""
+    if core is None or not in_play.any():
+        return subtract_batched(driver, cutters)
+    target = subtract_batched(driver, [c for c, p in zip(cutters, in_play, strict=True) if not p])
+    kept = target ^ core
+    played = subtract_batched(target, [c for c, p in zip(cutters, in_play, strict=True) if p])
+    return played + kept
+
+
+def band_core(pairs: list[PairSamples], prm: GeometryParams) -> m3.Manifold:
+    """The middle of every driver band, ±`carve_play_core_mm` across its contact face
+    (b = t1 × n1) and through its whole depth, the part the play carve leaves alone
+    (`GeometryParams.carve_play_core_mm`): hulls of 4 consecutive sections, stride 2,
+    like the bands (`plan_driver`)."""
+    hulls = []
+    w = 2.0 * min(prm.carve_play_core_mm, 0.5 * prm.band_width_mm)
+    for ps in pairs:
+        n = len(ps.c1)
+        # 0.05 mm past the band's faces along n1: the union with the carved band then
+        # shares no face with it
+        sec = sweeps.driver_section_points(
+            ps, slice(None), prm.band_depth_mm + 0.05, prm.band_over_mm + 0.05, w
+        )
+        hulls += [hull(sec[np.arange(i, i + 4) % n].reshape(-1, 3)) for i in range(0, n, 2)]
+    return union(hulls)
+
+
 def carve_cutter(
     mech: dict[str, Any],
     carve: Pieces,
@@ -2366,7 +2425,7 @@ def carve_cutter(
     contact_piece: np.ndarray | None = None,
     contacts: np.ndarray | None = None,
     held: np.ndarray | None = None,
-) -> tuple[list[m3.Manifold], dict[str, Any]]:
+) -> tuple[list[m3.Manifold], dict[str, Any], np.ndarray]:
     """The follower grown by the clearance, *swept* over the whole period, in the driver
     frame, as a union of convex hulls: for each grown convex piece and each window of
     carve poses t_j0..t_j1 (P = `carve_poses` per turn) in which the piece comes near the
@@ -2398,7 +2457,8 @@ def carve_cutter(
     play envelope (`play_envelope`; the play that the contacts `held` (M',3), driver frame,
     default `contacts`, leave at the clearance), shrunk as far as keeps the piece
     `CONTACT_NEAR_MM` off each of those contacts over its path (`_hull_path_gap`); a
-    piece carrying its designed contact is never swept so."""
+    piece carrying its designed contact is never swept so. The third value marks those
+    hulls (the windows posed inside the play) among the first."""
     nposes = prm.carve_poses
     tj = np.arange(nposes + 1) / nposes
     rel = relative_poses(mech, tj)
@@ -2506,10 +2566,12 @@ def carve_cutter(
         posed[0::2], posed[1::2] = parts
     else:
         posed = _carve_points(todo, rel, tols, env)
+    in_play: list[bool] = []
     for (i, *_), windows in zip(todo, posed, strict=True):
         f = carve.feature[i].rstrip("0123456789")
-        for q in windows:
+        for q, played in windows:
             hulls.append(hull(q))
+            in_play.append(played)
             per_feature[f] = per_feature.get(f, 0) + 1
             tris_feature[f] = tris_feature.get(f, 0) + hulls[-1].num_tri()
     info = {
@@ -2528,9 +2590,10 @@ def carve_cutter(
             # of the near (piece, pose)s: swept through the whole play / through some
             "full_fraction": float((scale[near] >= 1.0).mean()) if near.any() else 0.0,
             "some_fraction": float((scale[near] > 0.0).mean()) if near.any() else 0.0,
+            "windows": int(sum(in_play)),
         },
     }
-    return hulls, info
+    return hulls, info, np.asarray(in_play, bool)
 
 
 def balance_follower(
@@ -2832,14 +2895,16 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     # the play carve keeps off the contacts that hold the follower (the play's own)
     held = _alive_for_play(mech, prm.samples)
     held_c1 = np.concatenate([ps.c1[held[k]] for k, ps in enumerate(pairs)])
-    cutters, carve_info = carve_cutter(mech, plan.carve, dfill, prm, fine, engaged_c1, held_c1)
+    cutters, carve_info, in_play = carve_cutter(
+        mech, plan.carve, dfill, prm, fine, engaged_c1, held_c1
+    )
     timings["carve_hulls_s"] = time.perf_counter() - t2
-    # subtracted in batches of 1000 hulls (in piece order, so each batch is a few pieces'
-    # whole sweeps): 1.5× faster than one union of all of them, same result
     driver = m3.Manifold.batch_boolean([driver, *horn_cut], m3.OpType.Subtract)
-    for c in range(0, len(cutters), 1000):
-        driver = m3.Manifold.batch_boolean([driver, *cutters[c : c + 1000]], m3.OpType.Subtract)
-        driver.num_tri()  # evaluate (manifold is lazy) batch by batch
+    core = None
+    if prm.carve_play > 0 and prm.carve_play_core_mm > 0 and in_play.any():
+        core = band_core(pairs, prm)
+        carve_info["play"]["core_mm"] = prm.carve_play_core_mm
+    driver = carve_driver(driver, cutters, in_play, core)
     timings["carve_s"] = time.perf_counter() - t2
     timings["carve_pieces"] = carve_info["pieces"]
     t4 = time.perf_counter()
