@@ -264,10 +264,10 @@ def passed_summary(report: dict) -> str:
     default=0.0,
     show_default=True,
     type=click.FloatRange(min=0.0),
-    help="With --carve-play: leave the middle of each driver band, ± this across its "
-    "contact face (mm), to the target carve, so that the play carve clears the bands' "
-    "rims and side faces, the links and the hub but cannot cut a band through (0: it "
-    "carves everywhere).",
+    help="With --carve-play: the play carve cuts only the driver's bands outside their "
+    "middle, ± this across the contact face (mm): their rims and side faces. The cores, "
+    "links, hub and cup keep the target carve, so it cannot cut a band through or off "
+    "its links (0: it carves everywhere).",
 )
 @click.option(
     "--check/--no-check",

@@ -165,18 +165,18 @@ def test_the_play_carve_takes_no_contact_the_target_carve_leaves(synth_1r1t_dir)
     assert not (taken_by_play & ~taken_by_target).any()
 
 
-def test_the_play_carve_leaves_the_band_cores_to_the_target_carve(synth_1r1t_dir) -> None:
-    """With a band core (`--carve-play-core`) the driver is, inside the core, what the
-    target carve alone leaves, and outside it what the full play carve leaves; and on
-    this mechanism the play carve does reach into the cores (else the option would do
-    nothing here and the test would prove nothing)."""
+def test_the_play_carve_with_a_core_cuts_only_the_band_rims(synth_1r1t_dir) -> None:
+    """With `--carve-play-core` the driver is, outside the bands' rims, what the target
+    carve alone leaves (the cores, links and hub), and inside them what the full play
+    carve leaves; and on this mechanism the play carve does reach beyond the rims (else
+    the option would do nothing here and the test would prove nothing)."""
     import dataclasses
 
     from conftest import follower_plan
 
     from synth.geometry.parts import (
         _engaged,
-        band_core,
+        band_rims,
         carve_cutter,
         carve_driver,
         contact_carrying,
@@ -188,18 +188,17 @@ def test_the_play_carve_leaves_the_band_cores_to_the_target_carve(synth_1r1t_dir
     prm = dataclasses.replace(prm, carve_poses=120, carve_play=1.0, carve_play_core_mm=1.5)
     c1 = np.concatenate([ps.c1[_engaged(mech, k, len(ps.c1))] for k, ps in enumerate(pairs)])
     pieces, fill, _ = plan_driver(pairs, prm)
-    bands = pieces.solid()
+    raw = pieces.solid()
     cutters, _, in_play = carve_cutter(
         mech, plan.carve, fill, prm, contact_carrying(plan, prm.carve_poses), c1
     )
-    core = band_core(pairs, prm)
-    full = carve_driver(bands, cutters, in_play)
-    kept = carve_driver(bands, cutters, in_play, core)
-    target = subtract_batched(bands, [c for c, p in zip(cutters, in_play, strict=True) if not p])
+    rims = band_rims(pairs, prm, pieces)
+    full = carve_driver(raw, cutters, in_play)
+    kept = carve_driver(raw, cutters, in_play, rims)
+    target = subtract_batched(raw, [c for c, p in zip(cutters, in_play, strict=True) if not p])
     vol = lambda m: m.volume()  # noqa: E731
-    # inside the core: the target carve's driver; outside: the full play carve's
-    assert vol(kept ^ core) == pytest.approx(vol(target ^ core), rel=1e-6, abs=1e-3)
-    assert vol(kept - core) == pytest.approx(vol(full - core), rel=1e-6, abs=1e-3)
-    # the play carve takes out of the cores what the core option keeps
-    assert vol(target ^ core) - vol(full ^ core) > 1.0
+    assert vol(kept ^ rims) == pytest.approx(vol(full ^ rims), rel=1e-6, abs=1e-3)
+    assert vol(kept - rims) == pytest.approx(vol(target - rims), rel=1e-6, abs=1e-3)
+    # the play carve takes material outside the rims that the option keeps
+    assert vol(target - rims) - vol(full - rims) > 1.0
     assert vol(full) < vol(kept) < vol(target)

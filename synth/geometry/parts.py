@@ -153,12 +153,12 @@ class GeometryParams:
     # 1.304°) and the carve took 2.4× as long (README, "Carving through the play")
     carve_play: float = 0.0
     carve_play_max_deg: float = 2.0
-    # with carve_play: the middle of each driver band, ±this across its contact face
-    # (mm), is left to the target carve (`band_core`): the play carve then shapes the
-    # band's rims and side faces, links and hub, and cannot cut a band through (0: it
-    # carves everywhere). On figure_eight_3r at 20 mm/unit the play carve cut a
-    # 4 620 mm³ band piece off (185 engaged contact samples with it, twenty-third
-    # session); the jams it was meant for were ridges on rims and side faces.
+    # with carve_play > 0 and this > 0 (mm): the play carve cuts only the driver's bands
+    # outside their middle ±this across the contact face (`band_rims`): their rims and
+    # side faces, where the 3R's jams were ridges; the cores, links, hub and cup keep
+    # the target carve, so it cannot cut a band through or off its links. On
+    # figure_eight_3r at 20 mm/unit the play carve everywhere cut a 4 620 mm³ band piece
+    # off (185 engaged contact samples with it, twenty-third session).
     carve_play_core_mm: float = 0.0
     samples: int = 360
 
@@ -2386,35 +2386,48 @@ def carve_driver(
     driver: m3.Manifold,
     cutters: list[m3.Manifold],
     in_play: np.ndarray,
-    core: m3.Manifold | None = None,
+    zone: m3.Manifold | None = None,
 ) -> m3.Manifold:
     """The driver less the carve's hulls (`carve_cutter`; in_play marks those posed inside
-    the play); with a `core` (`band_core`), what the play's hulls alone would take out of
-    it is left: (D − T − P) ∪ ((D − T) ∩ core), T the target hulls, P the play's."""
-    if core is None or not in_play.any():
+    the play); with a `zone` (`band_rims`), the play's hulls carve only inside it:
+    (D − T − P) ∪ ((D − T) − zone), T the target hulls, P the play's."""
+    if zone is None or not in_play.any():
         return subtract_batched(driver, cutters)
     target = subtract_batched(driver, [c for c, p in zip(cutters, in_play, strict=True) if not p])
-    kept = target ^ core
+    kept = target - zone
     played = subtract_batched(target, [c for c, p in zip(cutters, in_play, strict=True) if p])
     return played + kept
 
 
 def band_core(pairs: list[PairSamples], prm: GeometryParams) -> m3.Manifold:
     """The middle of every driver band, ±`carve_play_core_mm` across its contact face
-    (b = t1 × n1) and through its whole depth, the part the play carve leaves alone
-    (`GeometryParams.carve_play_core_mm`): hulls of 4 consecutive sections, stride 2,
-    like the bands (`plan_driver`)."""
+    (b = t1 × n1) and 0.05 mm past its faces along n1: hulls of 4 consecutive sections,
+    stride 2, like the bands (`plan_driver`)."""
     hulls = []
     w = 2.0 * min(prm.carve_play_core_mm, 0.5 * prm.band_width_mm)
     for ps in pairs:
         n = len(ps.c1)
-        # 0.05 mm past the band's faces along n1: the union with the carved band then
-        # shares no face with it
         sec = sweeps.driver_section_points(
             ps, slice(None), prm.band_depth_mm + 0.05, prm.band_over_mm + 0.05, w
         )
         hulls += [hull(sec[np.arange(i, i + 4) % n].reshape(-1, 3)) for i in range(0, n, 2)]
     return union(hulls)
+
+
+def band_rims(pairs: list[PairSamples], prm: GeometryParams, driver: Pieces) -> m3.Manifold:
+    """Where the play carve may cut with `GeometryParams.carve_play_core_mm` > 0: the
+    driver's bands (its "band" pieces) less their cores (`band_core`). The links, hub and
+    cup are outside it: carved through the play they were cut off their bands
+    (figure_eight_3r at 20 mm/unit: band 10 with 358 of its 360 contact samples, twenty-
+    fifth session)."""
+    bands = union(
+        [
+            hull(p)
+            for p, f in zip(driver.points, driver.feature, strict=True)
+            if f.startswith("band")
+        ]
+    )
+    return bands - band_core(pairs, prm)
 
 
 def carve_cutter(
@@ -2900,11 +2913,11 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     )
     timings["carve_hulls_s"] = time.perf_counter() - t2
     driver = m3.Manifold.batch_boolean([driver, *horn_cut], m3.OpType.Subtract)
-    core = None
+    zone = None
     if prm.carve_play > 0 and prm.carve_play_core_mm > 0 and in_play.any():
-        core = band_core(pairs, prm)
+        zone = band_rims(pairs, prm, dpieces)
         carve_info["play"]["core_mm"] = prm.carve_play_core_mm
-    driver = carve_driver(driver, cutters, in_play, core)
+    driver = carve_driver(driver, cutters, in_play, zone)
     timings["carve_s"] = time.perf_counter() - t2
     timings["carve_pieces"] = carve_info["pieces"]
     t4 = time.perf_counter()
