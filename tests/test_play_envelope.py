@@ -166,10 +166,12 @@ def test_the_play_carve_takes_no_contact_the_target_carve_leaves(synth_1r1t_dir)
 
 
 def test_the_play_carve_with_a_core_cuts_only_the_band_rims(synth_1r1t_dir) -> None:
-    """With `--carve-play-core` the driver is, outside the bands' rims, what the target
-    carve alone leaves (the cores, links and hub), and inside them what the full play
-    carve leaves; and on this mechanism the play carve does reach beyond the rims (else
-    the option would do nothing here and the test would prove nothing)."""
+    """With `--carve-play-core` the play carve cuts inside the bands' rims what the full
+    play carve cuts there, and outside them the target carve still frees the follower at
+    its target poses: the follower (not grown by the clearance) at every 10th carve pose
+    overlaps none of it. Without the target windows of the play's (the first version)
+    it overlaps, so the test can fail; and the play carve does reach beyond the rims on
+    this mechanism (else the option would do nothing here)."""
     import dataclasses
 
     from conftest import follower_plan
@@ -180,25 +182,43 @@ def test_the_play_carve_with_a_core_cuts_only_the_band_rims(synth_1r1t_dir) -> N
         carve_cutter,
         carve_driver,
         contact_carrying,
+        hull,
         plan_driver,
-        subtract_batched,
+        union,
     )
 
     mech, prm, pairs, plan = follower_plan(synth_1r1t_dir)
-    prm = dataclasses.replace(prm, carve_poses=120, carve_play=1.0, carve_play_core_mm=1.5)
+    prm = dataclasses.replace(prm, carve_poses=120, carve_play=1.0)
     c1 = np.concatenate([ps.c1[_engaged(mech, k, len(ps.c1))] for k, ps in enumerate(pairs)])
     pieces, fill, _ = plan_driver(pairs, prm)
     raw = pieces.solid()
-    cutters, _, in_play = carve_cutter(
-        mech, plan.carve, fill, prm, contact_carrying(plan, prm.carve_poses), c1
+    fine = contact_carrying(plan, prm.carve_poses)
+    core = dataclasses.replace(prm, carve_play_core_mm=1.5)
+    rims = band_rims(pairs, core, pieces)
+    full_cut, _, full_play = carve_cutter(mech, plan.carve, fill, prm, fine, c1)
+    cut, _, in_play = carve_cutter(mech, plan.carve, fill, core, fine, c1)
+    kept = carve_driver(raw, cut, in_play, rims)
+    full = carve_driver(raw, full_cut, full_play)
+    target = carve_driver(raw, [c for c, p in zip(cut, in_play, strict=True) if not p], in_play[:0])
+    # the first version: the play windows only at the play's poses
+    twin = np.zeros(len(cut), bool)
+    twin[:-1] = in_play[1:] & ~in_play[:-1]
+    first = carve_driver(
+        raw,
+        [c for c, t in zip(cut, twin, strict=True) if not t],
+        in_play[~twin],
+        rims,
     )
-    rims = band_rims(pairs, prm, pieces)
-    full = carve_driver(raw, cutters, in_play)
-    kept = carve_driver(raw, cutters, in_play, rims)
-    target = subtract_batched(raw, [c for c, p in zip(cutters, in_play, strict=True) if not p])
+    body = union([hull(p) for p in plan.pieces.points] + list(plan.plates))
+    rel = relative_poses(mech, np.arange(0, prm.carve_poses, 10) / prm.carve_poses)
+
+    def overlap(driver) -> float:
+        return sum((body.transform(r[:3]) ^ driver).volume() for r in rel)
+
     vol = lambda m: m.volume()  # noqa: E731
-    assert vol(kept ^ rims) == pytest.approx(vol(full ^ rims), rel=1e-6, abs=1e-3)
-    assert vol(kept - rims) == pytest.approx(vol(target - rims), rel=1e-6, abs=1e-3)
-    # the play carve takes material outside the rims that the option keeps
-    assert vol(target - rims) - vol(full - rims) > 1.0
+    assert overlap(kept) < 1e-3
+    assert overlap(first) > 1.0
+    assert vol(kept ^ rims) == pytest.approx(vol(full ^ rims), abs=0.5)
+    # outside the rims it keeps material the full play carve takes
+    assert vol(kept - rims) - vol(full - rims) > 1.0
     assert vol(full) < vol(kept) < vol(target)

@@ -2220,6 +2220,7 @@ def _carve_points(
     rel: np.ndarray,
     tols: tuple[tuple[float, float, float], tuple[float, float, float]],
     env: PlayEnvelope | None = None,
+    target_too: bool = False,
 ) -> list[list[tuple[np.ndarray, bool]]]:
     """Per piece (index, points, centre, near[P+1], level[P+1], scale[P+1]): the points
     whose hull is each of its carve windows' cutter (`carve_cutter`), (key poses × hull
@@ -2227,7 +2228,8 @@ def _carve_points(
     key-pose tolerances per level (coarse, near a contact, fine). A window where the
     piece's play scale is > 0 at every pose is posed at every vertex of the follower's
     play envelope (`env`) shrunk by the window's least scale, not only at the target
-    (rel)."""
+    (rel); `target_too`: such a window is also given at the target poses alone (for a
+    carve whose play hulls cut only part of the driver, `carve_driver`)."""
     win_tol, key_tol = (np.asarray(t, float) for t in tols)
     out = []
     for i, p, c, near_i, fine_i, scale_i in todo:
@@ -2252,20 +2254,23 @@ def _carve_points(
             level = int(fine_i[j0 : j1 + 1].max())
             key = _key_poses(pos[j0 : j1 + 1], float(key_tol[level]))
             r = rel[j0 : j1 + 1][key]
-            in_play = brk is not None and bool(live[j0 : j1 + 1].all())
-            if in_play:
-                r = env.poses(j0 + key, float(scale_i[j0 : j1 + 1].min()))
             # scaled by 1 + 3e-4·((i + 2w) mod 4) about its centre (< 0.003 mm): neighbours
             # in space or time never share a face exactly (see plan_follower)
             q = c + (1.0 + 3e-4 * ((i + 2 * w) % 4)) * (ext - c)
-            windows.append(
-                (
-                    (np.matmul(q, r[:, :3, :3].transpose(0, 2, 1)) + r[:, None, :3, 3]).reshape(
-                        -1, 3
-                    ),
-                    in_play,
+
+            def posed(r: np.ndarray, q: np.ndarray = q) -> np.ndarray:
+                return (np.matmul(q, r[:, :3, :3].transpose(0, 2, 1)) + r[:, None, :3, 3]).reshape(
+                    -1, 3
                 )
-            )
+
+            if brk is not None and live[j0 : j1 + 1].all():
+                if target_too:
+                    windows.append((posed(r), False))
+                windows.append(
+                    (posed(env.poses(j0 + key, float(scale_i[j0 : j1 + 1].min()))), True)
+                )
+            else:
+                windows.append((posed(r), False))
         out.append(windows)
     return out
 
@@ -2390,7 +2395,9 @@ def carve_driver(
 ) -> m3.Manifold:
     """The driver less the carve's hulls (`carve_cutter`; in_play marks those posed inside
     the play); with a `zone` (`band_rims`), the play's hulls carve only inside it:
-    (D − T − P) ∪ ((D − T) − zone), T the target hulls, P the play's."""
+    (D − T − P) ∪ ((D − T) − zone), T the unmarked hulls, P the play's; T must carve
+    everything outside the zone (`carve_cutter` gives every play window at its target
+    poses too when `carve_play_core_mm` > 0)."""
     if zone is None or not in_play.any():
         return subtract_batched(driver, cutters)
     target = subtract_batched(driver, [c for c, p in zip(cutters, in_play, strict=True) if not p])
@@ -2471,7 +2478,9 @@ def carve_cutter(
     default `contacts`, leave at the clearance), shrunk as far as keeps the piece
     `CONTACT_NEAR_MM` off each of those contacts over its path (`_hull_path_gap`); a
     piece carrying its designed contact is never swept so. The third value marks those
-    hulls (the windows posed inside the play) among the first."""
+    hulls (the windows posed inside the play) among the first; with
+    `prm.carve_play_core_mm` > 0 each of them comes with its window at the target poses
+    (unmarked)."""
     nposes = prm.carve_poses
     tj = np.arange(nposes + 1) / nposes
     rel = relative_poses(mech, tj)
@@ -2570,15 +2579,20 @@ def carve_cutter(
     # 6.3 s of the 12 s); they run in two forked processes (the workers only run numpy and
     # scipy; where there is no fork, here: `forking.fork_context`), on interleaved pieces
     # (their sizes vary along the list), and the hulls are built here, in piece order.
+    # a play carve limited to the bands' rims (`carve_driver`) needs every window at the
+    # target poses as well: outside the rims only those carve
+    both = prm.carve_play_core_mm > 0
     ctx = fork_context()
     chunks = [todo[0::2], todo[1::2]] if len(todo) > 200 and ctx is not None else [todo]
     if len(chunks) > 1:
         with ProcessPoolExecutor(len(chunks), mp_context=ctx) as pool:
-            parts = list(pool.map(_carve_points, chunks, [rel] * 2, [tols] * 2, [env] * 2))
+            parts = list(
+                pool.map(_carve_points, chunks, [rel] * 2, [tols] * 2, [env] * 2, [both] * 2)
+            )
         posed = [None] * len(todo)
         posed[0::2], posed[1::2] = parts
     else:
-        posed = _carve_points(todo, rel, tols, env)
+        posed = _carve_points(todo, rel, tols, env, both)
     in_play: list[bool] = []
     for (i, *_), windows in zip(todo, posed, strict=True):
         f = carve.feature[i].rstrip("0123456789")
