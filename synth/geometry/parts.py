@@ -10,7 +10,7 @@ from __future__ import annotations
 import functools
 import time
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import manifold3d as m3
@@ -1910,7 +1910,7 @@ def reattach_pieces(
         for best in order[:attempts]:
             kind, k, i, z_axis, pts = cands[best]
             fill = _spoke_fill(pts[:2], pts[2:4], pts[4:8])
-            cutters, _, _ = carve_cutter(mech, carve, fill, prm)
+            cutters, _, _ = carve_cutter(mech, carve, fill, link_carve_params(prm))
             link = m3.Manifold.batch_boolean([hull(pts), *cutters], m3.OpType.Subtract)
             severed = not link_spans(link, pts)
             joined = False
@@ -2047,7 +2047,7 @@ def _routed_link(
             return None, info
         segs.append(riser)
         fills.append(column)
-    cutters, _, _ = carve_cutter(mech, carve, np.concatenate(fills), prm)
+    cutters, _, _ = carve_cutter(mech, carve, np.concatenate(fills), link_carve_params(prm))
     link = m3.Manifold.batch_boolean([union([hull(q) for q in segs]), *cutters], m3.OpType.Subtract)
     trial = union([driver, link])
     body = [c for c in trial.decompose() if _holds(c, p_main)]
@@ -2375,6 +2375,15 @@ def _path_gap(gap: np.ndarray, step: np.ndarray) -> np.ndarray:
     out[:, 1:] = np.minimum(out[:, 1:], seg)
     out[:, :-1] = np.minimum(out[:, :-1], seg)
     return out
+
+
+def link_carve_params(prm: GeometryParams) -> GeometryParams:
+    """The carve settings for a link added to re-join a cut-off band piece: the driver's
+    own, but at the target poses only where the play carve is limited to the bands'
+    rims (`carve_play_core_mm` > 0: links keep the target carve, `band_rims`)."""
+    if prm.carve_play > 0 and prm.carve_play_core_mm > 0:
+        return replace(prm, carve_play=0.0)
+    return prm
 
 
 def subtract_batched(body: m3.Manifold, cutters: list[m3.Manifold]) -> m3.Manifold:
