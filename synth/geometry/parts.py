@@ -2936,11 +2936,20 @@ def build_parts(mech: dict[str, Any], prm: GeometryParams) -> Parts:
     )
     timings["carve_hulls_s"] = time.perf_counter() - t2
     driver = m3.Manifold.batch_boolean([driver, *horn_cut], m3.OpType.Subtract)
-    zone = None
     if prm.carve_play > 0 and prm.carve_play_core_mm > 0 and in_play.any():
         zone = band_rims(pairs, prm, dpieces)
         carve_info["play"]["core_mm"] = prm.carve_play_core_mm
-    driver = carve_driver(driver, cutters, in_play, zone)
+        driver = carve_driver(driver, cutters, in_play, zone)
+    else:
+        # the batches here, not through subtract_batched: rebinding `driver` leaves the
+        # horn cut a lazy node owned once, which manifold merges into the first batch;
+        # a call keeps the caller's reference and the boolean apart, and the driver came
+        # out 24 triangles different (the round-loops 1R of tests/test_geometry.py, whose
+        # thin-ray edge test it then failed). So a build without the option stays what it
+        # was, to the triangle.
+        for c in range(0, len(cutters), 1000):
+            driver = m3.Manifold.batch_boolean([driver, *cutters[c : c + 1000]], m3.OpType.Subtract)
+            driver.num_tri()  # evaluate (manifold is lazy) batch by batch
     timings["carve_s"] = time.perf_counter() - t2
     timings["carve_pieces"] = carve_info["pieces"]
     t4 = time.perf_counter()
