@@ -184,6 +184,7 @@ def test_the_play_carve_with_a_core_cuts_only_the_band_rims(synth_1r1t_dir) -> N
         contact_carrying,
         hull,
         plan_driver,
+        subtract_batched,
         union,
     )
 
@@ -199,7 +200,7 @@ def test_the_play_carve_with_a_core_cuts_only_the_band_rims(synth_1r1t_dir) -> N
     cut, _, in_play = carve_cutter(mech, plan.carve, fill, core, fine, c1)
     kept = carve_driver(raw, cut, in_play, rims)
     full = carve_driver(raw, full_cut, full_play)
-    target = carve_driver(raw, [c for c, p in zip(cut, in_play, strict=True) if not p], in_play[:0])
+    target = subtract_batched(raw, [c for c, p in zip(cut, in_play, strict=True) if not p])
     # the first version: the play windows only at the play's poses
     twin = np.zeros(len(cut), bool)
     twin[:-1] = in_play[1:] & ~in_play[:-1]

@@ -2215,6 +2215,11 @@ class PlayEnvelope:
         return (self.dinv[j][:, None] @ e @ self.m2[j][:, None]).reshape(-1, 4, 4)
 
 
+def _posed(q: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Points q (V,3) at each of the poses r (J,4,4), stacked: (J·V, 3)."""
+    return (np.matmul(q, r[:, :3, :3].transpose(0, 2, 1)) + r[:, None, :3, 3]).reshape(-1, 3)
+
+
 def _carve_points(
     todo: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
     rel: np.ndarray,
@@ -2257,20 +2262,13 @@ def _carve_points(
             # scaled by 1 + 3e-4·((i + 2w) mod 4) about its centre (< 0.003 mm): neighbours
             # in space or time never share a face exactly (see plan_follower)
             q = c + (1.0 + 3e-4 * ((i + 2 * w) % 4)) * (ext - c)
-
-            def posed(r: np.ndarray, q: np.ndarray = q) -> np.ndarray:
-                return (np.matmul(q, r[:, :3, :3].transpose(0, 2, 1)) + r[:, None, :3, 3]).reshape(
-                    -1, 3
-                )
-
             if brk is not None and live[j0 : j1 + 1].all():
                 if target_too:
-                    windows.append((posed(r), False))
-                windows.append(
-                    (posed(env.poses(j0 + key, float(scale_i[j0 : j1 + 1].min()))), True)
-                )
+                    windows.append((_posed(q, r), False))
+                played = env.poses(j0 + key, float(scale_i[j0 : j1 + 1].min()))
+                windows.append((_posed(q, played), True))
             else:
-                windows.append((posed(r), False))
+                windows.append((_posed(q, r), False))
         out.append(windows)
     return out
 
