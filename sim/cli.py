@@ -125,6 +125,15 @@ def _friction_lock(mech: dict[str, Any], mu: float) -> dict[str, Any]:
     help="the same as --follower-model printed",
 )
 @click.option(
+    "--min-feature",
+    type=click.FloatRange(min=0.0, max=1.0),
+    default=0.0,
+    show_default=True,
+    help="mm: the printed driver's faces with less material than this behind them get no "
+    "contact piece (the carve's blades and needles, which a print does not keep as "
+    "modelled; docs/sim.md); 0: every face the follower comes near",
+)
+@click.option(
     "--workers",
     type=click.IntRange(min=1, max=64),
     default=2,
@@ -146,6 +155,7 @@ def sim_command(
     designed: bool,
     follower_model: str,
     printed_follower: bool,
+    min_feature: float,
     workers: int,
     viewer: bool,
     quiet: bool,
@@ -201,6 +211,7 @@ def sim_command(
             physics=physics,
             carve=not designed,
             follower_pieces=follower_pieces,
+            driver_min_feature_mm=min_feature,
         )
         source = (
             "pieces of the printed driver (parts/driver.stl)"

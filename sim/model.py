@@ -39,6 +39,7 @@ from sim.collision import (
 )
 from sim.part_pieces import (
     PartTest,
+    PatchSettings,
     build_driver_patches,
     build_follower_pieces,
     load_driver_mesh,
@@ -452,6 +453,7 @@ def build_model(
     carve: bool = True,
     from_part: bool = True,
     follower_pieces: bool = False,
+    driver_min_feature_mm: float = 0.0,
 ) -> BuiltModel:
     """Collision geometry + MJCF + compiled model. `out_dir` = the mechanism directory
     (OUT): its parts/*.stl become visual meshes when present. With `carve` and
@@ -460,7 +462,9 @@ def build_model(
     on the designed contact curves. With `follower_pieces` and OUT/parts/follower.stl, the
     follower's contact geometry is convex pieces of the printed follower where the driver
     comes near (`build_follower_pieces`) instead of the crest capsules (slower; faithful
-    where the follower strays from its target: `sim.print_overlap`)."""
+    where the follower strays from its target: `sim.print_overlap`).
+    `driver_min_feature_mm` (mm, `PatchSettings.min_feature_mm`): the printed driver's
+    faces with less material than this behind them get no contact piece."""
     t0 = time.perf_counter()
     params = params or ridge_params(mech)
     servo = servo or ServoParams()
@@ -483,6 +487,7 @@ def build_model(
             params.height_mm,
             params.half_width_mm,
             params.clearance_mm,
+            settings=PatchSettings(min_feature_mm=driver_min_feature_mm),
             capsules=None if follower_pieces and fol is not None else geo.capsules,
             follower=fol if follower_pieces else None,
         )

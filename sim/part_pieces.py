@@ -45,7 +45,13 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError, cKDTree
 
 from synth.geometry.forking import fork_context
-from synth.geometry.mesh_queries import manifold_of, mesh_object, near_surface
+from synth.geometry.mesh_queries import (
+    local_signed_distance,
+    manifold_of,
+    mesh_object,
+    near_surface,
+)
+from synth.geometry.slivers import thin_faces
 from synth.geometry.sweeps import ridge_section_points
 from synth.mechanism_io import pair_samples, relative_poses
 
@@ -66,6 +72,10 @@ class PatchSettings:
     thin_mm: float = 0.01  # a piece that does not fit at the smallest cell: this thick
     smooth_deg: float = 30.0  # faces are neighbours when they share a corner and their
     # normals are within this angle
+    # faces with less material than this behind them (along the inward normal) get no
+    # piece: the carve's blades and needles, which a print does not keep as modelled
+    # (`synth.geometry.slivers`); 0: every face near the follower gets one
+    min_feature_mm: float = 0.0
 
 
 @dataclass
@@ -227,24 +237,6 @@ def wall_depth(mesh: trimesh.Trimesh, faces: np.ndarray, probes: np.ndarray) -> 
         depth[ended] = k
         solid &= inside
     return depth
-
-
-def local_signed_distance(
-    mesh: trimesh.Trimesh, centroid_tree: cKDTree, q: np.ndarray, k: int = 8
-) -> np.ndarray:
-    """Signed distance (> 0 inside) of points near the surface: the closest point on
-    the k faces with the nearest centroids, signed by that face's normal. Exact away from
-    edges for a finely meshed part; trimesh's global signed distance runs out of memory
-    on parts of 10⁵ faces and 10⁵ points."""
-    _, cand = centroid_tree.query(q, k=k)
-    tri = mesh.triangles[cand.reshape(-1)]
-    cp = trimesh.triangles.closest_point(tri, np.repeat(q, k, axis=0)).reshape(len(q), k, 3)
-    d = np.linalg.norm(cp - q[:, None, :], axis=2)
-    best = np.argmin(d, axis=1)
-    rows = np.arange(len(q))
-    face = cand[rows, best]
-    side = np.sum((q - cp[rows, best]) * mesh.face_normals[face], axis=1)
-    return np.where(side > 0, -d[rows, best], d[rows, best])
 
 
 def _hull(points: np.ndarray, normals: np.ndarray, back: np.ndarray) -> ConvexHull:
@@ -583,6 +575,11 @@ def fit_pieces(
     dist, _ = tree.query(cen, distance_upper_bound=reach + rad.max() + 1.0)
     faces = np.nonzero(dist - rad <= reach)[0]
     fn = mesh.face_normals
+    n_slivers, sliver_area = 0, 0.0
+    if s.min_feature_mm > 0:
+        thin, _ = thin_faces(mesh, s.min_feature_mm, faces=faces)
+        n_slivers, sliver_area = len(thin), float(mesh.area_faces[thin].sum())
+        faces = np.setdiff1d(faces, thin)
     adjacency = smooth_adjacency(mesh, s.smooth_deg)
     cen_tree = cKDTree(cen)
     probes = np.linspace(s.back_mm / 10, s.back_mm, 10)
@@ -658,6 +655,8 @@ def fit_pieces(
         "made_thin": counts["thin"],
         "triangle_pieces": counts["triangles"],
         "triangles_left_out": counts["left_out_triangles"],
+        "sliver_faces_left_out": n_slivers,
+        "sliver_area_left_out_mm2": sliver_area,
         "settings": s.__dict__,
     }
     return DriverPatches(patches=patches, settings=s, stats=stats)

@@ -8,6 +8,7 @@ import fcl
 import manifold3d as m3
 import numpy as np
 import trimesh
+from scipy.spatial import cKDTree
 
 
 def bvh_model(mesh: trimesh.Trimesh) -> fcl.BVHModel:
@@ -59,3 +60,21 @@ def near_surface(
         ],
         dtype=bool,
     )
+
+
+def local_signed_distance(
+    mesh: trimesh.Trimesh, centroid_tree: cKDTree, q: np.ndarray, k: int = 8
+) -> np.ndarray:
+    """Signed distance (> 0 inside) of points near the surface: the closest point on
+    the k faces with the nearest centroids, signed by that face's normal. Exact away from
+    edges for a finely meshed part; trimesh's global signed distance runs out of memory
+    on parts of 10⁵ faces and 10⁵ points."""
+    _, cand = centroid_tree.query(q, k=k)
+    tri = mesh.triangles[cand.reshape(-1)]
+    cp = trimesh.triangles.closest_point(tri, np.repeat(q, k, axis=0)).reshape(len(q), k, 3)
+    d = np.linalg.norm(cp - q[:, None, :], axis=2)
+    best = np.argmin(d, axis=1)
+    rows = np.arange(len(q))
+    face = cand[rows, best]
+    side = np.sum((q - cp[rows, best]) * mesh.face_normals[face], axis=1)
+    return np.where(side > 0, -d[rows, best], d[rows, best])
