@@ -18,23 +18,40 @@ from __future__ import annotations
 
 import numpy as np
 import trimesh
+from scipy.sparse import csr_matrix
 from scipy.spatial import cKDTree
 
 
-def _closest(mesh: trimesh.Trimesh, q: np.ndarray, cand: np.ndarray) -> tuple:
-    """Per point of q (M,3), over its candidate faces cand (M,k; -1: none): the offsets
-    from the closest points, their lengths and the offsets along the faces' normals."""
-    m, k = cand.shape
-    safe = np.where(cand < 0, 0, cand)
-    tri = mesh.triangles[safe.reshape(-1)]
-    cp = trimesh.triangles.closest_point(tri, np.repeat(q, k, axis=0)).reshape(m, k, 3)
-    off = q[:, None, :] - cp
-    d = np.where(cand < 0, np.inf, np.linalg.norm(off, axis=2))
-    along = np.einsum("ijk,ijk->ij", off, mesh.face_normals[safe])
+def _closest(mesh: trimesh.Trimesh, q: np.ndarray, qi: np.ndarray, fi: np.ndarray) -> tuple:
+    """Per (point q[qi], face fi) pair: the distance to the face's closest point and the
+    offset from it along the face's normal (chunks of 10⁶ pairs)."""
+    d = np.empty(len(qi))
+    along = np.empty(len(qi))
+    for c in range(0, len(qi), 1_000_000):
+        s = slice(c, c + 1_000_000)
+        cp = trimesh.triangles.closest_point(mesh.triangles[fi[s]], q[qi[s]])
+        off = q[qi[s]] - cp
+        d[s] = np.linalg.norm(off, axis=1)
+        along[s] = np.einsum("ij,ij->i", off, mesh.face_normals[fi[s]])
     return d, along
 
 
-def signed_distance(mesh: trimesh.Trimesh, tree: cKDTree, q: np.ndarray, k: int = 8) -> np.ndarray:
+def _vertex_faces(mesh: trimesh.Trimesh) -> csr_matrix:
+    """Vertex → incident faces, sparse (trimesh's padded `vertex_faces` is V × the
+    largest degree: 23 GB on a refined 3R driver, whose fan vertices have thousands)."""
+    f = np.asarray(mesh.faces)
+    rows = f.reshape(-1)
+    cols = np.repeat(np.arange(len(f)), 3)
+    return csr_matrix((np.ones(len(rows), bool), (rows, cols)), shape=(len(mesh.vertices), len(f)))
+
+
+def signed_distance(
+    mesh: trimesh.Trimesh,
+    tree: cKDTree,
+    q: np.ndarray,
+    k: int = 8,
+    incident: csr_matrix | None = None,
+) -> np.ndarray:
     """Signed distance (> 0 inside) of points near the surface: the closest point on the
     k faces with the nearest centroids. Its side is taken from the faces around that
     closest point (every face at a corner of the face it lies on): where it is on an edge
@@ -42,16 +59,27 @@ def signed_distance(mesh: trimesh.Trimesh, tree: cKDTree, q: np.ndarray, k: int 
     the offset says the side, the face the point lies in front of or behind, not beside.
     (At a knife edge or a needle's tip the faces' normals are more than 90° apart, and
     any one of them can give the wrong side; the nearest centroids can all be on one of
-    them, where that face is finely meshed and the other not.)"""
+    them, where that face is finely meshed and the other not.) `incident`: the mesh's
+    `_vertex_faces`, when the caller queries it more than once."""
+    m = len(q)
     _, cand = tree.query(q, k=k)
-    d, _ = _closest(mesh, q, cand)
-    best = cand[np.arange(len(q)), np.argmin(d, axis=1)]
-    around = mesh.vertex_faces[mesh.faces[best]].reshape(len(q), -1)  # -1 padded
-    d, along = _closest(mesh, q, around)
-    dmin = d.min(axis=1)
-    tied = d <= dmin[:, None] + 1e-6
-    score = np.where(tied, np.abs(along) / np.maximum(d, 1e-12), -1.0)
-    side = along[np.arange(len(q)), np.argmax(score, axis=1)]
+    d, _ = _closest(mesh, q, np.repeat(np.arange(m), k), cand.reshape(-1))
+    best = cand[np.arange(m), np.argmin(d.reshape(m, k), axis=1)]
+    vf = incident if incident is not None else _vertex_faces(mesh)
+    corners = mesh.faces[best].reshape(-1)  # (3m,)
+    counts = vf.indptr[corners + 1] - vf.indptr[corners]
+    starts = np.repeat(vf.indptr[corners], counts)
+    within = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    fi = vf.indices[starts + within]
+    qi = np.repeat(np.repeat(np.arange(m), 3), counts)
+    d, along = _closest(mesh, q, qi, fi)
+    dmin = np.full(m, np.inf)
+    np.minimum.at(dmin, qi, d)
+    score = np.where(d <= dmin[qi] + 1e-6, np.abs(along) / np.maximum(d, 1e-12), -1.0)
+    order = np.lexsort((-score, qi))  # per point, the best score first
+    first = order[np.r_[0, np.flatnonzero(np.diff(qi[order])) + 1]]
+    side = np.empty(m)
+    side[qi[first]] = along[first]
     return np.where(side > 0, -dmin, dmin)
 
 
@@ -69,9 +97,12 @@ def thin_faces(
     tree = cKDTree(cen)
     probes = np.arange(step_mm, min_feature_mm + 1e-9, step_mm)
     todo = np.arange(len(cen)) if faces is None else np.asarray(faces, dtype=int)
+    incident = _vertex_faces(mesh)
     out_f, out_d = [], []
     for k in probes:
-        sd = signed_distance(mesh, tree, cen[todo] - k * fn[todo])
+        if len(todo) == 0:
+            break
+        sd = signed_distance(mesh, tree, cen[todo] - k * fn[todo], incident=incident)
         ended = sd < 0.0
         out_f.append(todo[ended])
         out_d.append(np.full(int(ended.sum()), k))
