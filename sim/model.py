@@ -522,7 +522,11 @@ def build_model(
         if geo.follower_patches is not None and mesh is not None:
             t1 = time.perf_counter()
             geo.errors["missing_at_targets"] = missing_material(
-                mech, mesh, fol, geo.driver_patches.patches
+                mech,
+                mesh,
+                fol,
+                geo.driver_patches.patches,
+                min_feature_mm=driver_min_feature_mm,
             )
             timings["missing_s"] = time.perf_counter() - t1
     geom_pair = np.full(model.ngeom, -1, dtype=int)

@@ -690,15 +690,22 @@ def missing_material(
     samples: int = 20000,
     poses: int = 36,
     tol_mm: float = 0.05,
+    min_feature_mm: float = 0.0,
 ) -> dict[str, Any]:
     """Printed driver surface the model has no piece for, where the printed follower comes
     near: `samples` points on `driver` (random, seeded), and at `poses` target poses those
     within `reach_mm` of `follower`'s surface (python-fcl, `near_surface`); a point is
     covered when it lies inside a piece's hull grown by `tol_mm`. The counterpart of
     `phantom_contacts` (material the model has and the print has not): here the print has
-    material the model's follower can meet and the model has none."""
-    pts, _ = trimesh.sample.sample_surface(driver, samples, seed=1)
+    material the model's follower can meet and the model has none. With `min_feature_mm`
+    (`PatchSettings.min_feature_mm`, the slivers the pieces leave out on purpose) points
+    on faces with less material than that behind them are not tested, only counted."""
+    pts, fidx = trimesh.sample.sample_surface(driver, samples, seed=1)
     pts = np.asarray(pts, float)
+    on_slivers = np.zeros(len(pts), dtype=bool)
+    if min_feature_mm > 0:
+        thin, _ = thin_faces(driver, min_feature_mm, faces=np.unique(fidx))
+        on_slivers = np.isin(fidx, thin)
     g = relative_poses(mech, np.arange(poses) / poses)
     # nearest vertex of the follower cut to ≤ edge: within reach + edge/√3 when the surface is
     edge = 0.6
@@ -714,7 +721,8 @@ def missing_material(
         if len(cand):
             hit = cand[near_surface(follower, pf[cand], reach_mm, surface)]
             first[hit] = 360.0 * t / poses
-    near = np.nonzero(np.isfinite(first))[0]
+    near_slivers = int(np.sum(np.isfinite(first) & on_slivers))
+    near = np.nonzero(np.isfinite(first) & ~on_slivers)[0]
     cen = np.array([pc.vertices.mean(axis=0) for pc in patches]).reshape(-1, 3)
     rad = max(
         (
@@ -745,6 +753,8 @@ def missing_material(
         "near": int(len(near)),
         "uncovered": int(len(miss)),
         "fraction_uncovered": float(len(miss) / len(near)) if len(near) else 0.0,
+        "min_feature_mm": min_feature_mm,
+        "near_on_slivers_left_out": near_slivers,
     }
     if len(miss):
         m0 = miss[int(np.argmin(first[miss]))]  # the bare point the follower meets first

@@ -129,3 +129,34 @@ def test_the_driver_pieces_leave_out_the_blade_with_a_min_feature() -> None:
     # the block's top still has its pieces
     top = [pc for pc in kept.patches if np.all(np.abs(pc.front[:, 2]) < 1e-6)]
     assert len(top) > 0
+
+
+def test_the_fidelity_test_does_not_count_the_slivers_left_out(monkeypatch) -> None:
+    """`missing_material` at one pose (the poses are not what is tested): a follower
+    block 0.3 mm beside the blade. The blade's sides have no piece with a min feature,
+    which the test counts as missing material unless told they were left out."""
+    import sim.part_pieces as pp
+
+    monkeypatch.setattr(pp, "relative_poses", lambda mech, t: np.repeat(np.eye(4)[None], len(t), 0))
+    driver = _block_with_blade()
+    box = m3.Manifold.cube((2.0, 6.0, 2.0)).translate((BLADE_MM / 2 + 0.3, -3.0, 0.3))
+    bm = box.to_mesh()
+    follower = trimesh.Trimesh(np.asarray(bm.vert_properties, float)[:, :3], bm.tri_verts)
+    v, f = trimesh.remesh.subdivide_to_size(follower.vertices, follower.faces, 0.5)
+    follower = trimesh.Trimesh(v, f)
+    g = np.mgrid[-2:2.01:0.25, -4:4.01:0.25, -0.5:3.01:0.25].reshape(3, -1).T
+    kept = fit_pieces(
+        driver,
+        cKDTree(g),
+        0.6,
+        np.zeros((1, 3)),
+        np.zeros(1, int),
+        PatchSettings(min_feature_mm=0.2),
+    )
+    args = ({}, driver, follower, kept.patches)
+    counted = pp.missing_material(*args, poses=1)
+    told = pp.missing_material(*args, poses=1, min_feature_mm=0.2)
+    assert counted["uncovered"] > 0  # the blade's side facing the follower
+    assert told["near_on_slivers_left_out"] > 0
+    assert told["uncovered"] == 0
+    assert told["near"] + told["near_on_slivers_left_out"] == counted["near"]
