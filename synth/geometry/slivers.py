@@ -3,15 +3,15 @@
 The driver is the blank minus the follower's swept pieces (`parts.carve_cutter`). Where
 two cuts nearly meet (two ridges' grooves, a groove and the play carve of a band's rim)
 they leave blades and needles of material 0.04–0.3 mm thick: on the K = 11
-figure_eight_3r at 20 mm/unit 26 000 of the driver's 804 000 faces (745 mm²) have less
-than 0.2 mm behind them. No FDM print keeps such a feature as modelled (a slicer drops
-it or widens it to one bead, and a blade one bead wide bends or breaks under the contact
-forces); in the simulator it stays rigid, and a follower ridge caught on it is held by
-faces whose normals point every way (that 3R's −z jam at 218.6° and +x jam at
-1 170.5°, twenty-sixth session: each a ridge vertex against a needle that fills 1 % of a
-0.3 mm ball around the contact). `thin_faces` finds them, so that the simulator can
-leave them out of the driver's contact pieces (`sim.part_pieces`,
-`PatchSettings.min_feature_mm`). Lengths mm.
+figure_eight_3r at 20 mm/unit with the rim play carve 24 049 of the driver's 803 756
+faces (755 mm²) have less than 0.2 mm behind them. No FDM print keeps such a feature
+as modelled (a slicer drops it or widens it to one bead, and a blade one bead wide
+bends or breaks under the contact forces); in the simulator it stays rigid, and a
+follower ridge caught on it is held by faces whose normals point every way (that 3R's
+−z jam at 218.6° and +x jam at 1 170.5°, twenty-sixth session: each a ridge vertex
+against a needle that fills about 1 % of a 0.3 mm ball around the contact).
+`thin_faces` finds them, so that the simulator can leave them out of the driver's
+contact pieces (`sim.part_pieces`, `PatchSettings.min_feature_mm`). Lengths mm.
 """
 
 from __future__ import annotations
@@ -22,7 +22,9 @@ from scipy.sparse import csr_matrix
 from scipy.spatial import cKDTree
 
 
-def _closest(mesh: trimesh.Trimesh, q: np.ndarray, qi: np.ndarray, fi: np.ndarray) -> tuple:
+def _closest(
+    mesh: trimesh.Trimesh, q: np.ndarray, qi: np.ndarray, fi: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Per (point q[qi], face fi) pair: the distance to the face's closest point and the
     offset from it along the face's normal (chunks of 10⁶ pairs)."""
     d = np.empty(len(qi))
