@@ -575,13 +575,13 @@ def fit_pieces(
     dist, _ = tree.query(cen, distance_upper_bound=reach + rad.max() + 1.0)
     faces = np.nonzero(dist - rad <= reach)[0]
     fn = mesh.face_normals
+    cen_tree = cKDTree(cen)
     n_slivers, sliver_area = 0, 0.0
     if s.min_feature_mm > 0:
-        thin, _ = thin_faces(mesh, s.min_feature_mm, faces=faces)
+        thin, _ = thin_faces(mesh, s.min_feature_mm, faces=faces, tree=cen_tree)
         n_slivers, sliver_area = len(thin), float(mesh.area_faces[thin].sum())
         faces = np.setdiff1d(faces, thin)
     adjacency = smooth_adjacency(mesh, s.smooth_deg)
-    cen_tree = cKDTree(cen)
     probes = np.linspace(s.back_mm / 10, s.back_mm, 10)
     back = np.zeros(len(mesh.faces))
     # 0.8 of the measured wall, so the probe step cannot carry a piece through it

@@ -47,7 +47,7 @@ def test_thin_faces_are_the_blades_and_only_its() -> None:
     assert mesh.area_faces[faces].sum() >= 2 * 6.0 * 2.5
     # the probe that left the part is the first past the blade's thickness
     assert np.all(depth[np.isin(faces, np.flatnonzero(side))] <= BLADE_MM + 0.025 + 1e-9)
-    # a thicker limit than nothing finds nothing on the block itself
+    # a limit under the blade's thickness finds nothing, on the blade or the block
     assert len(thin_faces(mesh, 0.05)[0]) == 0
 
 

@@ -90,13 +90,15 @@ def thin_faces(
     min_feature_mm: float,
     step_mm: float = 0.025,
     faces: np.ndarray | None = None,
+    tree: cKDTree | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The faces (of `faces`, default all) with less than `min_feature_mm` of material
     behind them along their inward normal, and for each the depth of the first probe
-    found outside the part."""
+    found outside the part. `tree`: the KD-tree of the mesh's face centroids, when the
+    caller has one."""
     cen = mesh.triangles_center
     fn = mesh.face_normals
-    tree = cKDTree(cen)
+    tree = tree if tree is not None else cKDTree(cen)
     probes = np.arange(step_mm, min_feature_mm + 1e-9, step_mm)
     todo = np.arange(len(cen)) if faces is None else np.asarray(faces, dtype=int)
     incident = _vertex_faces(mesh)
