@@ -81,7 +81,7 @@ class CandidateSettings:
     # 1R/1R1T: an energy term (not a bound) that pulls every sample's torque arm towards
     # this, mm (0: none): the play c / arm falls where any live contact has a long arm,
     # so the bands need long arms over parts of the period, not a bound over all of it
-    # (which leaves no feasible loop; README, 'Play at the clearance')
+    # (which leaves no feasible loop; docs/synthesis.md, 'Play at the clearance')
     arm_target_mm: float = 0.0
     arm_weight: float = 1.0
 

@@ -74,7 +74,7 @@ def _dx_values(spec: str | None, unit_mm: float) -> tuple[float, ...] | None:
     "--carve-aware",
     is_flag=True,
     help="accept only mechanisms whose carved driver keeps form closure (short loops, "
-    "bigger pools; experimental, see README)",
+    "bigger pools; experimental, see docs/synthesis.md)",
 )
 @click.option(
     "--arm-target-mm",
@@ -82,7 +82,7 @@ def _dx_values(spec: str | None, unit_mm: float) -> tuple[float, ...] | None:
     show_default=True,
     help="1R/1R1T: torque arm each contact is pulled towards by an energy term (not a "
     "bound), mm; long arms over parts of the period let the play polish find a live "
-    "contact with a long arm at every sample (0: off; README, 'Play at the clearance')",
+    "contact with a long arm at every sample (0: off; docs/synthesis.md, 'Play at the clearance')",
 )
 @click.option(
     "--arm-weight",
@@ -122,7 +122,7 @@ def _dx_values(spec: str | None, unit_mm: float) -> tuple[float, ...] | None:
     help="γ0 of the closure constraint (Eq. 29–30), degrees (default 10, the paper's). "
     "1R/1R1T: every contact normal's tangential part is at least sin γ0, so it pushes at "
     "≥ γ0 from the hinge's plane; above the friction angle atan μ (16.7° at μ = 0.3) it "
-    "cannot wedge (README, 'Friction lock'). 3R: n within γ0 of perpendicular to p",
+    "cannot wedge (docs/synthesis.md, 'Friction lock'). 3R: n within γ0 of perpendicular to p",
 )
 @click.option(
     "--loop-length",
@@ -151,14 +151,14 @@ def _dx_values(spec: str | None, unit_mm: float) -> tuple[float, ...] | None:
     is_flag=True,
     help="--carve-aware: count a contact only if the follower's sweep leaves a way from its "
     "band material to the hub (a pocket the sweep closes takes the band piece there off "
-    "the printed driver; README, 'Reach')",
+    "the printed driver; docs/synthesis.md, 'Reach')",
 )
 @click.option(
     "--polish-play",
     is_flag=True,
     help="--carve-aware, 1R/1R1T: once a combination keeps carved closure, re-choose its "
     "pairs for the least play at the 0.2 mm clearance (relative to 1° and, 1R1T, 0.5 mm), "
-    "never leaving closure (README, 'Play at the clearance')",
+    "never leaving closure (docs/synthesis.md, 'Play at the clearance')",
 )
 @click.option(
     "--play-samples",

@@ -9,7 +9,7 @@ of the other, or the contact faces into the plate. The paper's E_plan pulls n2 t
 the curve's principal normal, which flips at every inflection of a non-convex loop, so
 nothing in the per-band problem keeps a loop facing one way.
 
-Measured 2026-12-22 (README, "Which way a loop faces"): every mechanism whose parts
+Measured 2026-12-22 (docs/synthesis.md, "Which way a loop faces"): every mechanism whose parts
 kept c2 on the follower surface had each loop facing one way (mixed fraction 0); each
 with c2 failures had a loop with a mixed fraction of 0.02–0.5.
 """

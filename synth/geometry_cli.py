@@ -202,7 +202,7 @@ def passed_summary(report: dict) -> str:
     show_default=True,
     type=click.FloatRange(min=4.0),
     help="Width of the driver's bands across the contact (mm). Narrower bands leave the "
-    "follower's sweep less to cut, hence fewer carved wedges (README, 2026-12-21); the "
+    "follower's sweep less to cut, hence fewer carved wedges (docs/geometry.md, 2026-12-21); the "
     "groove of the 2.8 mm ridge plus clearance must fit with a wall either side.",
 )
 @click.option(
@@ -257,7 +257,7 @@ def passed_summary(report: dict) -> str:
     "through this multiple of its first-order play as well (0: its target poses only), "
     "so that the printed follower, moving inside its play, meets the driver only at the "
     "designed contacts; it also removes contacts that hold it, so the play can grow "
-    "(README, 'Carving through the play').",
+    "(docs/geometry.md, 'Carving through the play').",
 )
 @click.option(
     "--carve-play-core",

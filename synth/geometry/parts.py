@@ -150,7 +150,7 @@ class GeometryParams:
     # through this multiple of its first-order play as well (`play_envelope`; 0: the
     # target poses only), the play capped at carve_play_max_deg. Off by default: on the
     # K = 10 1R1T the contacts it removes held the follower (printed play 0.967° →
-    # 1.304°) and the carve took 2.4× as long (README, "Carving through the play")
+    # 1.304°) and the carve took 2.4× as long (docs/geometry.md, "Carving through the play")
     carve_play: float = 0.0
     carve_play_max_deg: float = 2.0
     # with carve_play > 0 and this > 0 (mm): the play carve cuts only the driver's bands
