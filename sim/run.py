@@ -20,6 +20,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from sim.jam_hold import hold_note, jam_hold
 from sim.model import MM, BuiltModel
 from synth.friction import force_gain, friction_angle_deg, push_angle_deg
 from synth.geometry.forking import fork_context
@@ -160,6 +161,20 @@ class Plant:
         out.sort(key=lambda c: -c["normal_force_n"])
         return out[:top]
 
+    def what_holds(self) -> dict[str, Any]:
+        """What holds the follower in the current contacts: a clamp, a wedge, a friction
+        lock or none of them (an overload), with the least friction at which the
+        contacts hold it by themselves (`sim.jam_hold`)."""
+        return jam_hold(
+            self.model,
+            self.data,
+            self._fid,
+            int(self.model.jnt_bodyid[self._jd.id]),
+            self.built.mech["class"],
+            self.built.physics.friction,
+            self.built.geom_pair,
+        )
+
     def set_configuration(self, qpos: np.ndarray) -> None:
         """Put the joints at `qpos` (a recorded configuration) and recompute the contacts."""
         self.data.qpos[:] = qpos
@@ -296,6 +311,8 @@ def run_check(
                 "time_s": plant.time_s,
                 # where it presses: the designed contacts, or other printed material
                 "contacts": plant.strongest_contacts(),
+                # and whether those contacts alone can hold the follower
+                "hold": plant.what_holds(),
             }
             if s.stop_on_jam:
                 break
@@ -330,6 +347,7 @@ def run_check(
                 f"torque {jam['torque_nm']:.2f} N·m (limit {limit:.2f}), lag {jam['lag_deg']:.1f}°"
                 + _lock_note(mech, jam, built.physics.friction)
                 + _hardest_contact_note(jam)
+                + hold_note(jam["hold"])
             )
         )
         fails.append(f"jam at driver angle {jam['driver_angle_deg']:.1f}°: {what}")

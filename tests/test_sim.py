@@ -145,6 +145,9 @@ def test_cli_report(cli_run: tuple[int, dict, str], mech_dir: Path) -> None:
         assert any(f.startswith("jam at") and "push" in f for f in summary["runs"][0]["failures"])
         if jam["contacts"]:
             assert any("pressed hardest at" in f for f in summary["runs"][0]["failures"])
+        # what holds it there, named in the same line
+        if jam["hold"]["kind"] != "no contact":
+            assert any("(sim.jam_hold)" in f for f in summary["runs"][0]["failures"])
     # the exit code follows the verdict, and a failure is named in one line
     assert rc == (0 if summary["pass"] else 3), err
     if rc == 3:
@@ -520,6 +523,18 @@ def test_printed_follower_pieces(geometry_1r1t) -> None:
         assert all(p is None or 0 <= p < len(mech["pairs"]) for p in c["pairs"])
     pos, _ = plant.contacts_mm()
     assert any(np.allclose(contacts[0]["position_mm"], p, atol=1e-3) for p in pos)
+    # whether those contacts alone can hold the follower (sim.jam_hold, checked against
+    # hand-solved contacts in test_jam_hold.py): on this hinge + slide the same verdict
+    # and the same least friction from the record a jam writes
+    hold = plant.what_holds()
+    assert hold["kind"] in ("clamp", "wedge", "friction lock", "overload"), hold
+    assert hold["contacts"] >= 1 and hold["normal_force_n"] > 0.0
+    assert hold["lock_friction"] is None or hold["lock_friction"] >= 0.0
+    if hold["kind"] != "overload":
+        assert hold["lock_friction"] <= 0.3
+        assert abs(sum(hold["holding_share"].values()) - 1.0) < 0.02
+        k = len(mech["pairs"])
+        assert all(key == "printed" or 0 <= int(key) < k for key in hold["holding_share"])
     jam = run["jam_detail"]
     if jam is not None and not jam.get("diverged"):
         assert jam["contacts"] and jam["contacts"][0]["normal_force_n"] >= 0.0
