@@ -40,6 +40,7 @@ def build_geometry(
     link_route_budget: int = DEFAULT_BUDGET,
     carve_play: float = 0.0,
     carve_play_core: float = 0.0,
+    carve_play_connectors: bool = False,
 ) -> dict:
     """Build and write the parts of OUT/mechanism.json; returns timings and triangle counts."""
     from synth.geometry import export
@@ -61,6 +62,7 @@ def build_geometry(
         link_route_budget=link_route_budget,
         carve_play=carve_play,
         carve_play_core_mm=carve_play_core,
+        carve_play_connectors=carve_play_connectors,
     )
     t0 = time.perf_counter()
     parts = build_parts(mech, prm)
@@ -270,6 +272,15 @@ def passed_summary(report: dict) -> str:
     "its links (0: it carves everywhere).",
 )
 @click.option(
+    "--carve-play-connectors/--no-carve-play-connectors",
+    default=False,
+    show_default=True,
+    help="With --carve-play: sweep the follower's connectors through the whole play even "
+    "near contacts that hold it. Where a connector cuts a band through, the cut ends lie "
+    "in its way as soon as it moves; this cuts them back, with the contacts on them "
+    "(experimental; docs/geometry.md, 'Connector crossings').",
+)
+@click.option(
     "--check/--no-check",
     "do_check",
     default=False,
@@ -291,6 +302,7 @@ def geometry_command(
     link_route_budget: int,
     carve_play: float,
     carve_play_core: float,
+    carve_play_connectors: bool,
     do_check: bool,
     quiet: bool,
 ) -> None:
@@ -312,6 +324,7 @@ def geometry_command(
         link_route_budget=link_route_budget,
         carve_play=carve_play,
         carve_play_core=carve_play_core,
+        carve_play_connectors=carve_play_connectors,
     )
     if do_check:
         rep = check_parts(p, wall)

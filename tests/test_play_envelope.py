@@ -223,3 +223,30 @@ def test_the_play_carve_with_a_core_cuts_only_the_band_rims(synth_1r1t_dir) -> N
     # outside the rims it keeps material the full play carve takes
     assert vol(kept - rims) - vol(full - rims) > 1.0
     assert vol(full) < vol(kept) < vol(target)
+
+
+def test_the_connectors_play_carve_sweeps_them_through_the_whole_play(synth_1r1t_dir) -> None:
+    """`carve_play_connectors`: every near (piece, pose) of a connector is swept through the
+    whole play envelope, where the plain play carve keeps some of them at the target near
+    holding contacts; the other pieces are swept as before, and the connectors' hulls
+    take more of the driver's near points than the plain play carve's."""
+    import dataclasses
+
+    from conftest import follower_plan
+
+    from synth.geometry.parts import _engaged, carve_cutter, contact_carrying
+
+    mech, prm, pairs, plan = follower_plan(synth_1r1t_dir)
+    prm = dataclasses.replace(prm, carve_poses=120, carve_play=1.0)
+    c1 = np.concatenate([ps.c1[_engaged(mech, k, len(ps.c1))] for k, ps in enumerate(pairs)])
+    fill = np.concatenate([ps.c1 for ps in pairs])
+    fine = contact_carrying(plan, prm.carve_poses)
+    plain, info, plain_in_play = carve_cutter(mech, plan.carve, fill, prm, fine, c1)
+    conn = dataclasses.replace(prm, carve_play_connectors=True)
+    swept, info_c, in_play = carve_cutter(mech, plan.carve, fill, conn, fine, c1)
+    assert info["play"]["connectors_full_fraction"] < 1.0
+    assert info_c["play"]["connectors_full_fraction"] == 1.0
+    assert info_c["play"]["full_fraction"] > info["play"]["full_fraction"]
+    assert in_play.sum() >= plain_in_play.sum()
+    tris = lambda hs: sum(h.num_tri() for h in hs)  # noqa: E731
+    assert tris(swept) > tris(plain)

@@ -160,6 +160,14 @@ class GeometryParams:
     # figure_eight_3r at 20 mm/unit the play carve everywhere cut a 4 620 mm³ band piece
     # off (185 engaged contact samples with it, twenty-third session).
     carve_play_core_mm: float = 0.0
+    # with carve_play > 0: sweep the follower's connectors through the whole play
+    # envelope even near holding contacts. A connector that has to cross a band cuts it
+    # through, and the cut ends, shaped by the connector's own sweep, are where the printed
+    # connector meets the band inside its play (fig11 1R at 20 mm/unit: a friction lock
+    # at 284.8°, push angle 11.6°, on the corner a connector cut into band 0, twenty-
+    # seventh session); sweeping it through the play cuts those ends back, with the
+    # designed contacts on them
+    carve_play_connectors: bool = False
     samples: int = 360
 
     def __post_init__(self) -> None:
@@ -2572,6 +2580,9 @@ def carve_cutter(
         with np.errstate(invalid="ignore", divide="ignore"):
             scale = np.clip((path - CONTACT_NEAR_MM) / disp, 0.0, 1.0)
         scale[(fine == 2) | (disp <= 0)] = 0.0
+        if prm.carve_play_connectors:
+            conn = np.array([f.rstrip("0123456789") == "connector" for f in carve.feature])
+            scale[conn[:, None] & (fine < 2) & (disp > 0)] = 1.0
     elif env is not None:  # no contact holds the follower: nothing to keep off
         scale = np.where((disp > 0) & (fine < 2), 1.0, 0.0)
     tols = (
@@ -2623,11 +2634,21 @@ def carve_cutter(
             "slide_mm_max": float(play_tra.max()),
             # of the near (piece, pose)s: swept through the whole play / through some
             "full_fraction": float((scale[near] >= 1.0).mean()) if near.any() else 0.0,
+            # the same of the connectors' pieces alone (`carve_play_connectors`: 1)
+            "connectors_full_fraction": _share_full(scale, near, carve.feature, "connector"),
             "some_fraction": float((scale[near] > 0.0).mean()) if near.any() else 0.0,
             "windows": int(sum(in_play)),
         },
     }
     return hulls, info, np.asarray(in_play, bool)
+
+
+def _share_full(scale: np.ndarray, near: np.ndarray, features: list[str], kind: str) -> float:
+    """Of the near (piece, pose)s of pieces of `kind`: the share swept through the whole
+    play (1.0 where there are none)."""
+    of = np.array([f.rstrip("0123456789") == kind for f in features], bool)
+    sel = near & of[:, None]
+    return float((scale[sel] >= 1.0).mean()) if sel.any() else 1.0
 
 
 def balance_follower(
