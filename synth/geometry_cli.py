@@ -307,6 +307,11 @@ def geometry_command(
     quiet: bool,
 ) -> None:
     """Build printable parts for OUT/mechanism.json into OUT/parts/."""
+    # options of the play carve do nothing without it: say so rather than ignore them
+    if carve_play == 0 and carve_play_core > 0:
+        raise InputError("--carve-play-core", None, "needs --carve-play > 0")
+    if carve_play == 0 and carve_play_connectors:
+        raise InputError("--carve-play-connectors", None, "needs --carve-play > 0")
     p = _out_dir(out)
     build_geometry(
         p,

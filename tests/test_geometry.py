@@ -602,6 +602,18 @@ def test_missing_mechanism_is_input_error(tmp_path, capsys):
     assert "mechanism.json" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(
+    "option", [["--carve-play-core", "1.5"], ["--carve-play-connectors"]], ids=lambda o: o[0]
+)
+def test_play_carve_options_without_the_play_carve_are_input_errors(tmp_path, capsys, option):
+    # they would do nothing: one line naming the option, exit 2, before any work
+    with pytest.raises(SystemExit) as exc:
+        main(["geometry", str(tmp_path), *option])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and option[0] in err and "--carve-play > 0" in err
+
+
 def test_flat_shell_pinched_at_a_vertex_is_dropped_and_the_body_kept():
     # a boolean can leave a flat tetrahedron sharing one vertex with the body; an STL's
     # edge adjacency counts it as a second body, manifold3d's decompose does not
