@@ -35,18 +35,6 @@ from scipy.optimize import linprog
 from synth.friction import friction_angle_deg, push_angle_deg
 
 
-def follower_dofs(model: mujoco.MjModel, follower_body: int) -> np.ndarray:
-    """The dof indices of the joints on the follower body."""
-    out = []
-    for j in range(model.njnt):
-        if model.jnt_bodyid[j] != follower_body:
-            continue
-        n = {0: 6, 1: 3, 2: 1, 3: 1}[int(model.jnt_type[j])]  # free, ball, slide, hinge
-        adr = int(model.jnt_dofadr[j])
-        out.extend(range(adr, adr + n))
-    return np.asarray(out, dtype=int)
-
-
 def contact_pushes(
     model: mujoco.MjModel,
     data: mujoco.MjData,
@@ -59,7 +47,9 @@ def contact_pushes(
     the force (N), position in W (mm), the unit normal pushing the follower, its push
     angle (deg), the follower geom's designed pair (or None), and the generalized forces
     on the follower's dofs of a unit force along the normal and the two tangents."""
-    dofs = follower_dofs(model, follower_body)
+    # the follower body's own joints' dofs (its parent is the world)
+    adr = int(model.body_dofadr[follower_body])
+    dofs = np.arange(adr, adr + int(model.body_dofnum[follower_body]))
     jacp = np.zeros((3, model.nv))
     f6 = np.zeros(6)
     out = []
@@ -150,10 +140,9 @@ def _holds(n: np.ndarray, d: np.ndarray, mu: float) -> np.ndarray | None:
     return res.x[:nc] if res.status == 0 else None
 
 
-def lock_friction(pushes: list[dict[str, Any]], mu_max: float = 2.0, tol: float = 0.005) -> float:
-    """The least friction coefficient at which the contacts can hold the follower with
-    no net push on its joint (bisection on `_holds`); inf above `mu_max`."""
-    n, d = _edges(pushes)
+def lock_friction(n: np.ndarray, d: np.ndarray, mu_max: float = 2.0, tol: float = 0.005) -> float:
+    """The least friction coefficient at which the contacts (`_edges`) can hold the
+    follower with no net push on its joint (bisection on `_holds`); inf above `mu_max`."""
     if _holds(n, d, 0.0) is not None:
         return 0.0
     if _holds(n, d, mu_max) is None:
@@ -176,7 +165,7 @@ def jam_hold(
     min_share: float = 0.01,
 ) -> dict[str, Any]:
     """Classify what holds the follower in the current contacts (see the module doc):
-    `kind` is 'wedge', 'friction lock', 'overload' or 'no contact', with the numbers
+    `kind` is 'clamp', 'wedge', 'friction lock', 'overload' or 'no contact', with the numbers
     behind it (JSON-ready). Contacts carrying less than `min_share` of the largest
     normal force are left out."""
     phi = friction_angle_deg(mu)
@@ -187,7 +176,8 @@ def jam_hold(
     if not pushes:
         return {"kind": "no contact", "friction_angle_deg": phi}
     total = sum(p["force_n"] for p in pushes)
-    mu_lock = lock_friction(pushes)
+    n, d = _edges(pushes)
+    mu_lock = lock_friction(n, d)
     out: dict[str, Any] = {
         "friction": mu,
         "friction_angle_deg": phi,
@@ -201,7 +191,6 @@ def jam_hold(
     if mu_lock > mu:
         out["kind"] = "overload"
         return out
-    n, d = _edges(pushes)
     lam = _holds(n, d, mu)
     assert lam is not None
     share: dict[str, float] = {}

@@ -371,6 +371,10 @@ class Pieces:
             [f for f, k in zip(self.feature, keep, strict=True) if k],
         )
 
+    def of(self, feature: str) -> np.ndarray:
+        """Which pieces (M,) are of `feature`."""
+        return np.array([f == feature for f in self.feature], dtype=bool)
+
     def solid(self) -> m3.Manifold:
         return union([hull(p) for p in self.points])
 
@@ -2581,8 +2585,7 @@ def carve_cutter(
             scale = np.clip((path - CONTACT_NEAR_MM) / disp, 0.0, 1.0)
         scale[(fine == 2) | (disp <= 0)] = 0.0
         if prm.carve_play_connectors:
-            conn = np.array([f.rstrip("0123456789") == "connector" for f in carve.feature])
-            scale[conn[:, None] & (fine < 2) & (disp > 0)] = 1.0
+            scale[carve.of("connector")[:, None] & (fine < 2) & (disp > 0)] = 1.0
     elif env is not None:  # no contact holds the follower: nothing to keep off
         scale = np.where((disp > 0) & (fine < 2), 1.0, 0.0)
     tols = (
@@ -2635,7 +2638,7 @@ def carve_cutter(
             # of the near (piece, pose)s: swept through the whole play / through some
             "full_fraction": float((scale[near] >= 1.0).mean()) if near.any() else 0.0,
             # the same of the connectors' pieces alone (`carve_play_connectors`: 1)
-            "connectors_full_fraction": _share_full(scale, near, carve.feature, "connector"),
+            "connectors_full_fraction": _share_full(scale, near, carve.of("connector")),
             "some_fraction": float((scale[near] > 0.0).mean()) if near.any() else 0.0,
             "windows": int(sum(in_play)),
         },
@@ -2643,11 +2646,10 @@ def carve_cutter(
     return hulls, info, np.asarray(in_play, bool)
 
 
-def _share_full(scale: np.ndarray, near: np.ndarray, features: list[str], kind: str) -> float:
-    """Of the near (piece, pose)s of pieces of `kind`: the share swept through the whole
-    play (1.0 where there are none)."""
-    of = np.array([f.rstrip("0123456789") == kind for f in features], bool)
-    sel = near & of[:, None]
+def _share_full(scale: np.ndarray, near: np.ndarray, pieces: np.ndarray) -> float:
+    """Of the near (piece, pose)s of the `pieces` (mask): the share swept through the
+    whole play (1.0 where there are none)."""
+    sel = near & pieces[:, None]
     return float((scale[sel] >= 1.0).mean()) if sel.any() else 1.0
 
 
