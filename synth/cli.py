@@ -7,14 +7,16 @@ import math
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
 import click
 
 from mpcmech.errors import CheckFailed, InputError
-from synth.motion import load_motion
+from synth.motion import Motion, load_motion
 from synth.output import mechanism_dict, write_mechanism, write_plots
+from synth.restarts import choose, restart_record
 from synth.search import SearchSettings, carve_aware_settings, synthesize
 
 
@@ -41,12 +43,50 @@ def _dx_values(spec: str | None, unit_mm: float) -> tuple[float, ...] | None:
     return tuple(v / unit_mm for v in vals)
 
 
+def _restarted(
+    motion: Motion, settings: SearchSettings, restarts: int, progress: Callable[[str], None]
+) -> dict:
+    """mechanism.json content of the seed `restarts.choose` keeps, with every seed's
+    record in metrics.restarts."""
+    results = []
+    for i in range(restarts):
+        s = replace(settings, seed=settings.seed + i)
+        progress(f"restart {i + 1}/{restarts}: seed {s.seed}")
+        results.append(mechanism_dict(motion, synthesize(motion, s, progress), s))
+        rec = restart_record(results[-1])
+        score = rec["play_score"]
+        progress(
+            f"seed {s.seed}: {rec['status']}, K = {rec['K']}, closure {rec['closure']:.3f},"
+            f" play score {'unbounded' if score is None else f'{score:.2f}'}"
+        )
+    keep = choose(results)
+    data = results[keep]
+    data["metrics"]["restarts"] = {
+        "chosen_seed": data["metrics"]["seed"],
+        "rule": "status ok first, then the least play_score: max over the period of "
+        "rotation play / target (1° 1R/1R1T, 2° 3R) and translation play / 0.5 mm at the "
+        "0.2 mm clearance (metrics.play_at_0.2mm)",
+        "seeds": [restart_record(d) for d in results],
+        "seconds_total": sum(float(d["metrics"]["seconds"]) for d in results),
+    }
+    return data
+
+
 @click.command("synth")
 @click.argument("motion_file", type=click.Path(path_type=Path))
 @click.option(
     "-o", "--out", "out", type=click.Path(path_type=Path), required=True, help="output folder"
 )
 @click.option("--seed", default=0, show_default=True, help="random seed (results are reproducible)")
+@click.option(
+    "--restarts",
+    default=1,
+    show_default=True,
+    type=int,
+    help="run the search for seeds SEED … SEED+N-1 and keep, of those that meet the "
+    "targets, the one with the least play at the 0.2 mm clearance (relative to 1°, "
+    "0.5 mm; 3R 2°); metrics.restarts records every seed (docs/synthesis.md, 'Restarts')",
+)
 @click.option("--samples", default=360, show_default=True, help="samples N over the period")
 @click.option(
     "--k-min",
@@ -176,6 +216,7 @@ def synth_command(
     motion_file: Path,
     out: Path,
     seed: int,
+    restarts: int,
     samples: int,
     k_min: int | None,
     k_max: int | None,
@@ -206,6 +247,8 @@ def synth_command(
         raise InputError("--samples", None, "needs at least 36 samples")
     if unit_mm <= 0:
         raise InputError("--unit-mm", None, "must be positive")
+    if restarts < 1:
+        raise InputError("--restarts", None, "must be at least 1")
     motion = load_motion(motion_file)
     settings = SearchSettings(
         seed=seed,
@@ -310,8 +353,10 @@ def synth_command(
         if show:
             click.echo(f"[{time.monotonic() - t0:6.1f}s] {msg}", err=True)
 
-    result = synthesize(motion, settings, progress)
-    data = mechanism_dict(motion, result, settings)
+    if restarts == 1:
+        data = mechanism_dict(motion, synthesize(motion, settings, progress), settings)
+    else:
+        data = _restarted(motion, settings, restarts, progress)
     path = write_mechanism(out, data)
     write_plots(out, data)
     m = data["metrics"]

@@ -13,6 +13,7 @@ import pytest
 from synth.closure import closure_metrics, hull_signed_distance, projected_normals
 from synth.mechanism_io import follower_poses, load_mechanism, pair_samples
 from synth.motion import load_motion
+from synth.restarts import restart_record
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 # The CI-budget synthesis is shared (tests/conftest.py); the full searches run in
@@ -133,6 +134,25 @@ def test_no_mechanism_exits_3_and_writes_the_best_one(tmp_path: Path) -> None:
     assert data["metrics"]["E_maxDist"] is None or data["metrics"]["E_maxDist"] > -0.02
 
 
+def test_restarts_with_no_mechanism_keep_the_nearest_and_exit_3(tmp_path: Path) -> None:
+    # the same starved search at two seeds: neither meets the targets, so the one kept is
+    # the one with the most closure, and synth still fails
+    out = tmp_path / "fail"
+    res = _synth_fig11(
+        out,
+        *("--k-max", "2", "--max-attempts", "1", "--pool-size", "1", "--dx-mm", "30"),
+        *("--workers", "1", "--quiet", "--restarts", "2"),
+        timeout=600,
+    )
+    assert res.returncode == 3, res.stderr
+    data = json.loads((out / "mechanism.json").read_text())
+    seeds = data["metrics"]["restarts"]["seeds"]
+    assert [r["status"] for r in seeds] == ["failed", "failed"]
+    kept = next(r for r in seeds if r["seed"] == data["metrics"]["seed"])
+    assert kept["closure"] == max(r["closure"] for r in seeds)
+    assert restart_record(data)["closure"] == pytest.approx(kept["closure"])
+
+
 @pytest.mark.parametrize(
     ("args", "needle"),
     [
@@ -142,6 +162,7 @@ def test_no_mechanism_exits_3_and_writes_the_best_one(tmp_path: Path) -> None:
         (["--max-crest-buried", "0.1"], "--max-crest-buried: needs --carve-aware"),
         (["--reach-aware"], "--reach-aware: needs --carve-aware"),
         (["--c1-radius-max-mm", "-1"], "--c1-radius-max-mm: must not be negative"),
+        (["--restarts", "0"], "--restarts: must be at least 1"),
         (
             ["--carve-aware", "--max-crest-buried", "1.5"],
             "--max-crest-buried: must be a fraction in [0, 1]",
@@ -168,6 +189,34 @@ def test_a_contact_inside_the_friction_cone_is_warned_about(tmp_path: Path) -> N
     assert max(lock["inside_friction_cone_fraction"]) > 0.0
     assert min(lock["push_angle_deg"]["min"]) < lock["friction_angle_deg"]
     assert "pushes inside the friction cone (16.7° at μ 0.3)" in res.stderr
+
+
+def test_restarts_keep_the_seed_with_the_least_play(tmp_path: Path) -> None:
+    # Two seeds of the 1R search: the file written is the seed `--restarts` chose, every
+    # seed's record is kept, and no other seed that met the targets has less play.
+    out = tmp_path / "fig11"
+    res = _synth_fig11(out, "--dx-mm", "25", "--restarts", "2", "--workers", "2", timeout=900)
+    assert res.returncode == 0, res.stderr
+    data = json.loads((out / "mechanism.json").read_text())
+    rs = data["metrics"]["restarts"]
+    assert [r["seed"] for r in rs["seeds"]] == [0, 1]
+    assert rs["chosen_seed"] == data["metrics"]["seed"]
+    chosen = next(r for r in rs["seeds"] if r["seed"] == rs["chosen_seed"])
+    # the record is the written mechanism's own play, recomputed from it
+    rec = restart_record(data)
+    assert rec["play_score"] == pytest.approx(chosen["play_score"])
+    assert rec["K"] == chosen["K"] and rec["status"] == "ok"
+    rot = data["metrics"]["play_at_0.2mm"]["rotation_deg"]["max"]
+    assert rec["play_score"] == pytest.approx(rot / 1.0)
+    # (an ok seed's play can be unbounded: without --carve-aware ok asks only for the
+    # designed closure, and the carve may leave the follower free somewhere)
+    assert chosen["play_score"] is not None
+    for r in rs["seeds"]:
+        if r["status"] == "ok" and r["play_score"] is not None:
+            assert chosen["play_score"] <= r["play_score"]
+    # the seeds gave different mechanisms (else the choice would be empty)
+    assert len({round(r["play_score"] or -1.0, 6) for r in rs["seeds"]}) == 2
+    assert rs["seconds_total"] >= data["metrics"]["seconds"]
 
 
 def test_c1_radius_bound_is_the_distance_from_the_driver_axis() -> None:
