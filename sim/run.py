@@ -25,11 +25,7 @@ from sim.model import MM, BuiltModel
 from synth.friction import force_gain, friction_angle_deg, push_angle_deg
 from synth.geometry.forking import fork_context
 from synth.mechanism_io import follower_poses, mechanism_motion, pair_samples
-
-# Acceptance limits per class (issue 4): orientation (deg), translation (mm)
-ORIENTATION_LIMIT_DEG = {"1R": 1.0, "1R1T": 1.0, "3R": 2.0}
-TRANSLATION_LIMIT_MM = 0.5
-
+from synth.play import ORIENTATION_LIMIT_DEG, TRANSLATION_LIMIT_MM
 
 _VOIDING_WARNINGS = ("mjWARN_CONTACTFULL", "mjWARN_CNSTRFULL", "mjWARN_BADQACC")
 

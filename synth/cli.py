@@ -48,12 +48,12 @@ def _restarted(
 ) -> dict:
     """mechanism.json content of the seed `restarts.choose` keeps, with every seed's
     record in metrics.restarts."""
-    results = []
+    results, records = [], []
     for i in range(restarts):
         s = replace(settings, seed=settings.seed + i)
         progress(f"restart {i + 1}/{restarts}: seed {s.seed}")
         results.append(mechanism_dict(motion, synthesize(motion, s, progress), s))
-        rec = restart_record(results[-1])
+        records.append(rec := restart_record(results[-1]))
         score = rec["play_score"]
         progress(
             f"seed {s.seed}: {rec['status']}, K = {rec['K']}, closure {rec['closure']:.3f},"
@@ -66,8 +66,8 @@ def _restarted(
         "rule": "status ok first, then the least play_score: max over the period of "
         "rotation play / target (1° 1R/1R1T, 2° 3R) and translation play / 0.5 mm at the "
         "0.2 mm clearance (metrics.play_at_0.2mm)",
-        "seeds": [restart_record(d) for d in results],
-        "seconds_total": sum(float(d["metrics"]["seconds"]) for d in results),
+        "seeds": records,
+        "seconds_total": sum(float(r["seconds"]) for r in records),
     }
     return data
 

@@ -26,6 +26,11 @@ from scipy.spatial import HalfspaceIntersection
 from synth.closure import hull_signed_distance
 from synth.mechanism_io import pair_samples
 
+# The physics check's acceptance limits per class (issue 4), which the play is measured
+# against: orientation error (deg), translation error (mm, 1R1T's slide)
+ORIENTATION_LIMIT_DEG = {"1R": 1.0, "1R1T": 1.0, "3R": 2.0}
+TRANSLATION_LIMIT_MM = 0.5
+
 
 def joint_normals(cls: str, p: np.ndarray, n: np.ndarray) -> np.ndarray:
     """Generalized normals a_k in the joint's coordinates, (..., D); p in mm, n unit."""

@@ -15,9 +15,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-# Targets the play is measured against (the physics check's error bounds).
-ROTATION_TARGET_DEG = {"1R": 1.0, "1R1T": 1.0, "3R": 2.0}
-TRANSLATION_TARGET_MM = 0.5
+from synth.play import ORIENTATION_LIMIT_DEG, TRANSLATION_LIMIT_MM
 
 
 def play_score(data: dict[str, Any]) -> float:
@@ -30,12 +28,12 @@ def play_score(data: dict[str, Any]) -> float:
     rot = play["rotation_deg"]["max"]
     if rot is None:
         return math.inf
-    score = rot / ROTATION_TARGET_DEG[str(data["class"])]
+    score = rot / ORIENTATION_LIMIT_DEG[str(data["class"])]
     if "translation_mm" in play:
         tra = play["translation_mm"]["max"]
         if tra is None:
             return math.inf
-        score = max(score, tra / TRANSLATION_TARGET_MM)
+        score = max(score, tra / TRANSLATION_LIMIT_MM)
     return float(score)
 
 

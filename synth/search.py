@@ -45,7 +45,12 @@ from synth.closure import EPSILON, closure_metrics, hull_signed_distance, projec
 from synth.conjugate import PairKinematics
 from synth.mechanism_io import PairSamples, driver_poses_about, samples_of
 from synth.motion import Motion
-from synth.play import joint_normals, play_of_alive
+from synth.play import (
+    ORIENTATION_LIMIT_DEG,
+    TRANSLATION_LIMIT_MM,
+    joint_normals,
+    play_of_alive,
+)
 from synth.reach import contact_reach, reach_closure
 from synth.undercut import (
     CLEARANCE_MM,
@@ -106,7 +111,10 @@ class SearchSettings:
     # for the least play at the clearance (`play_refine`), relative to the physics check's
     # targets (1°; 1R1T also 0.5 mm). Off by default: it changes which pairs are chosen.
     polish_play: bool = False
-    play_targets: tuple[float, float] = (math.radians(1.0), 0.5)  # rad, mm
+    play_targets: tuple[float, float] = (
+        math.radians(ORIENTATION_LIMIT_DEG["1R1T"]),
+        TRANSLATION_LIMIT_MM,
+    )  # rad, mm
     # samples the polish scores (evenly spaced of N; at most N): the combination search's
     # ga_samples miss short peaks of the play (measured on rocker_slide: the worst
     # translation sample fell between two of 90)

@@ -118,15 +118,14 @@ def _synth_fig11(out: Path, *args: str, timeout: float) -> subprocess.CompletedP
     )
 
 
+# One solve per band cannot give a 1R follower bands of both torque signs.
+STARVED = ("--k-max", "2", "--max-attempts", "1", "--pool-size", "1", "--dx-mm", "30")
+STARVED += ("--workers", "1", "--quiet")
+
+
 def test_no_mechanism_exits_3_and_writes_the_best_one(tmp_path: Path) -> None:
-    # One solve per band cannot give a 1R follower bands of both torque signs.
     out = tmp_path / "fail"
-    res = _synth_fig11(
-        out,
-        *("--k-max", "2", "--max-attempts", "1", "--pool-size", "1", "--dx-mm", "30"),
-        *("--workers", "1", "--quiet"),
-        timeout=600,
-    )
+    res = _synth_fig11(out, *STARVED, timeout=600)
     assert res.returncode == 3, res.stderr
     assert "no mechanism met the targets" in res.stderr
     data = json.loads((out / "mechanism.json").read_text())
@@ -138,12 +137,7 @@ def test_restarts_with_no_mechanism_keep_the_nearest_and_exit_3(tmp_path: Path) 
     # the same starved search at two seeds: neither meets the targets, so the one kept is
     # the one with the most closure, and synth still fails
     out = tmp_path / "fail"
-    res = _synth_fig11(
-        out,
-        *("--k-max", "2", "--max-attempts", "1", "--pool-size", "1", "--dx-mm", "30"),
-        *("--workers", "1", "--quiet", "--restarts", "2"),
-        timeout=600,
-    )
+    res = _synth_fig11(out, *STARVED, "--restarts", "2", timeout=600)
     assert res.returncode == 3, res.stderr
     data = json.loads((out / "mechanism.json").read_text())
     seeds = data["metrics"]["restarts"]["seeds"]
