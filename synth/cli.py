@@ -196,8 +196,8 @@ def _restarted(
 @click.option(
     "--polish-play",
     is_flag=True,
-    help="--carve-aware, 1R/1R1T: once a combination keeps carved closure, re-choose its "
-    "pairs for the least play at the 0.2 mm clearance (relative to 1° and, 1R1T, 0.5 mm), "
+    help="--carve-aware: once a combination keeps carved closure, re-choose its pairs for "
+    "the least play at the 0.2 mm clearance (relative to 1°, 3R 2°, and, 1R1T, 0.5 mm), "
     "never leaving closure (docs/synthesis.md, 'Play at the clearance')",
 )
 @click.option(
@@ -325,8 +325,6 @@ def synth_command(
     if polish_play:
         if not carve_aware:
             raise InputError("--polish-play", None, "needs --carve-aware")
-        if motion.cls not in ("1R", "1R1T"):
-            raise InputError("--polish-play", None, f"1R and 1R1T only, not {motion.cls}")
         settings = replace(settings, polish_play=True)
     if reach_aware:
         if not carve_aware:

@@ -18,6 +18,7 @@ axis is 2.3°.
 
 from __future__ import annotations
 
+from itertools import combinations
 from typing import Any
 
 import numpy as np
@@ -83,9 +84,13 @@ def play_of_alive(
     """`play_at` for many samples at once: (rotation rad, translation mm) per sample.
 
     a (..., K, D) joint normals (`joint_normals`), alive (..., K) which contacts count;
-    inf where the live ones leave P unbounded. 1R and 1R1T only (the search's polish runs
-    it on every combination it tries; the 3R's 3-D polytope stays with `play_at`).
+    inf where the live ones leave P unbounded (the search's polish runs it on every
+    combination it tries). 3R: the largest |ω| over the vertices of the 3-D polytope,
+    enumerated as the points where three live planes meet and every live half-space holds
+    (a convex function's maximum over a bounded polytope is at a vertex).
     """
+    if cls == "3R":
+        return _play_of_alive_3r(a, alive, c)
     if cls == "1R":
         s = a[..., 0]
         pos = np.where(alive & (s > 0), s, 0.0).max(axis=-1)
@@ -95,7 +100,7 @@ def play_of_alive(
             rot = np.where(arm > 0, c / np.where(arm > 0, arm, 1.0), np.inf)
         return rot, np.zeros_like(rot)
     if cls != "1R1T":
-        raise ValueError(f"play_of_alive: class {cls!r} (1R, 1R1T only)")
+        raise ValueError(f"play_of_alive: class {cls!r} (1R, 1R1T, 3R)")
     k = a.shape[-2]
     # bounded ⇔ the live normals positively span the plane: at least 3, and no angular
     # gap of π or more between neighbours (around the circle)
@@ -124,6 +129,34 @@ def play_of_alive(
     rot = np.where(ok, np.abs(x1), 0.0).max(axis=-1, initial=0.0)
     tra = np.where(ok, np.abs(x0), 0.0).max(axis=-1, initial=0.0)
     return np.where(bounded, rot, np.inf), np.where(bounded, tra, np.inf)
+
+
+def _play_of_alive_3r(a: np.ndarray, alive: np.ndarray, c: float) -> tuple[np.ndarray, np.ndarray]:
+    """`play_of_alive` for the 3R: a (..., K, 3) the normals p × n (mm), ξ = ω (rad)."""
+    k = a.shape[-2]
+    # bounded ⇔ the live normals positively span R³ ⇔ the origin is strictly inside the
+    # hull of their directions (a lost one replaced by a copy of a live one)
+    unit = a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), 1e-12)
+    first = np.argmax(alive, axis=-1)[..., None, None]
+    sub = np.take_along_axis(unit, np.broadcast_to(first, unit.shape[:-2] + (1, 3)), -2)
+    bounded = (alive.sum(axis=-1) >= 4) & (
+        hull_signed_distance(np.where(alive[..., None], unit, sub)) < 0.0
+    )
+    if k < 3:
+        inf = np.full(a.shape[:-2], np.inf)
+        return inf, np.zeros_like(inf)
+    tri = np.array([t for t in combinations(range(k), 3)])  # (T, 3)
+    m = a[..., tri, :]  # (..., T, 3, 3): the rows are the three planes' normals
+    det = np.linalg.det(m)
+    ok = alive[..., tri].all(axis=-1) & (np.abs(det) > 1e-9 * np.abs(m).max(axis=(-2, -1)) ** 3)
+    eye = np.broadcast_to(np.eye(3), m.shape)
+    x = np.linalg.solve(np.where(ok[..., None, None], m, eye), np.full(m.shape[:-1] + (1,), -c))
+    x = x[..., 0]  # (..., T, 3): a_i·ξ = −c on the three planes
+    lhs = -np.einsum("...kd,...td->...tk", a, x)  # (..., T, K)
+    ok &= np.all(~alive[..., None, :] | (lhs <= c * (1 + 1e-9) + 1e-12), axis=-1)
+    rot = np.where(ok, np.linalg.norm(x, axis=-1), 0.0).max(axis=-1, initial=0.0)
+    rot = np.where(bounded, rot, np.inf)
+    return rot, np.where(bounded, 0.0, np.inf)
 
 
 def play_per_sample(

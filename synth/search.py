@@ -107,14 +107,12 @@ class SearchSettings:
     # contacts lost either way). Measured 2026-12-22 on rocker_slide at 10 mm/unit: of 16
     # feasible candidates with loops of π/2-π units 0-40 % buried, of π-2π 0-19 %.
     max_crest_buried: float = 1.0
-    # carve-aware 1R/1R1T: once a combination is in carved closure, re-choose band by band
-    # for the least play at the clearance (`play_refine`), relative to the physics check's
-    # targets (1°; 1R1T also 0.5 mm). Off by default: it changes which pairs are chosen.
+    # carve-aware: once a combination is in carved closure, re-choose band by band for the
+    # least play at the clearance (`play_refine`), relative to the physics check's targets
+    # (`play_targets`: rad, mm; None: the class's, 1° (3R 2°) and the 1R1T's 0.5 mm). Off
+    # by default: it changes which pairs are chosen.
     polish_play: bool = False
-    play_targets: tuple[float, float] = (
-        math.radians(ORIENTATION_LIMIT_DEG["1R1T"]),
-        TRANSLATION_LIMIT_MM,
-    )  # rad, mm
+    play_targets: tuple[float, float] | None = None
     # samples the polish scores (evenly spaced of N; at most N): the combination search's
     # ga_samples miss short peaks of the play (measured on rocker_slide: the worst
     # translation sample fell between two of 90)
@@ -709,6 +707,11 @@ def play_refine(
     return best, start, best_s
 
 
+def play_targets(cls: str) -> tuple[float, float]:
+    """The physics check's limits for `cls` as the polish's scale: (rad, mm)."""
+    return math.radians(ORIENTATION_LIMIT_DEG[cls]), TRANSLATION_LIMIT_MM
+
+
 def polish_play(
     cls: str,
     combo: np.ndarray,
@@ -731,13 +734,14 @@ def polish_play(
     n = settings.samples
     k = len(combo)
     idx = even_samples(n, min(settings.play_samples, n))
+    targets = settings.play_targets or play_targets(cls)
     before = after = math.nan
     moved = False
     for _ in range(attempts):
         if not np.array_equal(cross.idx, idx):
             cross = make_cross(idx=idx)
         combo3, b, after = play_refine(
-            cls, combo, g_pools, a_pools, j_pools, cross, eps, CLEARANCE_MM, settings.play_targets
+            cls, combo, g_pools, a_pools, j_pools, cross, eps, CLEARANCE_MM, targets
         )
         before = b if math.isnan(before) else before
         moved = not np.array_equal(combo3, combo)
@@ -911,7 +915,6 @@ def synthesize(
                 if (
                     settings.polish_play
                     and carved is not None
-                    and cls in ("1R", "1R1T")
                     and ok
                     and rank >= (1.0, settings.epsilon)
                 ):

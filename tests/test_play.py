@@ -185,6 +185,35 @@ class _OwnBandOnly:
         return np.stack([a_pools[kk][combo[kk]][self.idx] for kk in range(len(combo))], axis=1)
 
 
+def test_vectorized_3r_play_matches_linear_programmes_and_qhull() -> None:
+    # play_of_alive for the 3R (the polish scores every combination with it): the largest
+    # |ω| over P is at a vertex; an LP in 26 directions u gives a lower bound max u·ω that
+    # is within 1/cos(the largest angle to the nearest u) of it, and the qhull vertices of
+    # play_at give it exactly; unbounded sets are inf in all three
+    rng = np.random.default_rng(9)
+    c = 0.2
+    a = rng.normal(size=(120, 8, 3)) * 12.0
+    alive = rng.random((120, 8)) < 0.8
+    rot, zero = play_of_alive("3R", a, alive, c)
+    dirs = np.array([d for d in np.ndindex(3, 3, 3) if d != (1, 1, 1)], float) - 1.0
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    bounded = 0
+    for i in range(120):
+        live = a[i][alive[i]]
+        want = play_at("3R", live, c)[0]
+        if not np.isfinite(want):
+            assert rot[i] == math.inf
+            continue
+        bounded += 1
+        assert rot[i] == pytest.approx(want, rel=1e-9) and zero[i] == 0.0
+        lp = max(
+            -linprog(-u, A_ub=-live, b_ub=np.full(len(live), c), bounds=[(None, None)] * 3).fun
+            for u in dirs
+        )
+        assert lp <= rot[i] * (1 + 1e-9) and rot[i] <= lp / math.cos(math.radians(35.3))
+    assert 20 <= bounded <= 110  # both kinds were drawn
+
+
 def test_play_polish_lowers_the_play_and_never_leaves_closure() -> None:
     # play_refine on pools of random 1R1T contacts (4 bands × 5 candidates, 40 samples,
     # some contacts lost): its result is in closure at every scoring sample, its score is
@@ -240,7 +269,7 @@ def test_play_polish_scores_the_samples_where_its_result_left_closure() -> None:
     # all N and kept; seed 0: no try is, and the start comes back unchanged.
     from dataclasses import replace
 
-    from synth.search import SearchSettings, even_samples, play_refine, polish_play
+    from synth.search import SearchSettings, even_samples, play_refine, play_targets, polish_play
     from synth.undercut import closure_of_alive
 
     n, k, m, eps = 60, 4, 5, 0.02
@@ -272,7 +301,7 @@ def test_play_polish_scores_the_samples_where_its_result_left_closure() -> None:
             c for c in (pick.integers(m, size=k) for _ in range(300)) if closed(measure(c))
         )
         first, _, _ = play_refine(
-            "1R1T", start, g_pools, a_pools, j_pools, sub, eps, 0.2, settings.play_targets
+            "1R1T", start, g_pools, a_pools, j_pools, sub, eps, 0.2, play_targets("1R1T")
         )
         assert not np.array_equal(first, start) and not closed(measure(first))
 
