@@ -262,6 +262,58 @@ def test_play_polish_lowers_the_play_and_never_leaves_closure() -> None:
     assert after == pytest.approx(scores[finite].min())
 
 
+def test_play_polish_on_3r_pools_lowers_the_play_within_closure() -> None:
+    # the 3R's polish (its play a 3-D polytope): 5 bands × 5 candidates pushing the ball
+    # about the axes of a tetrahedron and one more, 30 samples; from the worst combination
+    # in closure it ends in closure, with less play, where no single-band change is better
+    from itertools import product
+
+    from synth.closure import hull_signed_distance
+    from synth.search import play_refine, play_targets
+
+    rng = np.random.default_rng(4)
+    k, m, n, c = 5, 5, 30, 0.2
+    axes = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1], [1, 0, 0]], float)
+    t = np.linspace(0, 2 * np.pi, n)[None, :, None]
+    j_pools, a_pools = [], []
+    for kk in range(k):
+        d = axes[kk] / np.linalg.norm(axes[kk]) + rng.normal(scale=0.35, size=(m, 1, 3))
+        d = d + 0.3 * np.sin(t * rng.integers(1, 4, (m, 1, 1)) + rng.uniform(0, 6, (m, 1, 3)))
+        j_pools.append(d * rng.uniform(6.0, 20.0, (m, 1, 1)))  # arms in mm
+        a_pools.append(rng.random((m, n)) < 0.97)
+    g_pools = [jp / np.linalg.norm(jp, axis=-1, keepdims=True) for jp in j_pools]
+    cross = _OwnBandOnly(np.arange(n))
+    targets = play_targets("3R")
+
+    def score(combo) -> float:
+        alive = cross.alive(combo, a_pools)
+        a = np.stack([j_pools[kk][combo[kk]] for kk in range(k)], axis=1)  # (n, K, 3)
+        per = []
+        for i in range(n):
+            live = a[i][alive[i]]
+            unit = live / np.linalg.norm(live, axis=1, keepdims=True)
+            if len(live) < 4 or hull_signed_distance(unit[None])[0] >= -0.02:
+                return math.inf
+            per.append(play_at("3R", live, c)[0] / targets[0])
+        per = np.array(per)
+        return float(per.max() + 0.01 * per.mean())
+
+    scores = np.array([score(np.array(cb)) for cb in product(range(m), repeat=k)])
+    finite = np.flatnonzero(np.isfinite(scores))
+    assert 2 <= len(finite) < len(scores)
+    start = np.array(list(product(range(m), repeat=k))[finite[np.argmax(scores[finite])]])
+    best, before, after = play_refine(
+        "3R", start, g_pools, a_pools, j_pools, cross, 0.02, c, targets
+    )
+    assert before == pytest.approx(score(start)) and after == pytest.approx(score(best))
+    assert after < before
+    for kk in range(k):
+        for j in range(m):
+            trial = best.copy()
+            trial[kk] = j
+            assert score(trial) >= after - 1e-9
+
+
 def test_play_polish_scores_the_samples_where_its_result_left_closure() -> None:
     # polish_play on random 1R1T pools (4 bands × 5 candidates, N = 60) scored at 8
     # samples: the first descent's result leaves closure between them; the polish then adds
