@@ -666,6 +666,10 @@ def carve_refine(
     return cur, cur_s
 
 
+# play_refine's score per scoring sample out of carved closure: above any play / target
+OPEN_PENALTY = 1e6
+
+
 def play_refine(
     cls: str,
     combo: np.ndarray,
@@ -681,11 +685,14 @@ def play_refine(
     """Coordinate descent, from a combination in carved closure, on its play at the
     clearance (synth/play.py) with the contacts the carve leaves: the largest over the
     scoring samples of max(rotation / targets[0], translation / targets[1]), plus 1 % of
-    its mean (so that ties still move towards less play). A trial out of carved closure
-    scores inf, so the descent never leaves closure (at the scoring samples; the caller
-    measures the result at all N). j_pools[k]: (M_k, N, D) the candidates' joint normals
-    (`joint_normals`). Returns (combo, its play before, its play after), both as that
-    normalized worst value."""
+    its mean (so that ties still move towards less play). The score is lexicographic in
+    the number of scoring samples out of carved closure (each adds OPEN_PENALTY), then
+    that play over the samples in closure: from a start in closure at every scoring
+    sample a trial that leaves it is never taken, and from a start out of closure at
+    some (a search that did not reach it) no trial loses a closed sample and one that
+    closes another is taken; out of closure at all of them scores inf. The caller
+    measures the result at all N. j_pools[k]: (M_k, N, D) the candidates' joint normals
+    (`joint_normals`). Returns (combo, its score before, its score after)."""
     idx = cross.idx
     k = len(g_pools)
     sizes = [len(g) for g in g_pools]
@@ -695,12 +702,17 @@ def play_refine(
         g = np.stack([g_pools[kk][cs[:, kk]][:, idx] for kk in range(k)], axis=2)
         a = np.stack([j_pools[kk][cs[:, kk]][:, idx] for kk in range(k)], axis=2)
         alive = np.stack([cross.alive(c, a_pools) for c in cs])  # (C, n_j, K)
-        closed = closure_of_alive(g, alive).max(axis=1) < -eps
+        closed = closure_of_alive(g, alive) < -eps  # (C, n_j)
         rot, tra = play_of_alive(cls, a, alive, clearance_mm)
-        rel = np.maximum(rot / rot_t, tra / tra_t)  # (C, n_j)
-        with np.errstate(invalid="ignore"):
-            sc = rel.max(axis=1) + 0.01 * rel.mean(axis=1)
-        return np.where(closed & np.isfinite(sc), sc, np.inf)
+        rel = np.where(closed, np.maximum(rot / rot_t, tra / tra_t), 0.0)  # (C, n_j)
+        n_closed = closed.sum(axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            sc = (
+                OPEN_PENALTY * (closed.shape[1] - n_closed)
+                + rel.max(axis=1)
+                + 0.01 * rel.sum(axis=1) / n_closed
+            )
+        return np.where((n_closed > 0) & np.isfinite(sc), sc, np.inf)
 
     start = float(scores(combo[None])[0])
     best, best_s = coordinate_descent(combo.copy(), start, sizes, scores, max_sweeps)
@@ -723,14 +735,25 @@ def polish_play(
     measure: Callable[[np.ndarray], tuple],
     settings: SearchSettings,
     attempts: int = 3,
+    start_rank: tuple[float, float] | None = None,
 ) -> tuple[np.ndarray, tuple | None, dict]:
     """`play_refine` from `combo` at `settings.play_samples` scoring samples; its result is
     measured at all N (`measure(combo)` → (chosen, dist (N,), E_valiTime, E_maxDist,
-    carved (with "alive" [K][N]), rank)) and kept only if designed and carved closure hold.
-    Where it leaves closure between the scoring samples, those samples are scored too and
-    the polish starts again from `combo` (at most `attempts` times). Returns (the combination,
-    its measure or None if none was kept, the record for the search log)."""
+    carved (with "alive" [K][N]), rank)) and kept only if designed closure holds and the
+    carved closure is no worse than the start's: in carved closure (rank ≥ (1, ε)) when
+    the start is (`start_rank` None or in closure), else with at least its E_valiTime
+    (`start_rank`, a search that did not reach carved closure). Where it leaves closure
+    between the scoring samples, those samples are scored too and the polish starts again
+    from `combo` (at most `attempts` times). Returns (the combination, its measure or None
+    if none was kept, the record for the search log)."""
     eps = settings.epsilon
+    closed_start = start_rank is None or start_rank >= (1.0, eps)
+
+    def kept(m3: tuple) -> bool:
+        if not (m3[2] == 1.0 and m3[3] <= -eps):
+            return False
+        return m3[5] >= (1.0, eps) if closed_start else m3[5][0] >= start_rank[0]
+
     n = settings.samples
     k = len(combo)
     idx = even_samples(n, min(settings.play_samples, n))
@@ -748,7 +771,7 @@ def polish_play(
         if not moved:
             break
         m3 = measure(combo3)
-        if m3[2] == 1.0 and m3[3] <= -eps and m3[5] >= (1.0, eps):
+        if kept(m3):
             info = {"before": before, "after": after, "kept": True, "moved": True}
             return combo3, m3, info | {"samples": len(idx)}
         # out of closure between the scoring samples: score those too and polish again
@@ -758,6 +781,21 @@ def polish_play(
         idx = np.union1d(idx, bad)
     info = {"before": before, "after": after, "kept": False, "moved": moved}
     return combo, None, info | {"samples": len(idx)}
+
+
+def polish_summary(info: dict) -> str:
+    """One line for a polish record: its worst play / target before and after (and the
+    scoring samples out of carved closure, where the start had some)."""
+
+    def part(score: float) -> str:
+        if not math.isfinite(score):
+            return "inf"
+        n_open, play = divmod(score, OPEN_PENALTY)
+        return f"{play:.2f}" + (f" ({int(n_open)} samples open)" if n_open else "")
+
+    return (
+        f"worst play / target {part(info['before'])} → {part(info['after'])} at the scoring samples"
+    )
 
 
 def carved_alive(carved: dict) -> list:
@@ -912,12 +950,9 @@ def synthesize(
                 ndt = max(c.max_abs_n_dot_t1 for c in chosen)
                 ok = vt == 1.0 and md <= -settings.epsilon
                 play_polish = None
-                if (
-                    settings.polish_play
-                    and carved is not None
-                    and ok
-                    and rank >= (1.0, settings.epsilon)
-                ):
+                # in designed closure; if the carve leaves it out of closure, the polish
+                # takes no combination with less carved closure (`polish_play`)
+                if settings.polish_play and carved is not None and ok:
                     t_polish = time.monotonic()
                     if cross is None:  # at the polish's own samples: built once
                         n_play = min(settings.play_samples, settings.samples)
@@ -927,7 +962,16 @@ def synthesize(
                         for band in cross.samples
                     ]
                     combo3, m3, play_polish = polish_play(
-                        cls, combo, g_pools, a_pools, j_pools, make_cross, cross, measure, settings
+                        cls,
+                        combo,
+                        g_pools,
+                        a_pools,
+                        j_pools,
+                        make_cross,
+                        cross,
+                        measure,
+                        settings,
+                        start_rank=rank,
                     )
                     if play_polish["kept"]:
                         chosen, dist, vt, md, carved, rank = m3
@@ -935,15 +979,14 @@ def synthesize(
                         ndt = max(c.max_abs_n_dot_t1 for c in chosen)
                     play_polish["seconds"] = time.monotonic() - t_polish
                     progress(
-                        f"K={k} d_x={d_x * settings.unit_mm:.1f} mm: play polish, worst play "
-                        f"/ target {play_polish['before']:.2f} → {play_polish['after']:.2f} "
-                        "at the scoring samples"
+                        f"K={k} d_x={d_x * settings.unit_mm:.1f} mm: play polish, "
+                        + polish_summary(play_polish)
                         + (
                             ""
                             if play_polish["kept"]
                             else " (no other combination)"
                             if not play_polish["moved"]
-                            else " (not kept: out of closure at all samples)"
+                            else " (not kept: it loses closure at other samples)"
                         )
                     )
                 entry = {

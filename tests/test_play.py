@@ -262,6 +262,57 @@ def test_play_polish_lowers_the_play_and_never_leaves_closure() -> None:
     assert after == pytest.approx(scores[finite].min())
 
 
+def test_play_polish_from_a_start_out_of_closure_never_loses_a_closed_sample() -> None:
+    # a search that did not reach carved closure (the 3R's): from a start open at some
+    # scoring samples, play_refine keeps every trial's open-sample count at most the
+    # start's, closes samples where it can, and ends where no single-band change has fewer
+    # open samples, or as many and less play over the closed ones
+    from itertools import product
+
+    from synth.closure import hull_signed_distance
+    from synth.search import OPEN_PENALTY, play_refine, play_targets
+
+    k, m, n, c = 4, 5, 40, 0.2
+    targets = play_targets("1R1T")
+    j_pools, a_pools, g_pools = _random_1r1t_pools(np.random.default_rng(11), k, m, n)
+    cross = _OwnBandOnly(np.arange(n))
+
+    def open_and_play(combo) -> tuple[int, float]:
+        alive = cross.alive(combo, a_pools)
+        a = np.stack([j_pools[kk][combo[kk]] for kk in range(k)], axis=1)
+        per, n_open = [], 0
+        for i in range(n):
+            live = a[i][alive[i]]
+            unit = live / np.maximum(np.linalg.norm(live, axis=1, keepdims=True), 1e-12)
+            if len(live) == 0 or hull_signed_distance(unit[None])[0] >= -0.02:
+                n_open += 1
+                continue
+            rot, tra = play_at("1R1T", live, c)
+            per.append(max(rot / targets[0], tra / targets[1]))
+        play = max(per) + 0.01 * np.mean(per) if per else math.inf
+        return n_open, play
+
+    combos = [np.array(cb) for cb in product(range(m), repeat=k)]
+    stats = [open_and_play(cb) for cb in combos]
+    partly = [i for i, (o, p) in enumerate(stats) if 0 < o < n and math.isfinite(p)]
+    assert len(partly) > 10
+    start = combos[max(partly, key=lambda i: stats[i])]  # the most open samples, most play
+    best, before, after = play_refine(
+        "1R1T", start, g_pools, a_pools, j_pools, cross, 0.02, c, targets
+    )
+    o0, p0 = open_and_play(start)
+    o1, p1 = open_and_play(best)
+    assert before == pytest.approx(OPEN_PENALTY * o0 + p0)
+    assert after == pytest.approx(OPEN_PENALTY * o1 + p1)
+    assert o1 < o0  # it closed samples
+    for kk in range(k):
+        for j in range(m):
+            trial = best.copy()
+            trial[kk] = j
+            ot, pt = open_and_play(trial)
+            assert ot > o1 or (ot == o1 and pt >= p1 - 1e-9)
+
+
 def test_play_polish_on_3r_pools_lowers_the_play_within_closure() -> None:
     # the 3R's polish (its play a 3-D polytope): 5 bands × 5 candidates pushing the ball
     # about the axes of a tetrahedron and one more, 30 samples; from the worst combination
