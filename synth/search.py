@@ -1071,6 +1071,14 @@ def synthesize(
             reasons.append(
                 f"with the contacts the carve leaves E_valiTime = {cvt:.3f}, E_maxDist = {cmd:.3f}"
             )
+        reach = best.carved.get("reach")
+        if reach is not None:
+            rvt, rmd = reach["E_valiTime"], reach["E_maxDist"]
+            if rvt < 1.0 or rmd > -settings.epsilon:
+                reasons.append(
+                    "with those whose band material a link can reach (--reach-aware) "
+                    f"E_valiTime = {rvt:.3f}, E_maxDist = {rmd:.3f}"
+                )
     dx_max = max(settings.dx_values) * settings.unit_mm
     best.reason = "; ".join(reasons) + f" (best of {k_min} ≤ K ≤ {k_max}, d_x ≤ {dx_max:g} mm)"
     best.seconds = time.monotonic() - t0
