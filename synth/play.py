@@ -26,6 +26,7 @@ from scipy.spatial import HalfspaceIntersection
 
 from synth.closure import hull_signed_distance
 from synth.mechanism_io import pair_samples
+from synth.undercut import closure_of_alive
 
 # The physics check's acceptance limits per class (issue 4), which the play is measured
 # against: orientation error (deg), translation error (mm, 1R1T's slide)
@@ -137,11 +138,7 @@ def _play_of_alive_3r(a: np.ndarray, alive: np.ndarray, c: float) -> tuple[np.nd
     # bounded ⇔ the live normals positively span R³ ⇔ the origin is strictly inside the
     # hull of their directions (a lost one replaced by a copy of a live one)
     unit = a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), 1e-12)
-    first = np.argmax(alive, axis=-1)[..., None, None]
-    sub = np.take_along_axis(unit, np.broadcast_to(first, unit.shape[:-2] + (1, 3)), -2)
-    bounded = (alive.sum(axis=-1) >= 4) & (
-        hull_signed_distance(np.where(alive[..., None], unit, sub)) < 0.0
-    )
+    bounded = (alive.sum(axis=-1) >= 4) & (closure_of_alive(unit, alive) < 0.0)
     if k < 3:
         inf = np.full(a.shape[:-2], np.inf)
         return inf, np.zeros_like(inf)

@@ -175,6 +175,15 @@ def _random_1r1t_pools(
     return j_pools, a_pools, g_pools
 
 
+def _assert_no_single_band_change_is_better(score, best, m: int, after: float) -> None:
+    """A coordinate-descent optimum: no candidate swapped into one band scores lower."""
+    for kk in range(len(best)):
+        for j in range(m):
+            trial = best.copy()
+            trial[kk] = j
+            assert score(trial) >= after - 1e-9
+
+
 class _OwnBandOnly:
     """The cross-band masks of a search at scoring samples idx; here no other band cuts."""
 
@@ -254,11 +263,7 @@ def test_play_polish_lowers_the_play_and_never_leaves_closure() -> None:
     )
     assert before == pytest.approx(score(start)) and after == pytest.approx(score(best))
     assert after < before
-    for kk in range(k):
-        for j in range(m):
-            trial = best.copy()
-            trial[kk] = j
-            assert score(trial) >= after - 1e-9
+    _assert_no_single_band_change_is_better(score, best, m, after)
     assert after == pytest.approx(scores[finite].min())
 
 
@@ -358,11 +363,7 @@ def test_play_polish_on_3r_pools_lowers_the_play_within_closure() -> None:
     )
     assert before == pytest.approx(score(start)) and after == pytest.approx(score(best))
     assert after < before
-    for kk in range(k):
-        for j in range(m):
-            trial = best.copy()
-            trial[kk] = j
-            assert score(trial) >= after - 1e-9
+    _assert_no_single_band_change_is_better(score, best, m, after)
 
 
 def test_play_polish_scores_the_samples_where_its_result_left_closure() -> None:
